@@ -1,0 +1,156 @@
+"""The measurement function h: channel parameters of a path and their Jacobians (SPEC §4).
+
+z = [tau, aoa_az, aoa_el, aod_az, aod_el]: TOA expressed in metres (clock bias added), AOA in the
+vehicle frame (azimuth relative to the heading), AOD in the BS (world) frame.  Every function takes
+leading batch dimensions and returns the Jacobians w.r.t. the landmark position (..., 5, 3) and the
+estimated state [x, y, heading, clock_bias] (..., 5, 4).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from model.environment import incidence_point
+from model.geometry import az_el, norm_and_gradient, wrap
+from model.vehicle import CLOCK_BIAS, HEADING
+
+Array = NDArray[np.float64]
+
+CHANNEL_SIZE = 5
+CHANNEL_FIELDS = ("tau", "aoa_az", "aoa_el", "aod_az", "aod_el")
+
+
+def _assemble(
+    state: Array,
+    path_length: Array,
+    dlength_dlm: Array,
+    dlength_dp: Array,
+    w_arrival: Array,
+    dwa_dlm: Array,
+    dwa_dp: Array,
+    w_departure: Array,
+    dwd_dlm: Array,
+    dwd_dp: Array,
+) -> tuple[Array, Array, Array]:
+    """Stack TOA, AOA and AOD of a path from its geometry, with the chain rule.
+
+    ``w_arrival`` is the world-frame direction the path arrives from (vehicle towards its last
+    bounce), ``w_departure`` the direction it leaves the BS in.  Derivatives are w.r.t. the
+    landmark (``*_dlm``) and the vehicle position p = [x, y, z] (``*_dp``).
+    """
+    shape = np.broadcast_shapes(state.shape[:-1], path_length.shape)
+    aoa, daoa_dw = az_el(w_arrival)
+    aod, daod_dw = az_el(w_departure)
+    z = np.empty(shape + (5,))
+    z[..., 0] = path_length + state[..., CLOCK_BIAS]
+    z[..., 1] = wrap(aoa[..., 0] - state[..., HEADING])
+    z[..., 2] = aoa[..., 1]
+    z[..., 3:5] = aod
+    dz_dlm = np.empty(shape + (5, 3))
+    dz_dlm[..., 0, :] = dlength_dlm
+    dz_dlm[..., 1:3, :] = daoa_dw @ dwa_dlm
+    dz_dlm[..., 3:5, :] = daod_dw @ dwd_dlm
+    dz_dp = np.empty(shape + (5, 3))
+    dz_dp[..., 0, :] = dlength_dp
+    dz_dp[..., 1:3, :] = daoa_dw @ dwa_dp
+    dz_dp[..., 3:5, :] = daod_dw @ dwd_dp
+    dz_dstate = np.zeros(shape + (5, 4))
+    dz_dstate[..., :, 0:2] = dz_dp[..., :, 0:2]  # the height z is known
+    dz_dstate[..., 1, 2] = -1.0  # aoa_az = az(w) - heading
+    dz_dstate[..., 0, 3] = 1.0  # tau includes the clock bias
+    return z, dz_dlm, dz_dstate
+
+
+def los_channel(state: ArrayLike, bs: ArrayLike) -> tuple[Array, Array, Array]:
+    """Channel parameters of the line-of-sight path (type BS).
+
+    tau = ||b - p|| + B; AOD = az/el(p - b); AOA = az/el(R_z(alpha)^T (b - p)).
+
+    Parameters
+    ----------
+    state : (..., 7) vehicle state.
+    bs : (..., 3) base-station position [m].
+
+    Returns
+    -------
+    z : (..., 5); dz_dbs : (..., 5, 3); dz_dstate : (..., 5, 4).
+    """
+    s = np.asarray(state, dtype=float)
+    b = np.asarray(bs, dtype=float)
+    w = b - s[..., 0:3]
+    length, grad = norm_and_gradient(w)
+    eye = np.broadcast_to(np.eye(3), w.shape[:-1] + (3, 3))
+    return _assemble(s, length, grad, -grad, w, eye, -eye, -w, -eye, eye)
+
+
+def surface_channel(va: ArrayLike, state: ArrayLike, bs: ArrayLike) -> tuple[Array, Array, Array]:
+    """Channel parameters of the specular path off a surface (types SM, MR, VR).
+
+    Paper §II-D and eq. ``reflection point``: with x0 the incidence point,
+    tau = ||v - p|| + B, AOA = az/el(R_z(alpha)^T (v - p)), AOD = az/el(x0 - b).
+
+    Parameters
+    ----------
+    va : (..., 3) virtual anchor [m].
+    state : (..., 7) vehicle state [x, y, z, heading, speed, turn_rate, clock_bias].
+    bs : (3,) base-station position [m].
+
+    Returns
+    -------
+    z : (..., 5) [tau, aoa_az, aoa_el, aod_az, aod_el] (m, rad).
+    dz_dva : (..., 5, 3)
+    dz_dstate : (..., 5, 4) w.r.t. the estimated part [x, y, heading, clock_bias].
+    """
+    s = np.asarray(state, dtype=float)
+    v = np.asarray(va, dtype=float)
+    b = np.asarray(bs, dtype=float)
+    p = s[..., 0:3]
+    w = v - p
+    length, grad = norm_and_gradient(w)
+    x0, dx0_dv, dx0_dp = incidence_point(v, p, b)
+    eye = np.broadcast_to(np.eye(3), w.shape[:-1] + (3, 3))
+    return _assemble(s, length, grad, -grad, w, eye, -eye, x0 - b, dx0_dv, dx0_dp)
+
+
+def scatter_channel(point: ArrayLike, state: ArrayLike, bs: ArrayLike) -> tuple[Array, Array, Array]:
+    """Channel parameters of a single-bounce path off a point scatterer q (type SP).
+
+    tau = ||q - b|| + ||q - p|| + B; AOD = az/el(q - b); AOA = az/el(R_z(alpha)^T (q - p)).
+    Also the noise-free channel of a diffuse path off a scatter point of a rough surface.
+
+    Parameters
+    ----------
+    point : (..., 3) scatter point [m].
+    state : (..., 7) vehicle state.
+    bs : (3,) base-station position [m].
+
+    Returns
+    -------
+    z : (..., 5); dz_dpoint : (..., 5, 3); dz_dstate : (..., 5, 4).
+    """
+    s = np.asarray(state, dtype=float)
+    q = np.asarray(point, dtype=float)
+    b = np.asarray(bs, dtype=float)
+    w_a = q - s[..., 0:3]
+    w_d = q - b
+    len_a, grad_a = norm_and_gradient(w_a)
+    len_d, grad_d = norm_and_gradient(w_d)
+    eye = np.broadcast_to(np.eye(3), w_a.shape[:-1] + (3, 3))
+    return _assemble(s, len_a + len_d, grad_a + grad_d, -grad_a, w_a, eye, -eye, w_d, eye, np.zeros_like(eye))
+
+
+def channel(
+    landmark_type: str, landmark: ArrayLike, state: ArrayLike, bs: ArrayLike
+) -> tuple[Array, Array, Array]:
+    """h(x_LM, s) of the first (specular) path of a landmark of any type, with Jacobians.
+
+    ``landmark`` is the BS position for type BS, the VA for SM/MR/VR, the point for SP.
+    """
+    if landmark_type == "BS":
+        return los_channel(state, landmark)
+    if landmark_type in ("SM", "MR", "VR"):
+        return surface_channel(landmark, state, bs)
+    if landmark_type == "SP":
+        return scatter_channel(landmark, state, bs)
+    raise ValueError(f"channel: landmark type {landmark_type!r}, expected one of BS, SM, MR, VR, SP")

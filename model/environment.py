@@ -1,0 +1,138 @@
+"""The environment: landmark types, surfaces as virtual anchors, incidence points and visibility.
+
+A surface is represented by its virtual anchor (VA) v, the mirror image of the base station b in
+the surface (paper §II-B).  The surface plane is the perpendicular bisector of b and v:
+
+.. math:: x_e = (b + v) / 2, \\quad n = (v - b) / \\|v - b\\|,
+
+with the normal n pointing from the BS side *through* the surface (SPEC §3; the paper writes
+e = -n, which only flips the sign of the distance d̂).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+Array = NDArray[np.float64]
+
+SurfaceType = Literal["SM", "MR", "VR"]
+LandmarkType = Literal["BS", "SM", "MR", "VR", "SP"]
+#: Surface roughness types (paper §IV-A): smooth, medium rough, very rough.
+SURFACE_TYPES: tuple[str, ...] = ("SM", "MR", "VR")
+#: Every landmark type of the likelihood table: the BS, the surfaces and point scatterers.
+LANDMARK_TYPES: tuple[str, ...] = ("BS", "SM", "MR", "VR", "SP")
+
+
+@dataclass(frozen=True)
+class Surface:
+    """A reflecting surface: its roughness type and virtual anchor [m]."""
+
+    type: str
+    virtual_anchor: tuple[float, float, float]
+
+
+@dataclass(frozen=True)
+class Scatterer:
+    """A point scatterer (type SP) at ``position`` [m]."""
+
+    position: tuple[float, float, float]
+
+
+def surface_plane(va: ArrayLike, bs: ArrayLike) -> tuple[Array, Array]:
+    """A point on the surface and its unit normal: x_e = (b + v)/2, n = (v - b)/||v - b||.
+
+    Parameters
+    ----------
+    va : (..., 3) virtual anchor [m].
+    bs : (3,) base station [m].
+
+    Returns
+    -------
+    x_e : (..., 3) [m]
+    n : (..., 3) unit normal, pointing from the BS side through the surface.
+    """
+    va = np.asarray(va, dtype=float)
+    bs = np.asarray(bs, dtype=float)
+    d = va - bs
+    return 0.5 * (va + bs), d / np.linalg.norm(d, axis=-1, keepdims=True)
+
+
+def virtual_anchor_from_plane(point: ArrayLike, normal: ArrayLike, bs: ArrayLike) -> Array:
+    """The VA of the plane through ``point`` with normal ``normal``: the mirror image of b.
+
+    .. math:: v = b - 2\\,(\\hat n^T (b - x))\\,\\hat n, \\quad \\hat n = n / \\|n\\|.
+
+    The inverse of :func:`surface_plane` (up to the choice of point and normal sign).
+    """
+    point = np.asarray(point, dtype=float)
+    normal = np.asarray(normal, dtype=float)
+    bs = np.asarray(bs, dtype=float)
+    n = normal / np.linalg.norm(normal, axis=-1, keepdims=True)
+    offset = np.sum(n * (bs - point), axis=-1, keepdims=True)
+    return bs - 2.0 * offset * n
+
+
+def signed_distance(point: ArrayLike, va: ArrayLike, bs: ArrayLike) -> Array:
+    """n^T (x - x_e): negative on the BS side of the surface, positive behind it [m]."""
+    x_e, n = surface_plane(va, bs)
+    return np.sum(n * (np.asarray(point, dtype=float) - x_e), axis=-1)
+
+
+def incidence_point(va: ArrayLike, position: ArrayLike, bs: ArrayLike) -> tuple[Array, Array, Array]:
+    """Incidence point of the specular path and its Jacobians (paper eq. ``reflection point``).
+
+    .. math:: x_0 = v + t\\,(p - v), \\quad
+              t = \\frac{(x_e - v)^T n}{(p - v)^T n} = -\\frac{\\|v - b\\|}{2\\,(p - v)^T n}.
+
+    x_0 is where the line from the vehicle p to the VA v crosses the surface.  The ratio does not
+    depend on the sign of n.  Degenerate when p lies on the surface plane extended through v
+    ((p - v)^T n = 0, i.e. p as far behind the surface as v): callers check visibility first.
+
+    Parameters
+    ----------
+    va : (..., 3) virtual anchor [m].
+    position : (..., 3) vehicle position [m].
+    bs : (3,) base station [m].
+
+    Returns
+    -------
+    x0 : (..., 3) [m]
+    dx0_dva : (..., 3, 3)
+    dx0_dposition : (..., 3, 3)
+    """
+    va = np.asarray(va, dtype=float)
+    p = np.asarray(position, dtype=float)
+    bs = np.asarray(bs, dtype=float)
+    d = va - bs
+    length = np.linalg.norm(d, axis=-1)
+    n = d / length[..., None]
+    w = p - va
+    a = np.sum(w * n, axis=-1)
+    t = -0.5 * length / a
+    x0 = va + t[..., None] * w
+    eye = np.eye(3)
+    # dt/dp = L / (2 a^2) n^T ;  dt/dv = -n^T / (2a) + L / (2 a^2) da/dv,
+    # da/dv = -n^T + w^T (I - n n^T) / L.
+    coef = (0.5 * length / a**2)[..., None]
+    dt_dp = coef * n
+    proj_w = w - a[..., None] * n
+    da_dv = -n + proj_w / length[..., None]
+    dt_dv = -n / (2.0 * a[..., None]) + coef * da_dv
+    dx0_dp = t[..., None, None] * eye + w[..., :, None] * dt_dp[..., None, :]
+    dx0_dv = (1.0 - t)[..., None, None] * eye + w[..., :, None] * dt_dv[..., None, :]
+    return x0, dx0_dv, dx0_dp
+
+
+def surface_visible(va: ArrayLike, position: ArrayLike, bs: ArrayLike) -> NDArray[np.bool_]:
+    """Whether a surface reflects to the vehicle: the vehicle is on the BS side, n^T(p - x_e) < 0."""
+    return signed_distance(position, va, bs) < 0.0
+
+
+def scatterer_visible(scatterer: ArrayLike, position: ArrayLike, radius: float) -> NDArray[np.bool_]:
+    """Whether a point scatterer is visible: within ``radius`` of the vehicle (3-D distance) [m]."""
+    d = np.asarray(scatterer, dtype=float) - np.asarray(position, dtype=float)
+    return np.sum(d**2, axis=-1) <= radius**2

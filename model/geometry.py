@@ -1,0 +1,100 @@
+"""Angles and directions: wrapping, azimuth/elevation of a vector, and unit vectors.
+
+Every function takes leading batch dimensions (``...``) and returns analytic Jacobians where the
+filter or the smoother needs them.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+Array = NDArray[np.float64]
+
+#: Indices of the angle components of a channel-parameter vector [tau, aoa_az, aoa_el, aod_az,
+#: aod_el]; the azimuths are the ones that wrap.
+AZIMUTHS = (1, 3)
+ELEVATIONS = (2, 4)
+
+
+def wrap(angle: ArrayLike) -> Array:
+    """Wrap angles into (-pi, pi] (SPEC §3): ``wrap(a) = pi - mod(pi - a, 2 pi)``."""
+    a = np.asarray(angle, dtype=float)
+    return np.pi - np.mod(np.pi - a, 2.0 * np.pi)
+
+
+def wrap_channel(dz: ArrayLike) -> Array:
+    """Wrap the azimuth components of channel-parameter vectors or differences (..., 5).
+
+    Used for every angle residual: ``wrap_channel(z - h)`` is the residual of a measurement ``z``
+    against a prediction ``h``.  Elevations lie in [-pi/2, pi/2], so their differences need no
+    wrapping.
+    """
+    out = np.array(dz, dtype=float, copy=True)
+    out[..., AZIMUTHS] = wrap(out[..., AZIMUTHS])
+    return out
+
+
+def az_el(w: ArrayLike) -> tuple[Array, Array]:
+    """Azimuth and elevation of a direction vector, and their Jacobian.
+
+    .. math:: \\mathrm{az} = \\operatorname{atan2}(w_y, w_x), \\quad
+              \\mathrm{el} = \\arcsin(w_z / \\|w\\|) = \\operatorname{atan2}(w_z, \\rho),
+              \\quad \\rho = \\sqrt{w_x^2 + w_y^2}.
+
+    Parameters
+    ----------
+    w : (..., 3) direction (any length, not zero) [m].
+
+    Returns
+    -------
+    angles : (..., 2) [az, el] (rad), az in (-pi, pi], el in [-pi/2, pi/2].
+    d_angles_dw : (..., 2, 3) Jacobian [rad/m].  Singular on the vertical axis (rho = 0), where
+        the azimuth is undefined; rho is floored at 1e-12 m there to keep it finite.
+    """
+    w = np.asarray(w, dtype=float)
+    wx, wy, wz = w[..., 0], w[..., 1], w[..., 2]
+    rho2 = np.maximum(wx**2 + wy**2, 1e-24)
+    rho = np.sqrt(rho2)
+    r2 = rho2 + wz**2
+    angles = np.stack([np.arctan2(wy, wx), np.arctan2(wz, rho)], axis=-1)
+    jac = np.zeros(w.shape[:-1] + (2, 3))
+    jac[..., 0, 0] = -wy / rho2
+    jac[..., 0, 1] = wx / rho2
+    jac[..., 1, 0] = -wx * wz / (r2 * rho)
+    jac[..., 1, 1] = -wy * wz / (r2 * rho)
+    jac[..., 1, 2] = rho / r2
+    return angles, jac
+
+
+def unit_vector(az: ArrayLike, el: ArrayLike) -> tuple[Array, Array]:
+    """Unit vector of an azimuth/elevation pair and its Jacobian.
+
+    .. math:: u(\\mathrm{az}, \\mathrm{el}) = [\\cos\\mathrm{el}\\cos\\mathrm{az},
+              \\cos\\mathrm{el}\\sin\\mathrm{az}, \\sin\\mathrm{el}].
+
+    Returns
+    -------
+    u : (..., 3)
+    du : (..., 3, 2) derivative w.r.t. [az, el] [1/rad].
+    """
+    az = np.asarray(az, dtype=float)
+    el = np.asarray(el, dtype=float)
+    ca, sa, ce, se = np.cos(az), np.sin(az), np.cos(el), np.sin(el)
+    u = np.stack([ce * ca, ce * sa, se], axis=-1)
+    du = np.stack(
+        [
+            np.stack([-ce * sa, -se * ca], axis=-1),
+            np.stack([ce * ca, -se * sa], axis=-1),
+            np.stack([np.zeros_like(ce), ce], axis=-1),
+        ],
+        axis=-2,
+    )
+    return u, du
+
+
+def norm_and_gradient(w: ArrayLike) -> tuple[Array, Array]:
+    """Euclidean norm of (..., 3) vectors and its gradient w / ||w|| (floored at 1e-12 m)."""
+    w = np.asarray(w, dtype=float)
+    length = np.sqrt(np.sum(w**2, axis=-1))
+    return length, w / np.maximum(length, 1e-12)[..., None]
