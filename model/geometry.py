@@ -18,9 +18,14 @@ ELEVATIONS = (2, 4)
 
 
 def wrap(angle: ArrayLike) -> Array:
-    """Wrap angles into (-pi, pi] (SPEC §3): ``wrap(a) = pi - mod(pi - a, 2 pi)``."""
+    """Wrap angles into (-pi, pi] (SPEC §3): ``wrap(a) = pi - mod(pi - a, 2 pi)``.
+
+    Angles already in (-pi, pi] are returned unchanged (the formula would move them by an ulp),
+    so wrapping is idempotent and files round-trip exactly.
+    """
     a = np.asarray(angle, dtype=float)
-    return np.pi - np.mod(np.pi - a, 2.0 * np.pi)
+    inside = (a > -np.pi) & (a <= np.pi)
+    return np.where(inside, a, np.pi - np.mod(np.pi - a, 2.0 * np.pi))
 
 
 def wrap_channel(dz: ArrayLike) -> Array:
@@ -78,8 +83,7 @@ def unit_vector(az: ArrayLike, el: ArrayLike) -> tuple[Array, Array]:
     u : (..., 3)
     du : (..., 3, 2) derivative w.r.t. [az, el] [1/rad].
     """
-    az = np.asarray(az, dtype=float)
-    el = np.asarray(el, dtype=float)
+    az, el = np.broadcast_arrays(np.asarray(az, dtype=float), np.asarray(el, dtype=float))
     ca, sa, ce, se = np.cos(az), np.sin(az), np.cos(el), np.sin(el)
     u = np.stack([ce * ca, ce * sa, se], axis=-1)
     du = np.stack(

@@ -16,6 +16,8 @@ X, Y, Z, HEADING, SPEED, TURN_RATE, CLOCK_BIAS = range(7)
 ESTIMATED = np.array([X, Y, HEADING, CLOCK_BIAS])
 STATE_SIZE = 7
 ESTIMATED_SIZE = 4
+STATE_FIELDS = ("x", "y", "z", "heading", "speed", "turn_rate", "clock_bias")
+ESTIMATED_FIELDS = ("x", "y", "heading", "clock_bias")
 
 
 def _sinc(x: Array) -> Array:

@@ -11,6 +11,7 @@ def test_wrap_range_and_identity(rng):
     np.testing.assert_allclose(np.cos(w), np.cos(a), atol=1e-12)
     np.testing.assert_allclose(np.sin(w), np.sin(a), atol=1e-12)
     assert wrap(np.pi) == np.pi and wrap(-np.pi) == np.pi and wrap(3 * np.pi) == np.pi
+    np.testing.assert_array_equal(wrap(w), w)  # idempotent, to the bit
 
 
 def test_wrap_channel_wraps_only_azimuths():
