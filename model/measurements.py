@@ -1,0 +1,208 @@
+"""Measurement files: what a channel estimator delivers, with optional truth (SPEC §8).
+
+::
+
+    {"format": "slam5g-measurements/1", "dt": 0.5, "base_station": [0, 0, 40],
+     "steps": [{"k": 1, "clusters": [{"paths": [[tau, aoa_az, aoa_el, aod_az, aod_el], ...],
+                                      "source": "VR:2"}, ...]}, ...],
+     "truth": {"trajectory": [[x, y, z, heading, speed, turn_rate, clock_bias], ...],
+               "landmarks": [{"type": "SM", "virtual_anchor": [x, y, z]}, ...,
+                             {"type": "SP", "position": [x, y, z]}]}}
+
+The reader wraps azimuths into (-pi, pi] and sorts each cluster's paths by TOA (path 0 is then the
+shortest delay, SPEC §3); everything else that is not as specified is an error.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import re
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from model.channel import CHANNEL_FIELDS
+from model.documents import load_json
+from model.environment import LANDMARK_TYPES
+from model.fields import Place, entry, format_field, integer, number, sequence, table, text, vector
+from model.geometry import wrap
+from model.vehicle import STATE_FIELDS
+
+Array = NDArray[np.float64]
+
+MEASUREMENTS_FORMAT = "slam5g-measurements/1"
+_SOURCE = re.compile(r"^(SM|MR|VR|SP):(0|[1-9][0-9]*)$")
+
+
+@dataclass(frozen=True, eq=False)
+class Cluster:
+    """A cluster of paths from one source: (L, 5) paths sorted by TOA, and its truth label."""
+
+    paths: Array
+    source: str | None = None
+
+    @property
+    def size(self) -> int:
+        return len(self.paths)
+
+
+@dataclass(frozen=True, eq=False)
+class Step:
+    """The clusters of one time step k (1-based)."""
+
+    k: int
+    clusters: tuple[Cluster, ...]
+
+
+@dataclass(frozen=True, eq=False)
+class Truth:
+    """Ground truth: the vehicle state of every step and the landmarks (type, VA or point)."""
+
+    trajectory: Array
+    landmarks: tuple[tuple[str, Array], ...]
+
+
+@dataclass(frozen=True, eq=False)
+class Measurements:
+    """A measurement file in memory."""
+
+    dt: float
+    base_station: Array
+    steps: tuple[Step, ...]
+    truth: Truth | None = None
+
+    def truncated(self, steps: int) -> Measurements:
+        """The first ``steps`` steps."""
+        if not 1 <= steps <= len(self.steps):
+            raise ValueError(f"--steps is {steps}, expected 1..{len(self.steps)} for these measurements")
+        truth = self.truth and replace(self.truth, trajectory=self.truth.trajectory[:steps])
+        return replace(self, steps=self.steps[:steps], truth=truth)
+
+
+def parse_source(label: str) -> tuple[str, int | None]:
+    """``"BS"`` -> ("BS", None), ``"clutter"`` -> ("clutter", None), ``"MR:3"`` -> ("MR", 3)."""
+    if label in ("BS", "clutter"):
+        return label, None
+    match = _SOURCE.match(label)
+    if match is None:
+        raise ValueError(f"source {label!r}: expected BS, clutter or TYPE:index")
+    return match.group(1), int(match.group(2))
+
+
+def _parse_paths(value: Any, place: Place) -> Array:
+    items = sequence(value, place.at("paths"), min_length=1)
+    paths = np.empty((len(items), 5))
+    for i, item in enumerate(items):
+        where = place.at(f"path {i}")
+        paths[i] = vector(item, where, 5, names=CHANNEL_FIELDS)
+        for j in (2, 4):
+            if abs(paths[i, j]) > math.pi / 2:
+                where.at(CHANNEL_FIELDS[j]).fail(item[j], "an elevation in [-pi/2, pi/2]")
+    paths[:, [1, 3]] = wrap(paths[:, [1, 3]])
+    return paths[np.argsort(paths[:, 0], kind="stable")]
+
+
+def _parse_truth(value: Any, place: Place, n_steps: int) -> Truth:
+    data = table(value, place, ("trajectory", "landmarks"))
+    rows = sequence(entry(data, "trajectory", place), place.at("trajectory"), length=n_steps)
+    trajectory = np.array(
+        [vector(r, place.at("trajectory").at(i), 7, names=STATE_FIELDS) for i, r in enumerate(rows)]
+    )
+    landmarks = []
+    for j, item in enumerate(sequence(entry(data, "landmarks", place, []), place.at("landmarks"))):
+        where = place.at("landmarks").at(j)
+        record = table(item, where, ("type", "virtual_anchor", "position"))
+        kind = text(entry(record, "type", where), where.at("type"), LANDMARK_TYPES[1:])
+        key = "position" if kind == "SP" else "virtual_anchor"
+        table(record, where, ("type", key))
+        landmarks.append((kind, vector(entry(record, key, where), where.at(key), 3)))
+    return Truth(trajectory.reshape(n_steps, 7), tuple(landmarks))
+
+
+def _check_source(label: str, place: Place, truth: Truth | None) -> None:
+    try:
+        kind, index = parse_source(label)
+    except ValueError:
+        place.fail(label, 'a source "BS", "clutter" or "TYPE:index" with TYPE one of SM, MR, VR, SP')
+    if index is not None and truth is not None:
+        if index >= len(truth.landmarks):
+            place.fail(label, f"a landmark index below {len(truth.landmarks)} (the truth's landmarks)")
+        if truth.landmarks[index][0] != kind:
+            place.fail(label, f"type {truth.landmarks[index][0]} (truth landmark {index})")
+
+
+def parse_measurements(data: Any, file: str) -> Measurements:
+    """A parsed ``slam5g-measurements/1`` document, validated (SPEC §8)."""
+    top = Place(file)
+    format_field(data, top, MEASUREMENTS_FORMAT)
+    table(data, top, ("format", "dt", "base_station", "steps", "truth"))
+    dt = number(entry(data, "dt", top), top.at("dt"), low=0, low_open=True)
+    bs = vector(entry(data, "base_station", top), top.at("base_station"), 3)
+    raw_steps = sequence(entry(data, "steps", top), top.at("steps"), min_length=1)
+    truth = _parse_truth(data["truth"], top.at("truth"), len(raw_steps)) if "truth" in data else None
+    steps = []
+    for i, raw in enumerate(raw_steps):
+        where = top.at(f"step {i + 1}")
+        record = table(raw, where, ("k", "clusters"))
+        integer(entry(record, "k", where), where.at("k"), low=i + 1, high=i + 1)
+        clusters = []
+        for c, raw_cluster in enumerate(sequence(entry(record, "clusters", where), where.at("clusters"))):
+            at = where.at(f"cluster {c}")
+            cl = table(raw_cluster, at, ("paths", "source"))
+            source = None
+            if "source" in cl:
+                source = text(cl["source"], at.at("source"))
+                _check_source(source, at.at("source"), truth)
+            clusters.append(Cluster(_parse_paths(entry(cl, "paths", at), at), source))
+        steps.append(Step(i + 1, tuple(clusters)))
+    return Measurements(dt, bs, tuple(steps), truth)
+
+
+def read_measurements(path: str | Path) -> Measurements:
+    """Read and validate a measurement JSON file."""
+    return parse_measurements(load_json(path), str(path))
+
+
+def measurements_to_dict(m: Measurements) -> dict[str, Any]:
+    """The JSON document of a measurement set."""
+    doc: dict[str, Any] = {
+        "format": MEASUREMENTS_FORMAT,
+        "dt": m.dt,
+        "base_station": m.base_station.tolist(),
+        "steps": [
+            {
+                "k": s.k,
+                "clusters": [
+                    {"paths": c.paths.tolist(), **({"source": c.source} if c.source is not None else {})}
+                    for c in s.clusters
+                ],
+            }
+            for s in m.steps
+        ],
+    }
+    if m.truth is not None:
+        doc["truth"] = {
+            "trajectory": m.truth.trajectory.tolist(),
+            "landmarks": [
+                {"type": t, ("position" if t == "SP" else "virtual_anchor"): x.tolist()}
+                for t, x in m.truth.landmarks
+            ],
+        }
+    return doc
+
+
+def write_measurements(m: Measurements, path: str | Path) -> None:
+    """Write a measurement file atomically (temporary file + rename)."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    try:
+        with open(tmp, "w", encoding="utf-8") as f:
+            json.dump(measurements_to_dict(m), f, allow_nan=False)
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)

@@ -1,0 +1,312 @@
+"""Scenarios: everything needed to simulate measurements and to start the filter (SPEC §8).
+
+A scenario is a ``slam5g-scenario/1`` TOML file::
+
+    format = "slam5g-scenario/1"
+    name = "example"
+    steps = 40
+    dt = 0.5
+    [base_station]
+    position = [0.0, 0.0, 40.0]
+    [vehicle]
+    initial_state = [70.7285, 0.0, 0.0, 1.5707963267948966, 22.22, 0.3141592653589793, 300.0]
+    process_noise_std = [0.2, 0.2, 0.001, 0.2]
+    truth_process_noise = false        # optional
+    prior_offset = [0.9, 0.9, 0.09, 0.9]  # optional, zeros
+    prior_std = [0.3, 0.3, 0.03, 0.3]
+    [sensor]
+    detection_probability = 0.9
+    clutter_rate = 1.0                 # optional, 0
+    toa_range = [0.0, 600.0]           # required when clutter_rate > 0
+    visibility_radius = 50.0           # required with [[scatterers]]
+    los_blocked = [[15, 25]]           # optional, inclusive step ranges
+    [[surfaces]]
+    type = "SM"
+    virtual_anchor = [200.0, 0.0, 40.0]
+    [[scatterers]]
+    position = [65.0, 65.0, 12.0]
+    [likelihood.SM]                    # optional overrides of Table I
+    first_path_std = [0.01, 0.002, 0.002, 0.002, 0.002]
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from model.documents import load_toml
+from model.environment import SURFACE_TYPES, Scatterer, Surface
+from model.fields import (
+    Place,
+    boolean,
+    entry,
+    format_field,
+    integer,
+    number,
+    sequence,
+    table,
+    text,
+    vector,
+)
+from model.likelihood import TABLE_I, ClutterModel, LikelihoodModel
+from model.likelihood_file import overrides_to_tables, parse_likelihood_tables
+from model.toml_writer import dumps
+from model.vehicle import ESTIMATED_FIELDS, STATE_FIELDS
+
+Array = NDArray[np.float64]
+
+SCENARIO_FORMAT = "slam5g-scenario/1"
+#: No surface may have its VA closer than this to the BS: its wall would pass through the BS.
+MIN_VA_DISTANCE = 1.0
+#: A sanity bound on a scenario's length (a typo like steps = 4e9 should not allocate).
+MAX_STEPS = 1_000_000
+
+
+@dataclass(frozen=True)
+class VehicleSetup:
+    """The vehicle of a scenario: its initial state, process noise and the filter's prior.
+
+    Attributes
+    ----------
+    initial_state : (7,) state of step 1 [x, y, z, heading, speed, turn_rate, clock_bias].
+    process_noise_std : (4,) std of Q on [x, y, heading, clock_bias] (m, rad, m).
+    truth_process_noise : whether the true trajectory gets the same noise.
+    prior_offset : (4,) prior mean minus the true state of step 1.
+    prior_std : (4,) prior standard deviations.
+    """
+
+    initial_state: tuple[float, ...]
+    process_noise_std: tuple[float, ...]
+    prior_std: tuple[float, ...]
+    truth_process_noise: bool = False
+    prior_offset: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0)
+
+
+@dataclass(frozen=True)
+class Sensor:
+    """Detection, clutter and visibility (SPEC §3, §5).
+
+    Attributes
+    ----------
+    detection_probability : p_D of a visible source.
+    clutter : the clutter model (rate per step and TOA box).
+    visibility_radius : [m] a point scatterer is visible within this 3-D distance.
+    los_blocked : inclusive step ranges during which the line of sight is blocked.
+    """
+
+    detection_probability: float
+    clutter: ClutterModel = field(default_factory=ClutterModel)
+    visibility_radius: float | None = None
+    los_blocked: tuple[tuple[int, int], ...] = ()
+
+    def los_visible(self, k: int) -> bool:
+        """Whether the BS is visible at step k (1-based)."""
+        return not any(a <= k <= b for a, b in self.los_blocked)
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A complete scenario: geometry, vehicle, sensor and likelihood table."""
+
+    name: str
+    steps: int
+    dt: float
+    base_station: tuple[float, float, float]
+    vehicle: VehicleSetup
+    sensor: Sensor
+    surfaces: tuple[Surface, ...] = ()
+    scatterers: tuple[Scatterer, ...] = ()
+    likelihood: LikelihoodModel = TABLE_I
+
+    @property
+    def bs(self) -> Array:
+        return np.asarray(self.base_station, dtype=float)
+
+    def landmarks(self) -> list[tuple[str, Array]]:
+        """The true landmarks in truth order: surfaces (type, VA), then scatterers ("SP", point)."""
+        out = [(s.type, np.asarray(s.virtual_anchor, float)) for s in self.surfaces]
+        out += [("SP", np.asarray(s.position, float)) for s in self.scatterers]
+        return out
+
+    def truncated(self, steps: int) -> Scenario:
+        """The first ``steps`` steps of the scenario (``--steps``)."""
+        if not 1 <= steps <= self.steps:
+            raise ValueError(f"--steps is {steps}, expected 1..{self.steps} for scenario {self.name!r}")
+        return replace(self, steps=steps)
+
+
+def _vector3(value: Any, place: Place) -> tuple[float, float, float]:
+    x, y, z = vector(value, place, 3)
+    return (float(x), float(y), float(z))
+
+
+def _parse_vehicle(value: Any, place: Place) -> VehicleSetup:
+    data = table(
+        value,
+        place,
+        ("initial_state", "process_noise_std", "truth_process_noise", "prior_offset", "prior_std"),
+    )
+
+    def vec(key: str, names: tuple[str, ...], low: float = -math.inf, low_open: bool = False, **default: Any):
+        raw = entry(data, key, place, *default.values())
+        values = vector(raw, place.at(key), len(names), names=names, low=low, low_open=low_open)
+        return tuple(float(x) for x in values)
+
+    return VehicleSetup(
+        initial_state=vec("initial_state", STATE_FIELDS),
+        process_noise_std=vec("process_noise_std", ESTIMATED_FIELDS, low=0.0),
+        prior_std=vec("prior_std", ESTIMATED_FIELDS, low=0.0, low_open=True),
+        truth_process_noise=boolean(
+            entry(data, "truth_process_noise", place, False), place.at("truth_process_noise")
+        ),
+        prior_offset=vec("prior_offset", ESTIMATED_FIELDS, default=[0.0, 0.0, 0.0, 0.0]),
+    )
+
+
+def _parse_sensor(value: Any, place: Place, steps: int, has_scatterers: bool) -> Sensor:
+    data = table(
+        value,
+        place,
+        ("detection_probability", "clutter_rate", "toa_range", "visibility_radius", "los_blocked"),
+    )
+    p_d = number(
+        entry(data, "detection_probability", place), place.at("detection_probability"), low=0, high=1
+    )
+    rate = number(entry(data, "clutter_rate", place, 0.0), place.at("clutter_rate"), low=0)
+    toa_range = None
+    if "toa_range" in data:
+        low, high = vector(data["toa_range"], place.at("toa_range"), 2)
+        if high <= low:
+            place.at("toa_range").fail(data["toa_range"], "[min, max] with max > min")
+        toa_range = (float(low), float(high))
+    elif rate > 0:
+        place.at("toa_range").fail(None, "a TOA range [min, max] when clutter_rate > 0")
+    radius = None
+    if "visibility_radius" in data:
+        radius = number(data["visibility_radius"], place.at("visibility_radius"), low=0, low_open=True)
+    elif has_scatterers:
+        place.at("visibility_radius").fail(None, "a visibility radius when the scenario has scatterers")
+    blocked = []
+    for i, item in enumerate(sequence(entry(data, "los_blocked", place, []), place.at("los_blocked"))):
+        where = place.at("los_blocked").at(i)
+        pair = sequence(item, where, length=2)
+        a = integer(pair[0], where.at(0), low=1, high=steps)
+        b = integer(pair[1], where.at(1), low=a, high=steps)
+        blocked.append((a, b))
+    return Sensor(p_d, ClutterModel(rate, toa_range), radius, tuple(blocked))
+
+
+def _parse_surfaces(value: Any, place: Place, bs: Array) -> tuple[Surface, ...]:
+    out = []
+    for i, item in enumerate(sequence(value, place)):
+        where = place.at(i)
+        data = table(item, where, ("type", "virtual_anchor"))
+        kind = text(entry(data, "type", where), where.at("type"), SURFACE_TYPES)
+        va = _vector3(entry(data, "virtual_anchor", where), where.at("virtual_anchor"))
+        if np.linalg.norm(np.asarray(va) - bs) < MIN_VA_DISTANCE:
+            where.at("virtual_anchor").fail(
+                list(va), f"a virtual anchor at least {MIN_VA_DISTANCE:g} m from the base station"
+            )
+        out.append(Surface(kind, va))
+    return tuple(out)
+
+
+def _parse_scatterers(value: Any, place: Place) -> tuple[Scatterer, ...]:
+    out = []
+    for i, item in enumerate(sequence(value, place)):
+        where = place.at(i)
+        data = table(item, where, ("position",))
+        out.append(Scatterer(_vector3(entry(data, "position", where), where.at("position"))))
+    return tuple(out)
+
+
+_TOP_FIELDS = (
+    "format",
+    "name",
+    "steps",
+    "dt",
+    "base_station",
+    "vehicle",
+    "sensor",
+    "surfaces",
+    "scatterers",
+    "likelihood",
+)
+
+
+def parse_scenario(data: Any, file: str) -> Scenario:
+    """A parsed ``slam5g-scenario/1`` document (a dict from TOML), validated (SPEC §8)."""
+    top = Place(file)
+    format_field(data, top, SCENARIO_FORMAT)
+    table(data, top, _TOP_FIELDS)
+    name = text(entry(data, "name", top), top.at("name"))
+    steps = integer(entry(data, "steps", top), top.at("steps"), low=1, high=MAX_STEPS)
+    dt = number(entry(data, "dt", top), top.at("dt"), low=0, low_open=True)
+    bs_table = table(entry(data, "base_station", top), top.at("base_station"), ("position",))
+    bs = _vector3(entry(bs_table, "position", top.at("base_station")), top.at("base_station").at("position"))
+    scatterers = _parse_scatterers(data.get("scatterers", []), top.at("scatterers"))
+    return Scenario(
+        name=name,
+        steps=steps,
+        dt=dt,
+        base_station=bs,
+        vehicle=_parse_vehicle(entry(data, "vehicle", top), top.at("vehicle")),
+        sensor=_parse_sensor(entry(data, "sensor", top), top.at("sensor"), steps, bool(scatterers)),
+        surfaces=_parse_surfaces(data.get("surfaces", []), top.at("surfaces"), np.asarray(bs)),
+        scatterers=scatterers,
+        likelihood=parse_likelihood_tables(data.get("likelihood", {}), top.at("likelihood")),
+    )
+
+
+def read_scenario(path: str | Path) -> Scenario:
+    """Read and validate a scenario TOML file."""
+    return parse_scenario(load_toml(path), str(path))
+
+
+def scenario_to_dict(scenario: Scenario) -> dict[str, Any]:
+    """The TOML document of a scenario (only the likelihood rows that differ from Table I)."""
+    v, s = scenario.vehicle, scenario.sensor
+    sensor: dict[str, Any] = {
+        "detection_probability": s.detection_probability,
+        "clutter_rate": s.clutter.rate,
+    }
+    if s.clutter.toa_range is not None:
+        sensor["toa_range"] = list(s.clutter.toa_range)
+    if s.visibility_radius is not None:
+        sensor["visibility_radius"] = s.visibility_radius
+    sensor["los_blocked"] = [list(r) for r in s.los_blocked]
+    doc: dict[str, Any] = {
+        "format": SCENARIO_FORMAT,
+        "name": scenario.name,
+        "steps": scenario.steps,
+        "dt": scenario.dt,
+        "base_station": {"position": list(scenario.base_station)},
+        "vehicle": {
+            "initial_state": list(v.initial_state),
+            "process_noise_std": list(v.process_noise_std),
+            "truth_process_noise": v.truth_process_noise,
+            "prior_offset": list(v.prior_offset),
+            "prior_std": list(v.prior_std),
+        },
+        "sensor": sensor,
+    }
+    if scenario.surfaces:
+        doc["surfaces"] = [
+            {"type": x.type, "virtual_anchor": list(x.virtual_anchor)} for x in scenario.surfaces
+        ]
+    if scenario.scatterers:
+        doc["scatterers"] = [{"position": list(x.position)} for x in scenario.scatterers]
+    overrides = overrides_to_tables(scenario.likelihood)
+    if overrides:
+        doc["likelihood"] = overrides
+    return doc
+
+
+def write_scenario(scenario: Scenario, path: str | Path) -> None:
+    """Write a scenario as ``slam5g-scenario/1`` TOML."""
+    Path(path).write_text(dumps(scenario_to_dict(scenario)))

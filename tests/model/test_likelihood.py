@@ -1,0 +1,118 @@
+import math
+
+import numpy as np
+import pytest
+from scipy import stats
+from support import BS, STATE, reference_diffuse_distance, reference_surface
+
+from model.channel import scatter_channel, surface_channel
+from model.environment import incidence_point
+from model.likelihood import (
+    TABLE_I,
+    ClutterModel,
+    TypeLikelihood,
+    clutter_log_likelihood,
+    landmark_log_likelihood,
+)
+
+VA = np.array([0.0, 200.0, 40.0])
+
+
+def test_table_one_values():
+    assert TABLE_I["MR"].mean_size == pytest.approx(2.818, abs=1e-3)
+    assert TABLE_I["VR"].mean_size == pytest.approx(6.704, abs=1e-3)
+    assert TABLE_I["BS"].first_path_std == (0.003, 1e-4, 1e-4, 1e-4, 1e-4)
+    assert TABLE_I["VR"].first_path_bias[0] == 0.8 and TABLE_I["VR"].diffuse_mean == 0.435
+    assert TABLE_I.surface_types == ("SM", "MR", "VR")
+    assert not TABLE_I["SM"].multipath and TABLE_I["MR"].multipath
+
+
+@pytest.mark.parametrize("kind", ["MR", "VR"])
+def test_size_pmf_is_the_shifted_geometric(kind):
+    row = TABLE_I[kind]
+    n = np.arange(0, 200)
+    pmf = np.exp(row.log_size(n))
+    assert pmf.sum() == pytest.approx(1.0, abs=1e-12)
+    assert np.all(pmf[: row.min_paths] == 0)
+    np.testing.assert_allclose(
+        pmf[row.min_paths :], stats.geom.pmf(n[row.min_paths :] - row.min_paths + 1, row.geometric_p)
+    )
+    assert np.sum(n * pmf) == pytest.approx(row.mean_size)
+
+
+def test_single_path_types_have_size_one():
+    assert TABLE_I["SM"].log_size(1) == 0.0 and TABLE_I["SM"].log_size(2) == -np.inf
+
+
+def test_first_path_density_matches_scipy(rng):
+    row = TABLE_I["VR"]
+    h = np.array([400.0, 3.1, 0.2, -3.1, -0.1])
+    z = h + row.bias + rng.normal(0, row.std, (50, 5))
+    expected = stats.multivariate_normal(np.zeros(5), np.diag(row.std**2)).logpdf(
+        np.column_stack([z[:, 0] - h[0] - 0.8, (z[:, 1:] - h[1:] + np.pi) % (2 * np.pi) - np.pi])
+    )
+    np.testing.assert_allclose(row.log_first_path(z, h), expected, rtol=1e-10)
+
+
+def test_cluster_log_likelihood_by_hand():
+    """An MR cluster of three paths: the three factors of eq. likelihoodfunction_final."""
+    z0, _, _ = surface_channel(VA, STATE, BS)
+    z0 = z0 + np.array([0.12, 0.004, -0.003, 0.002, 0.01])
+    x0, _, _ = incidence_point(VA, STATE[:3], BS)
+    q = x0 + np.array([[3.0, 0.5, 1.0], [-2.0, 0.2, -1.5]])  # n = (0, 1, 0): 0.5 and 0.2 m behind
+    zd, _, _ = scatter_channel(q, STATE, BS)
+    paths = np.vstack([z0, zd])
+    h = reference_surface(VA, STATE, BS)
+    std = np.array([0.1, 0.008, 0.008, 0.008, 0.008])
+    first = stats.multivariate_normal(h + [0.07, 0, 0, 0, 0], np.diag(std**2)).logpdf(z0)
+    d = [reference_diffuse_distance(p, STATE, VA, BS) for p in zd]
+    np.testing.assert_allclose(d, [0.5, 0.2], atol=1e-9)
+    diffuse = stats.norm(0.435, 0.3).logpdf(d).sum()
+    size = math.log(0.55 * 0.45)
+    got = landmark_log_likelihood(paths, "MR", VA, STATE, BS, TABLE_I, "all-paths")
+    assert got == pytest.approx(size + first + diffuse, rel=1e-12)
+    spec = landmark_log_likelihood(paths, "MR", VA, STATE, BS, TABLE_I, "specular")
+    assert spec == pytest.approx(first, rel=1e-12)
+    # the same cluster is impossible for a smooth surface in the all-paths variant
+    assert landmark_log_likelihood(paths, "SM", VA, STATE, BS, TABLE_I, "all-paths") == -np.inf
+
+
+def test_cluster_log_likelihood_batches_over_landmarks_and_states(rng):
+    states = np.tile(STATE, (20, 1))
+    states[:, :2] += rng.normal(0, 0.5, (20, 2))
+    vas = VA + rng.normal(0, 1, (20, 3))
+    z0, _, _ = surface_channel(VA, STATE, BS)
+    zd, _, _ = scatter_channel(VA / 2 + [[1, 0.4, 0], [0, 0.3, 2], [4, 0.1, 1]], STATE, BS)
+    paths = np.vstack([z0, zd])
+    batch = landmark_log_likelihood(paths, "VR", vas, states, BS, TABLE_I)
+    single = [landmark_log_likelihood(paths, "VR", vas[i], states[i], BS, TABLE_I) for i in range(20)]
+    np.testing.assert_allclose(batch, single, rtol=1e-12)
+
+
+def test_clutter_intensity():
+    clutter = ClutterModel(1.0, (0.0, 600.0))
+    assert clutter.volume == pytest.approx(600 * 4 * np.pi**4)
+    assert clutter.log_intensity == pytest.approx(-math.log(600 * 4 * np.pi**4))
+    one, two = np.zeros((1, 5)), np.zeros((2, 5))
+    assert clutter_log_likelihood(one, clutter, "all-paths") == clutter.log_intensity
+    assert clutter_log_likelihood(two, clutter, "all-paths") == -np.inf
+    assert clutter_log_likelihood(two, clutter, "specular") == clutter.log_intensity
+    assert ClutterModel().log_intensity == -np.inf
+
+
+def test_clutter_samples_fill_the_box(rng):
+    clutter = ClutterModel(3.0, (100.0, 200.0))
+    z = np.vstack([clutter.sample(rng) for _ in range(3000)])
+    low = [100, -np.pi, -np.pi / 2, -np.pi, -np.pi / 2]
+    high = [200, np.pi, np.pi / 2, np.pi, np.pi / 2]
+    for j in range(5):
+        assert stats.kstest(z[:, j], stats.uniform(low[j], high[j] - low[j]).cdf).pvalue > 1e-3
+
+
+def test_invalid_rows_are_rejected():
+    with pytest.raises(ValueError, match="diffuse"):
+        TypeLikelihood(2, 0.5, (0.0,) * 5, (0.1,) * 5)
+    with pytest.raises(ValueError, match="positive"):
+        TypeLikelihood(1, 1.0, (0.0,) * 5, (0.1, 0, 0.1, 0.1, 0.1))
+    with pytest.raises(ValueError, match="TOA range"):
+        ClutterModel(1.0)
