@@ -1,0 +1,7 @@
+"""``python -m slam5g`` is the ``slam5g`` command."""
+
+import sys
+
+from slam5g.cli import main
+
+sys.exit(main())

@@ -1,0 +1,151 @@
+"""The ``slam5g`` command line (SPEC §8).
+
+Errors in files and arguments end in one line on stderr (file, place, the value found, what was
+expected) and a non-zero exit status; set ``SLAM5G_DEBUG=1`` to see the traceback instead.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from collections import Counter
+from collections.abc import Sequence
+
+from model.documents import load_document
+from model.fields import FormatError, Place, text
+from model.likelihood_file import LIKELIHOOD_FORMAT, parse_likelihood
+from model.measurements import (
+    MEASUREMENTS_FORMAT,
+    Measurements,
+    parse_measurements,
+    parse_source,
+    write_measurements,
+)
+from model.scenario import SCENARIO_FORMAT, parse_scenario
+from model.simulate import SIMULATOR_STREAM, seed_stream, simulate
+from slam5g import __version__
+from slam5g.catalog import load_scenario, shipped_names
+
+EXIT_FILE_ERROR = 1
+EXIT_USAGE = 2
+
+
+def _non_negative(value: str) -> int:
+    try:
+        n = int(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"found {value!r}, expected a whole number") from None
+    if n < 0:
+        raise argparse.ArgumentTypeError(f"found {n}, expected a non-negative whole number")
+    return n
+
+
+def _positive(value: str) -> int:
+    n = _non_negative(value)
+    if n == 0:
+        raise argparse.ArgumentTypeError("found 0, expected a positive whole number")
+    return n
+
+
+def _source_counts(m: Measurements) -> str:
+    counts: Counter[str] = Counter()
+    for step in m.steps:
+        for cluster in step.clusters:
+            counts[parse_source(cluster.source)[0] if cluster.source else "unlabelled"] += 1
+    order = ["BS", "SM", "MR", "VR", "SP", "clutter", "unlabelled"]
+    return ", ".join(f"{counts[k]} {k}" for k in order if counts[k])
+
+
+def cmd_simulate(args: argparse.Namespace) -> int:
+    scenario = load_scenario(args.scenario)
+    if args.steps is not None:
+        scenario = scenario.truncated(args.steps)
+    m = simulate(scenario, seed_stream(args.seed, SIMULATOR_STREAM))
+    write_measurements(m, args.out)
+    n_clusters = sum(len(s.clusters) for s in m.steps)
+    print(
+        f"{args.out}: {len(m.steps)} steps of scenario {scenario.name!r}, seed {args.seed}, "
+        f"{n_clusters} clusters ({_source_counts(m)})"
+    )
+    if args.plot:
+        from slam5g.plots import plot_scenario
+
+        picture = plot_scenario(scenario, m, args.plot_step, args.plot)
+        print(f"{picture}: scenario picture, step {args.plot_step}")
+    return 0
+
+
+def describe_file(path: str) -> str:
+    """Validate one scenario, likelihood or measurement file and describe it in one line."""
+    data = load_document(path)
+    top = Place(path)
+    if not isinstance(data, dict) or "format" not in data:
+        top.at("format").fail(data.get("format") if isinstance(data, dict) else data, "a format field")
+    kind = text(data["format"], top.at("format"), (SCENARIO_FORMAT, LIKELIHOOD_FORMAT, MEASUREMENTS_FORMAT))
+    if kind == SCENARIO_FORMAT:
+        s = parse_scenario(data, path)
+        return (
+            f"{path}: valid {kind} {s.name!r}: {s.steps} steps, {len(s.surfaces)} surfaces, "
+            f"{len(s.scatterers)} scatterers"
+        )
+    if kind == LIKELIHOOD_FORMAT:
+        model = parse_likelihood(data, path)
+        return f"{path}: valid {kind}: rows {', '.join(model.rows)}"
+    m = parse_measurements(data, path)
+    truth = "with truth" if m.truth is not None else "without truth"
+    clusters = sum(len(s.clusters) for s in m.steps)
+    return f"{path}: valid {kind}: {len(m.steps)} steps, {clusters} clusters, {truth}"
+
+
+def cmd_check(args: argparse.Namespace) -> int:
+    status = 0
+    for path in args.files:
+        try:
+            print(describe_file(path))
+        except FormatError as e:
+            print(f"slam5g check: {e}", file=sys.stderr)
+            status = EXIT_FILE_ERROR
+    return status
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="slam5g",
+        description="5G mmWave SLAM exploiting diffuse multipath: simulate, estimate and compare.",
+    )
+    parser.add_argument("--version", action="version", version=f"slam5g {__version__}")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    scenario_help = f"a scenario TOML file or a shipped name ({', '.join(shipped_names())}); default: paper"
+
+    sim = sub.add_parser("simulate", help="write a measurement file (and a picture of the scenario)")
+    sim.add_argument("scenario", nargs="?", default="paper", metavar="SCENARIO", help=scenario_help)
+    sim.add_argument("--seed", type=_non_negative, default=0, help="random seed (default 0)")
+    sim.add_argument("--steps", type=_positive, help="truncate the scenario to its first K steps")
+    sim.add_argument("--out", required=True, help="measurement JSON file to write")
+    sim.add_argument("--plot", metavar="PNG", help="also draw the scenario and one step's paths")
+    sim.add_argument(
+        "--plot-step", type=_positive, default=1, metavar="K", help="step drawn by --plot (default 1)"
+    )
+    sim.set_defaults(run=cmd_simulate)
+
+    check = sub.add_parser("check", help="validate scenario, likelihood and measurement files")
+    check.add_argument("files", nargs="+", metavar="FILE")
+    check.set_defaults(run=cmd_check)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return int(args.run(args))
+    except (FormatError, ValueError, OSError) as e:
+        if os.environ.get("SLAM5G_DEBUG"):
+            raise
+        message = e.strerror + f": {e.filename}" if isinstance(e, OSError) and e.strerror else str(e)
+        print(f"slam5g {args.command}: error: {message}", file=sys.stderr)
+        return EXIT_FILE_ERROR if isinstance(e, FormatError | OSError) else EXIT_USAGE
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,107 @@
+"""Figures.  Every function writes one PNG and uses the non-interactive Agg backend."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import numpy as np
+
+from model.environment import surface_plane
+from model.inverse import scatter_point
+from model.measurements import Measurements, parse_source
+from model.scenario import Scenario
+from model.simulate import true_trajectory
+
+TYPE_COLOURS = {"BS": "black", "SM": "tab:blue", "MR": "tab:orange", "VR": "tab:red", "SP": "tab:purple"}
+CLUTTER_COLOUR = "0.6"
+
+
+def _wall_trace(va: np.ndarray, bs: np.ndarray, height: float, box: np.ndarray) -> np.ndarray | None:
+    """End points (2, 2) of the wall's intersection with the plane z = height inside ``box``."""
+    x_e, n = surface_plane(va, bs)
+    if np.hypot(n[0], n[1]) < 1e-6:  # a horizontal surface has no trace in a horizontal plane
+        return None
+    # points x with n_x x + n_y y = n^T x_e - n_z height
+    c = float(n @ x_e - n[2] * height)
+    direction = np.array([-n[1], n[0]]) / np.hypot(n[0], n[1])
+    foot = c * np.array([n[0], n[1]]) / (n[0] ** 2 + n[1] ** 2)
+    half = np.max(np.abs(box)) * 2
+    return np.array([foot - half * direction, foot + half * direction])
+
+
+def plot_scenario(scenario: Scenario, measurements: Measurements, step: int, path: str | Path) -> Path:
+    """Top view: the BS, the walls, the VAs, the true trajectory and every path's x̂ at ``step``.
+
+    x̂ (SPEC §4) is computed at the true vehicle state of that step; first paths are drawn as
+    filled markers, diffuse paths as small dots, clutter in grey.  Points outside the scene are
+    counted in the title rather than stretching the axes.
+    """
+    if not 1 <= step <= len(measurements.steps):
+        raise ValueError(f"--plot-step is {step}, expected 1..{len(measurements.steps)}")
+    bs = scenario.bs
+    states = (
+        measurements.truth.trajectory
+        if measurements.truth is not None
+        else true_trajectory(scenario, np.random.default_rng(0))
+    )
+    landmarks = scenario.landmarks()
+    anchors = np.array([bs, *(x for _, x in landmarks)])
+    scene = np.vstack([anchors[:, :2], states[:, :2]])
+    lo, hi = scene.min(axis=0), scene.max(axis=0)
+    pad = 0.1 * (hi - lo).max() + 5
+    lo, hi = lo - pad, hi + pad
+
+    fig, ax = plt.subplots(figsize=(7.5, 7.5))
+    height = float(states[step - 1, 2])
+    for kind, x in landmarks:
+        colour = TYPE_COLOURS[kind]
+        if kind == "SP":
+            ax.scatter(*x[:2], marker="*", s=160, color=colour, zorder=3)
+            continue
+        trace = _wall_trace(x, bs, height, np.array([lo, hi]))
+        if trace is not None:
+            ax.plot(trace[:, 0], trace[:, 1], color=colour, lw=3, alpha=0.6)
+        ax.scatter(*x[:2], marker="D", s=50, facecolors="none", edgecolors=colour, zorder=3)
+        ax.annotate(f"VA {kind}", x[:2], textcoords="offset points", xytext=(6, 6), color=colour)
+    ax.scatter(*bs[:2], marker="^", s=140, color="black", zorder=4, label="base station")
+    ax.plot(states[:, 0], states[:, 1], "k-", lw=1, label="true trajectory")
+    ax.scatter(
+        *states[step - 1, :2], marker="s", s=60, color="green", zorder=4, label=f"vehicle, step {step}"
+    )
+
+    outside = 0
+    for cluster in measurements.steps[step - 1].clusters:
+        kind = parse_source(cluster.source)[0] if cluster.source else "clutter"
+        colour = TYPE_COLOURS.get(kind, CLUTTER_COLOUR)
+        x_hat, _, _ = scatter_point(cluster.paths, states[step - 1], bs)
+        inside = np.all((x_hat[:, :2] >= lo) & (x_hat[:, :2] <= hi), axis=1)
+        outside += int(np.sum(~inside))
+        if kind == "BS":
+            continue  # the LOS path has no scatter point (x̂ degenerates onto the BS-vehicle line)
+        ax.scatter(x_hat[:1, 0], x_hat[:1, 1], s=45, color=colour, edgecolors="k", zorder=5)
+        ax.scatter(x_hat[1:, 0], x_hat[1:, 1], s=12, color=colour, zorder=5)
+
+    handles = [plt.Line2D([], [], color=TYPE_COLOURS[t], lw=3, label=f"{t} wall") for t in ("SM", "MR", "VR")]
+    handles += [
+        plt.Line2D([], [], marker="o", ls="", color="0.3", markeredgecolor="k", label="x̂ of a first path"),
+        plt.Line2D([], [], marker="o", ls="", ms=4, color="0.3", label="x̂ of a diffuse path"),
+        plt.Line2D([], [], marker="o", ls="", color=CLUTTER_COLOUR, label="x̂ of clutter"),
+    ]
+    ax.legend(handles=ax.get_legend_handles_labels()[0] + handles, loc="upper right", fontsize=8)
+    ax.set_xlim(lo[0], hi[0])
+    ax.set_ylim(lo[1], hi[1])
+    ax.set_aspect("equal")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    note = f" ({outside} x̂ outside the view)" if outside else ""
+    ax.set_title(f"scenario {scenario.name}: paths of step {step}{note}")
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

@@ -1,0 +1,126 @@
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from model.measurements import read_measurements
+from slam5g.catalog import load_scenario, shipped_names
+from slam5g.cli import main
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def test_shipped_scenarios_are_package_data():
+    assert set(shipped_names()) >= {"paper", "kim2020"}
+    assert load_scenario("paper").name == "paper" and load_scenario("kim2020").name == "kim2020"
+
+
+def test_simulate_writes_measurements_and_a_picture(tmp_path, capsys):
+    out, png = tmp_path / "m.json", tmp_path / "m.png"
+    assert (
+        main(["simulate", "paper", "--seed", "1", "--steps", "5", "--out", str(out), "--plot", str(png)]) == 0
+    )
+    m = read_measurements(out)
+    assert len(m.steps) == 5 and m.truth is not None and len(m.truth.landmarks) == 4
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 20_000
+    printed = capsys.readouterr().out
+    assert "5 steps of scenario 'paper', seed 1" in printed and "clutter" in printed
+
+
+def test_simulate_is_reproducible_by_seed(tmp_path):
+    for name, seed in (("a", "3"), ("b", "3"), ("c", "4")):
+        assert (
+            main(["simulate", "--seed", seed, "--steps", "4", "--out", str(tmp_path / f"{name}.json")]) == 0
+        )
+    a, b, c = (json.loads((tmp_path / f"{n}.json").read_text()) for n in "abc")
+    assert a == b and a != c
+
+
+def test_simulate_a_scenario_file(tmp_path):
+    path = ROOT / "tests" / "data" / "scenarios" / "six_surfaces.toml"
+    assert (
+        main(["simulate", str(path), "--out", str(tmp_path / "m.json"), "--plot", str(tmp_path / "p.png")])
+        == 0
+    )
+    assert len(read_measurements(tmp_path / "m.json").truth.landmarks) == 6
+
+
+def test_check_reports_each_file(tmp_path, capsys):
+    main(["simulate", "--steps", "2", "--out", str(tmp_path / "m.json")])
+    bad = tmp_path / "bad.toml"
+    bad.write_text(
+        (ROOT / "slam5g" / "scenarios" / "paper.toml").read_text().replace("dt = 0.5", "dt = -0.5")
+    )
+    lik = tmp_path / "l.toml"
+    lik.write_text('format = "slam5g-likelihood/1"\n[likelihood.VR]\ngeometric_p = 0.3\n')
+    capsys.readouterr()
+    files = [
+        str(tmp_path / "m.json"),
+        str(ROOT / "slam5g" / "scenarios" / "kim2020.toml"),
+        str(lik),
+        str(bad),
+    ]
+    assert main(["check", *files]) == 1
+    out, err = capsys.readouterr()
+    assert out.count("valid") == 3 and "slam5g-likelihood/1" in out
+    assert err.strip() == f"slam5g check: {bad}: dt: found -0.5, expected a finite number > 0"
+    assert main(["check", *files[:3]]) == 0
+
+
+def test_check_rejects_an_unknown_format(tmp_path, capsys):
+    path = tmp_path / "x.json"
+    path.write_text('{"format": "slam5g-result/9"}')
+    assert main(["check", str(path)]) == 1
+    assert "format: found 'slam5g-result/9', expected one of slam5g-scenario/1" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (
+            ["simulate", "nowhere", "--out", "x.json"],
+            "SCENARIO: found 'nowhere', expected a TOML file or one of",
+        ),
+        (
+            ["simulate", "missing/file.toml", "--out", "x.json"],
+            "missing/file.toml: found a file that cannot be read",
+        ),
+        (["simulate", "--steps", "41", "--out", "x.json"], "--steps is 41, expected 1..40"),
+        (["simulate", "--out", "no/such/dir/x.json"], "No such file or directory"),
+    ],
+)
+def test_errors_are_one_line(args, message, tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    assert main(args) != 0
+    err = capsys.readouterr().err
+    assert message in err and len(err.strip().splitlines()) == 1 and "Traceback" not in err
+
+
+def test_bad_arguments_exit_with_usage(capsys):
+    with pytest.raises(SystemExit) as e:
+        main(["simulate", "--seed", "-3", "--out", "x.json"])
+    assert e.value.code == 2
+    assert "expected a non-negative whole number" in capsys.readouterr().err.strip().splitlines()[-1]
+
+
+def test_python_dash_m_is_the_same_command(tmp_path):
+    run = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "slam5g",
+            "simulate",
+            "kim2020",
+            "--steps",
+            "2",
+            "--out",
+            str(tmp_path / "m.json"),
+        ],
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    assert run.returncode == 0, run.stderr
+    assert "2 steps of scenario 'kim2020'" in run.stdout
