@@ -38,7 +38,9 @@ class Gospa:
     pairs: NDArray[np.int64]
 
 
-def gospa(truth: ArrayLike, estimate: ArrayLike, c: float = 20.0, p: float = 2.0, alpha: float = 2.0) -> Gospa:
+def gospa(
+    truth: ArrayLike, estimate: ArrayLike, c: float = 20.0, p: float = 2.0, alpha: float = 2.0
+) -> Gospa:
     """GOSPA between (n, d) true and (m, d) estimated positions (alpha = 2 only)."""
     if alpha != 2.0:
         raise ValueError(f"gospa: alpha is {alpha}, only alpha = 2 is supported")

@@ -1,0 +1,124 @@
+"""Storage of single-target hypotheses (Bernoullis) of every particle, and their association
+histories.
+
+All Bernoullis of all particles live in flat arrays with a leading axis S, so that prediction and
+the update cases run as one batch; ``particle`` says whose each row is.  Global hypotheses refer
+to rows by index (:mod:`frontend.pmbm`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+Array = NDArray[np.float64]
+Index = NDArray[np.int64]
+
+
+@dataclass(frozen=True, eq=False)
+class Bernoullis:
+    """S Bernoulli densities with type mixtures.
+
+    Attributes
+    ----------
+    particle : (S,) the particle each belongs to.
+    existence : (S,) r.
+    type_weights : (S, M) w_m, summing to 1.
+    mean : (S, M, 3) landmark position per type (VA or scatter point) [m].
+    cov : (S, M, 3, 3) [m²].
+    history : (S,) the last node of the association history in an :class:`AssociationLog`.
+    """
+
+    particle: Index
+    existence: Array
+    type_weights: Array
+    mean: Array
+    cov: Array
+    history: Index
+
+    @classmethod
+    def empty(cls, types: int) -> Bernoullis:
+        return cls(
+            np.empty(0, np.int64),
+            np.empty(0),
+            np.empty((0, types)),
+            np.empty((0, types, 3)),
+            np.empty((0, types, 3, 3)),
+            np.empty(0, np.int64),
+        )
+
+    def __len__(self) -> int:
+        return len(self.existence)
+
+    def take(self, index: Index) -> Bernoullis:
+        """The rows ``index``, in that order."""
+        return Bernoullis(
+            self.particle[index],
+            self.existence[index],
+            self.type_weights[index],
+            self.mean[index],
+            self.cov[index],
+            self.history[index],
+        )
+
+    def with_existence(self, existence: Array) -> Bernoullis:
+        return Bernoullis(self.particle, existence, self.type_weights, self.mean, self.cov, self.history)
+
+    @staticmethod
+    def concatenate(parts: list[Bernoullis]) -> Bernoullis:
+        return Bernoullis(*(np.concatenate([getattr(p, f) for p in parts]) for f in _FIELDS))
+
+
+_FIELDS = ("particle", "existence", "type_weights", "mean", "cov", "history")
+
+
+class AssociationLog:
+    """Association histories as a persistent linked list: node i is the detection of a landmark
+    at step ``step[i]`` by cluster ``cluster[i]`` (the index in that step's cluster list), and
+    ``parent[i]`` the landmark's previous detection (-1 at its birth).
+
+    Histories share their common prefixes, so a detection costs one node however many global
+    hypotheses carry it.
+    """
+
+    def __init__(self) -> None:
+        self.step = np.empty(0, np.int64)
+        self.cluster = np.empty(0, np.int64)
+        self.parent = np.empty(0, np.int64)
+
+    def __len__(self) -> int:
+        return len(self.step)
+
+    def extend(self, step: int, cluster: Index, parent: Index) -> Index:
+        """Append detections at ``step`` and return their node ids."""
+        start = len(self.step)
+        self.step = np.concatenate([self.step, np.full(len(cluster), step, np.int64)])
+        self.cluster = np.concatenate([self.cluster, np.asarray(cluster, np.int64)])
+        self.parent = np.concatenate([self.parent, np.asarray(parent, np.int64)])
+        return np.arange(start, start + len(cluster))
+
+    def history(self, node: int) -> list[tuple[int, int]]:
+        """The (step, cluster) detections ending at ``node``, oldest first."""
+        out = []
+        while node >= 0:
+            out.append((int(self.step[node]), int(self.cluster[node])))
+            node = int(self.parent[node])
+        return out[::-1]
+
+    def compact(self, keep: Index) -> Index:
+        """Drop the nodes no history in ``keep`` reaches; returns the new ids of ``keep``."""
+        alive = np.zeros(len(self.step), dtype=bool)
+        frontier = np.unique(keep[keep >= 0])
+        while frontier.size:
+            frontier = frontier[~alive[frontier]]
+            alive[frontier] = True
+            parents = self.parent[frontier]
+            frontier = np.unique(parents[parents >= 0])
+        new_id = np.cumsum(alive) - 1
+        parent = self.parent[alive]
+        self.parent = np.where(parent >= 0, new_id[np.maximum(parent, 0)], -1)
+        self.step = self.step[alive]
+        self.cluster = self.cluster[alive]
+        return np.where(keep >= 0, new_id[np.maximum(keep, 0)], -1)

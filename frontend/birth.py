@@ -1,0 +1,124 @@
+"""Measurement-driven birth (SPEC §6): every cluster offers a new-landmark hypothesis.
+
+For cluster Z and vehicle state s, type m gets the Gaussian N(μ_b,m, P_b,m): μ_b,m is the VA seen
+by the first path with the type's TOA bias (:func:`model.inverse.virtual_anchor_from_path`; the
+scatter point x̂ for SP), P_b,m the unscented propagation of the type's first-path noise through
+that inverse (the TOA and AOA for a VA, all five parameters for x̂).  The inverse ignores the AOD
+and the diffuse paths, so the Gaussian is then conditioned on them (the AOD rows and, all-paths,
+every d̂ row, linearised at μ_b,m) — the posterior under a flat prior on the position.
+
+.. math::
+    \\rho_U(Z) = p_D\\, w_B \\sum_m \\pi_m\\, p(|Z| \\mid m) \\prod_{l \\ge 1}
+                 p(\\hat d^l(z^l, s, \\mu_{b,m}) \\mid m)
+
+(all-paths; p_D w_B Σ_m π_m in the specular variant), with p_D and π_m zero for a type whose
+VA lies within ``min_bs_distance`` of the BS or that would not be visible.  The newborn's
+existence is r = ρ_U / (c(Z) + ρ_U), its hypothesis weight c(Z) + ρ_U, its type weights
+∝ π_m p(|Z| | m) Π p(d̂ | m).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.special import logsumexp
+
+from frontend.gaussian import update
+from frontend.params import PmbmParams
+from frontend.sensor import AOD_ROWS, StepClusters, cluster_sums, detection_probability
+from model.inverse import scatter_point, virtual_anchor_from_path
+
+Array = NDArray[np.float64]
+
+
+@dataclass(frozen=True, eq=False)
+class Newborns:
+    """One newborn per (particle, cluster), batch shape (N, J).
+
+    Attributes
+    ----------
+    log_weight : (N, J) log(c(Z) + ρ_U(Z)), the weight of the new-landmark hypothesis.
+    existence : (N, J) r = ρ_U / (c + ρ_U).
+    type_weights : (N, J, M)
+    mean : (N, J, M, 3) [m]
+    cov : (N, J, M, 3, 3) [m²]
+    """
+
+    log_weight: Array
+    existence: Array
+    type_weights: Array
+    mean: Array
+    cov: Array
+
+
+def _inverse(kind: str, z: Array, state: Array, bs: Array) -> Array:
+    if kind == "SP":
+        return scatter_point(z, state, bs)[0]
+    return virtual_anchor_from_path(z, state)[0]
+
+
+def birth_gaussian(kind: str, first: Array, std: Array, state: Array, bs: Array) -> tuple[Array, Array]:
+    """μ_b and P_b of first paths ``first`` (J, 5) (bias removed) at states (..., 1, 7).
+
+    Symmetric sigma points z0 ± sqrt(d) σ_i e_i over the d parameters the inverse uses; the
+    covariance is taken about the inverse of z0 itself, which is the mean.
+    """
+    used = np.arange(5) if kind == "SP" else np.arange(3)
+    d = used.size
+    mean = _inverse(kind, first, state, bs)
+    offsets = np.zeros((2 * d, 5))
+    offsets[np.arange(d), used] = math.sqrt(d) * std[used]
+    offsets[d + np.arange(d), used] = -math.sqrt(d) * std[used]
+    sigma = first[None, :, :] + offsets[:, None, :]  # (2d, J, 5)
+    points = _inverse(kind, sigma, state[..., None, :, :], bs)  # (..., 2d, J, 3)
+    dev = points - mean[..., None, :, :]
+    cov = np.einsum("...sji,...sjk->...jik", dev, dev) / (2 * d)
+    return mean, cov
+
+
+def newborns(params: PmbmParams, clusters: StepClusters, states: Array) -> Newborns:
+    """The newborn of every cluster for every particle state (N, 7)."""
+    bs = params.bs
+    state = states[:, None, :]
+    n, j, m = len(states), clusters.count, len(params.types)
+    log_terms = np.full((n, j, m), -math.inf)
+    means = np.empty((n, j, m, 3))
+    covs = np.empty((n, j, m, 3, 3))
+    log_prior = params.log_type_prior()
+    for t, kind in enumerate(params.types):
+        row = params.likelihood[kind]
+        mean, cov = birth_gaussian(kind, clusters.first - row.bias, row.std, state, bs)
+        sums = cluster_sums(kind, row, params.variant, mean, mean, state, clusters, bs, first_rows=AOD_ROWS)
+        log_diffuse = 0.0
+        if sums.diffuse is not None:
+            # Σ_l log N(d̂^l(z^l, s, μ_b); μ_d, σ_d²), point-evaluated at μ_b (SPEC §6)
+            dif = sums.diffuse
+            log_diffuse = -0.5 * (dif.quadratic + dif.log_var + dif.rows * math.log(2 * math.pi))
+        if kind != "SP":
+            means[:, :, t], covs[:, :, t], _ = update(mean, cov, sums.total)
+        else:
+            means[:, :, t], covs[:, :, t] = mean, cov
+        p_d = detection_probability(
+            kind, mean, state, bs, params.detection_probability, params.visibility_radius
+        )
+        away = np.linalg.norm(mean - bs, axis=-1) >= params.birth.min_bs_distance
+        with np.errstate(divide="ignore"):
+            log_valid = np.log(np.where(away, p_d, 0.0) / params.detection_probability)
+        log_terms[:, :, t] = log_prior[t] + log_valid
+        if params.variant == "all-paths":
+            log_terms[:, :, t] += row.log_size(clusters.size) + log_diffuse
+    log_rho = (
+        params.birth.log_weight(params.clutter, params.detection_probability)
+        + math.log(params.detection_probability)
+        + logsumexp(log_terms, axis=-1)
+    )
+    log_c = np.broadcast_to(params.log_clutter(clusters.size), (n, j))
+    log_weight = np.logaddexp(log_c, log_rho)
+    with np.errstate(invalid="ignore"):
+        existence = np.where(np.isfinite(log_rho), np.exp(log_rho - log_weight), 0.0)
+        type_weights = np.exp(log_terms - logsumexp(log_terms, axis=-1, keepdims=True))
+    type_weights = np.where(np.isfinite(type_weights), type_weights, 1.0 / m)
+    return Newborns(log_weight, existence, type_weights, means, covs)

@@ -1,0 +1,135 @@
+"""Parameters of the PMBM front end (SPEC §6, §9), with the scenario's sensor and likelihood."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from model.likelihood import ClutterModel, LikelihoodModel, Variant
+from model.scenario import Scenario
+
+
+@dataclass(frozen=True)
+class BirthModel:
+    """Measurement-driven birth (SPEC §6): one newborn per cluster, a Gaussian per landmark type.
+
+    The birth weight w_B is a density in the first path's measurement space, set from the
+    existence a lone one-path cluster gets in the specular variant:
+    w_B = o c / p_D with o = r_new / (1 - r_new) and c the clutter intensity.  Without clutter
+    (rate 0) c is replaced by the intensity of one clutter cluster per step in the scenario's TOA
+    box (or [0, 1000] m without a box); ``weight`` overrides w_B altogether.
+    """
+
+    new_existence: float = 0.1  # r of a lone one-path newborn (specular variant); sets w_B
+    min_bs_distance: float = 1.0  # [m] no surface is born with its VA this close to the BS
+    weight: float | None = None  # w_B [1 / (m rad^4)], overriding the rule above
+
+    def __post_init__(self) -> None:
+        if not 0.0 < self.new_existence < 1.0:
+            raise ValueError(f"BirthModel: new_existence is {self.new_existence}, expected 0 < r < 1")
+
+    def log_weight(self, clutter: ClutterModel, p_d: float) -> float:
+        """log w_B."""
+        if self.weight is not None:
+            return math.log(self.weight)
+        odds = self.new_existence / (1.0 - self.new_existence)
+        reference = clutter if clutter.rate > 0 else ClutterModel(1.0, clutter.toa_range or (0.0, 1000.0))
+        return math.log(odds) + reference.log_intensity - math.log(p_d)
+
+
+@dataclass(frozen=True)
+class PmbmParams:
+    """Everything the PMBM map filter needs, with the defaults of SPEC §9.
+
+    Attributes
+    ----------
+    base_station : (3,) known BS position [m].
+    likelihood : the likelihood table (Table I with the scenario's overrides).
+    clutter : clutter rate and box; c(z) = rate / V.
+    detection_probability : p_D of a visible landmark (and of the BS).
+    visibility_radius : [m] for point scatterers.
+    los_blocked : inclusive step ranges without line of sight (p_D of the BS is 0 there).
+    types : the landmark types a Bernoulli mixes over (SM, MR, VR, and SP in scenarios with
+        scatterers); the type prior π is uniform over them.
+    variant : "all-paths" (the paper's likelihood) or "specular" (first paths only).
+    survival_probability : p_S, applied at every prediction.
+    birth : the birth model.
+    kbest : assignments enumerated per prior global hypothesis (Murty).
+    max_hypotheses : global hypotheses kept after an update.
+    prune_weight : assignments lighter than this times the best one are not enumerated.
+    min_existence : Bernoullis below this existence are removed.
+    estimate_existence : Bernoullis at or above this existence form the map estimate.
+    gate : first-path Mahalanobis gate (5 degrees of freedom); pairs beyond it cannot associate.
+    iterations : Gauss-Newton iterations of the landmark update (1 = EKF, more = iterated EKF).
+    """
+
+    base_station: tuple[float, float, float]
+    likelihood: LikelihoodModel
+    clutter: ClutterModel
+    detection_probability: float
+    visibility_radius: float | None = None
+    los_blocked: tuple[tuple[int, int], ...] = ()
+    types: tuple[str, ...] = ("SM", "MR", "VR")
+    variant: Variant = "all-paths"
+    survival_probability: float = 0.99
+    birth: BirthModel = field(default_factory=BirthModel)
+    kbest: int = 20
+    max_hypotheses: int = 200
+    prune_weight: float = 1e-3
+    min_existence: float = 1e-5
+    estimate_existence: float = 0.4
+    gate: float = 60.0
+    iterations: int = 1
+
+    def __post_init__(self) -> None:
+        if self.variant not in ("all-paths", "specular"):
+            raise ValueError(f"PmbmParams: variant {self.variant!r}, expected all-paths or specular")
+        if not self.types or any(t not in ("SM", "MR", "VR", "SP") for t in self.types):
+            raise ValueError(f"PmbmParams: types {self.types}, expected some of SM, MR, VR, SP")
+        if "SP" in self.types and self.visibility_radius is None:
+            raise ValueError("PmbmParams: type SP needs a visibility radius")
+        if self.kbest < 1 or self.max_hypotheses < 1 or self.iterations < 1:
+            raise ValueError("PmbmParams: kbest, max_hypotheses and iterations must be >= 1")
+
+    @classmethod
+    def from_scenario(
+        cls, scenario: Scenario, variant: Variant = "all-paths", **overrides: Any
+    ) -> PmbmParams:
+        """The scenario's sensor and likelihood with the default filter parameters."""
+        types = scenario.likelihood.surface_types + (("SP",) if scenario.scatterers else ())
+        params = cls(
+            base_station=scenario.base_station,
+            likelihood=scenario.likelihood,
+            clutter=scenario.sensor.clutter,
+            detection_probability=scenario.sensor.detection_probability,
+            visibility_radius=scenario.sensor.visibility_radius,
+            los_blocked=scenario.sensor.los_blocked,
+            types=types,
+            variant=variant,
+        )
+        return replace(params, **overrides)
+
+    @property
+    def bs(self) -> NDArray[np.float64]:
+        return np.asarray(self.base_station, dtype=float)
+
+    def bs_detection_probability(self, k: int) -> float:
+        """p_D of the BS at step k: 0 while the line of sight is blocked."""
+        blocked = any(a <= k <= b for a, b in self.los_blocked)
+        return 0.0 if blocked else self.detection_probability
+
+    def log_type_prior(self) -> NDArray[np.float64]:
+        """log π_m, uniform over ``types``."""
+        return np.full(len(self.types), -math.log(len(self.types)))
+
+    def log_clutter(self, size: NDArray[np.int64]) -> NDArray[np.float64]:
+        """log c(Z) per cluster: c(z0) for one-path clusters, 0 for larger ones in the all-paths
+        variant; c(z0) for every cluster in the specular variant (SPEC §5)."""
+        log_c = np.full(size.shape, self.clutter.log_intensity)
+        if self.variant == "all-paths":
+            log_c[size > 1] = -math.inf
+        return log_c

@@ -1,0 +1,143 @@
+"""The map-update cases of paper §III.B for Bernoullis with type mixtures, batched over every
+Bernoulli of every particle and every cluster of the step.
+
+A Bernoulli has existence r, type weights w_m and Gaussians N(μ_m, P_m).  With p_D,m the
+detection probability of type m's mean and ℓ_m(Z) the (linearised) marginal likelihood of the
+cluster under type m,
+
+- misdetection (case c): l = 1 - r q with q = Σ_m w_m p_D,m; r' = r (1 - q) / (1 - r q);
+  w'_m ∝ w_m (1 - p_D,m); the Gaussians are unchanged.  Where p_D = 0 nothing changes.
+- detection by Z (case d): l = r ρ(Z) with ρ(Z) = Σ_m w_m p_D,m ℓ_m(Z); r' = 1;
+  w'_m ∝ w_m p_D,m ℓ_m(Z); each Gaussian gets the update of its type.
+
+ℓ_m(Z) = p(|Z| | m) N(z0 and d̂ rows) in the all-paths variant and N(z0 rows) in the specular
+one.  The landmark update is the EKF (``iterations`` = 1) or the iterated EKF on the first path
+and every d̂ of the cluster (SPEC §6); pairs whose first-path Mahalanobis distance exceeds the
+gate get ρ = 0.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.special import logsumexp
+
+from frontend.gaussian import inverse, mahalanobis, update
+from frontend.params import PmbmParams
+from frontend.sensor import StepClusters, cluster_sums, detection_probability
+from model.channel import los_channel
+
+Array = NDArray[np.float64]
+
+
+@dataclass(frozen=True, eq=False)
+class Misdetections:
+    """Misdetection updates of S Bernoullis: log l (S,), existence (S,), type weights (S, M)."""
+
+    log_weight: Array
+    existence: Array
+    type_weights: Array
+
+
+@dataclass(frozen=True, eq=False)
+class Detections:
+    """Detection updates of S Bernoullis by J clusters.
+
+    Attributes
+    ----------
+    log_weight : (S, J) log l = log r + log ρ(Z); -inf where the pair is gated out or impossible.
+    type_weights : (S, J, M)
+    mean : (S, J, M, 3)
+    cov : (S, J, M, 3, 3)
+    """
+
+    log_weight: Array
+    type_weights: Array
+    mean: Array
+    cov: Array
+
+
+def detection_probabilities(params: PmbmParams, mean: Array, states: Array) -> Array:
+    """p_D,m of every Bernoulli's type means (S, M, 3) at its particle's state (S, 7) -> (S, M)."""
+    out = np.empty(mean.shape[:2])
+    for t, kind in enumerate(params.types):
+        out[:, t] = detection_probability(
+            kind, mean[:, t], states, params.bs, params.detection_probability, params.visibility_radius
+        )
+    return out
+
+
+def misdetect(existence: Array, type_weights: Array, p_d: Array) -> Misdetections:
+    """Case c) for existences (S,), type weights (S, M) and detection probabilities (S, M)."""
+    q = np.sum(type_weights * p_d, axis=-1)
+    miss = 1.0 - existence * q
+    r = existence * (1.0 - q) / miss
+    w = type_weights * (1.0 - p_d)
+    total = np.sum(w, axis=-1, keepdims=True)
+    w = np.where(total > 0, w / np.where(total > 0, total, 1.0), type_weights)
+    with np.errstate(divide="ignore"):
+        return Misdetections(np.log(miss), r, w)
+
+
+def detect(
+    params: PmbmParams,
+    existence: Array,
+    type_weights: Array,
+    mean: Array,
+    cov: Array,
+    states: Array,
+    p_d: Array,
+    clusters: StepClusters,
+) -> Detections:
+    """Case d) for every Bernoulli (S) and cluster (J).
+
+    Parameters
+    ----------
+    existence : (S,); type_weights : (S, M); mean : (S, M, 3); cov : (S, M, 3, 3)
+    states : (S, 7) the state of each Bernoulli's particle.
+    p_d : (S, M) detection probabilities of the type means.
+    """
+    s, j, m = len(existence), clusters.count, len(params.types)
+    state = states[:, None, :]
+    log_terms = np.full((s, j, m), -math.inf)
+    means = np.empty((s, j, m, 3))
+    covs = np.empty((s, j, m, 3, 3))
+    with np.errstate(divide="ignore"):
+        log_prior = np.log(type_weights * p_d) + np.log(existence)[:, None]
+    for t, kind in enumerate(params.types):
+        row = params.likelihood[kind]
+        prior_mean = np.broadcast_to(mean[:, None, t], (s, j, 3))
+        prior_cov = cov[:, None, t]
+        prior_info = inverse(prior_cov)
+        x_lin = prior_mean
+        for it in range(params.iterations):
+            sums = cluster_sums(kind, row, params.variant, prior_mean, x_lin, state, clusters, params.bs)
+            if it == 0:
+                gated = mahalanobis(prior_cov, sums.first, prior_info) > params.gate
+            x_lin, covs[:, :, t], log_marginal = update(prior_mean, prior_cov, sums.total, prior_info)
+        means[:, :, t] = x_lin
+        log_l = log_marginal + (row.log_size(clusters.size) if params.variant == "all-paths" else 0.0)
+        log_terms[:, :, t] = np.where(gated, -math.inf, log_prior[:, None, t] + log_l)
+    log_weight = logsumexp(log_terms, axis=-1)
+    with np.errstate(invalid="ignore"):
+        w = np.exp(log_terms - log_weight[..., None])
+    w = np.where(np.isfinite(log_weight)[..., None], w, type_weights[:, None, :])
+    return Detections(log_weight, w, means, covs)
+
+
+def bs_detections(params: PmbmParams, k: int, clusters: StepClusters, states: Array) -> tuple[Array, float]:
+    """The known BS: log l of its detection by each cluster (N, J) and of its misdetection.
+
+    l = p_D N(z0; h_BS(s), R_BS) [p(|Z| | BS) in the all-paths variant]; 1 - p_D when missed.
+    """
+    p_d = params.bs_detection_probability(k)
+    row = params.likelihood["BS"]
+    h, _, _ = los_channel(states[:, None, :], params.bs)
+    log_l = row.log_first_path(clusters.first, h)
+    if params.variant == "all-paths":
+        log_l = log_l + row.log_size(clusters.size)
+    with np.errstate(divide="ignore"):
+        return log_l + math.log(p_d) if p_d > 0 else np.full_like(log_l, -math.inf), math.log1p(-p_d)
