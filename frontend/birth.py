@@ -26,9 +26,8 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.special import logsumexp
 
-from frontend.gaussian import update
 from frontend.params import PmbmParams
-from frontend.sensor import AOD_ROWS, StepClusters, cluster_sums, detection_probability
+from frontend.sensor import AOD_ROWS, StepClusters, cluster_sums, condition, detection_probability
 from model.inverse import scatter_point, virtual_anchor_from_path
 
 Array = NDArray[np.float64]
@@ -91,14 +90,27 @@ def newborns(params: PmbmParams, clusters: StepClusters, states: Array) -> Newbo
     for t, kind in enumerate(params.types):
         row = params.likelihood[kind]
         mean, cov = birth_gaussian(kind, clusters.first - row.bias, row.std, state, bs)
-        sums = cluster_sums(kind, row, params.variant, mean, mean, state, clusters, bs, first_rows=AOD_ROWS)
         log_diffuse = 0.0
-        if sums.diffuse is not None:
+        if params.variant == "all-paths" and row.multipath and clusters.diffuse.shape[0]:
             # Σ_l log N(d̂^l(z^l, s, μ_b); μ_d, σ_d²), point-evaluated at μ_b (SPEC §6)
-            dif = sums.diffuse
+            dif = cluster_sums(kind, row, params.variant, mean, mean, state, clusters, bs, AOD_ROWS).diffuse
+            assert dif is not None
             log_diffuse = -0.5 * (dif.quadratic + dif.log_var + dif.rows * math.log(2 * math.pi))
         if kind != "SP":
-            means[:, :, t], covs[:, :, t], _ = update(mean, cov, sums.total)
+            post = condition(
+                kind,
+                row,
+                params.variant,
+                mean,
+                cov,
+                state,
+                clusters,
+                bs,
+                iterations=params.iterations,
+                linearisation=params.linearisation,
+                first_rows=AOD_ROWS,
+            )
+            means[:, :, t], covs[:, :, t] = post.mean, post.cov
         else:
             means[:, :, t], covs[:, :, t] = mean, cov
         p_d = detection_probability(

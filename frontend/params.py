@@ -64,7 +64,10 @@ class PmbmParams:
     min_existence : Bernoullis below this existence are removed.
     estimate_existence : Bernoullis at or above this existence form the map estimate.
     gate : first-path Mahalanobis gate (5 degrees of freedom); pairs beyond it cannot associate.
-    iterations : Gauss-Newton iterations of the landmark update (1 = EKF, more = iterated EKF).
+    iterations : linearisations of the landmark update (1: about the prior; more: each about the
+        latest posterior).
+    linearisation : of the d̂ rows: "slr" (statistical linear regression with sigma points) or
+        "ekf" (analytic Jacobians); the first path is always linearised analytically.
     """
 
     base_station: tuple[float, float, float]
@@ -83,7 +86,8 @@ class PmbmParams:
     min_existence: float = 1e-5
     estimate_existence: float = 0.4
     gate: float = 60.0
-    iterations: int = 1
+    iterations: int = 2
+    linearisation: str = "slr"
 
     def __post_init__(self) -> None:
         if self.variant not in ("all-paths", "specular"):
@@ -92,6 +96,8 @@ class PmbmParams:
             raise ValueError(f"PmbmParams: types {self.types}, expected some of SM, MR, VR, SP")
         if "SP" in self.types and self.visibility_radius is None:
             raise ValueError("PmbmParams: type SP needs a visibility radius")
+        if self.linearisation not in ("slr", "ekf"):
+            raise ValueError(f"PmbmParams: linearisation {self.linearisation!r}, expected slr or ekf")
         if self.kbest < 1 or self.max_hypotheses < 1 or self.iterations < 1:
             raise ValueError("PmbmParams: kbest, max_hypotheses and iterations must be >= 1")
 

@@ -11,9 +11,11 @@ cluster under type m,
   w'_m ∝ w_m p_D,m ℓ_m(Z); each Gaussian gets the update of its type.
 
 ℓ_m(Z) = p(|Z| | m) N(z0 and d̂ rows) in the all-paths variant and N(z0 rows) in the specular
-one.  The landmark update is the EKF (``iterations`` = 1) or the iterated EKF on the first path
-and every d̂ of the cluster (SPEC §6); pairs whose first-path Mahalanobis distance exceeds the
-gate get ρ = 0.
+one.  The landmark update (SPEC §6) linearises the first path analytically and the d̂ rows either
+analytically (``linearisation = "ekf"``) or by statistical linear regression over the prior
+(``"slr"``, the default: see :func:`frontend.sensor.cluster_sums`); with ``iterations`` > 1 both
+are redone about the latest posterior (iterated EKF, or iterated posterior linearisation).
+Pairs whose first-path Mahalanobis distance exceeds the gate get ρ = 0.
 """
 
 from __future__ import annotations
@@ -25,9 +27,8 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.special import logsumexp
 
-from frontend.gaussian import inverse, mahalanobis, update
 from frontend.params import PmbmParams
-from frontend.sensor import StepClusters, cluster_sums, detection_probability
+from frontend.sensor import StepClusters, condition, detection_probability
 from model.channel import los_channel
 
 Array = NDArray[np.float64]
@@ -109,16 +110,20 @@ def detect(
         log_prior = np.log(type_weights * p_d) + np.log(existence)[:, None]
     for t, kind in enumerate(params.types):
         row = params.likelihood[kind]
-        prior_mean = np.broadcast_to(mean[:, None, t], (s, j, 3))
-        prior_cov = cov[:, None, t]
-        prior_info = inverse(prior_cov)
-        x_lin = prior_mean
-        for it in range(params.iterations):
-            sums = cluster_sums(kind, row, params.variant, prior_mean, x_lin, state, clusters, params.bs)
-            if it == 0:
-                gated = mahalanobis(prior_cov, sums.first, prior_info) > params.gate
-            x_lin, covs[:, :, t], log_marginal = update(prior_mean, prior_cov, sums.total, prior_info)
-        means[:, :, t] = x_lin
+        post = condition(
+            kind,
+            row,
+            params.variant,
+            np.broadcast_to(mean[:, None, t], (s, j, 3)),
+            np.broadcast_to(cov[:, None, t], (s, j, 3, 3)),
+            state,
+            clusters,
+            params.bs,
+            iterations=params.iterations,
+            linearisation=params.linearisation,
+        )
+        means[:, :, t], covs[:, :, t], log_marginal = post.mean, post.cov, post.log_marginal
+        gated = post.first_mahalanobis > params.gate
         log_l = log_marginal + (row.log_size(clusters.size) if params.variant == "all-paths" else 0.0)
         log_terms[:, :, t] = np.where(gated, -math.inf, log_prior[:, None, t] + log_l)
     log_weight = logsumexp(log_terms, axis=-1)

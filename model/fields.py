@@ -193,6 +193,14 @@ def vector(
     return out
 
 
+def matrix(value: Any, place: Place, rows: int, cols: int, *, low: float = -math.inf) -> Array:
+    """A list of ``rows`` lists of ``cols`` finite numbers."""
+    items = sequence(value, place, length=rows)
+    return np.array([vector(item, place.at(i), cols, low=low) for i, item in enumerate(items)]).reshape(
+        rows, cols
+    )
+
+
 def format_field(data: Any, place: Place, expected_format: str) -> None:
     """Check the top-level ``format`` field: a known version of the expected kind."""
     if not isinstance(data, Mapping):

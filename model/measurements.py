@@ -107,7 +107,8 @@ def _parse_paths(value: Any, place: Place) -> Array:
     return paths[np.argsort(paths[:, 0], kind="stable")]
 
 
-def _parse_truth(value: Any, place: Place, n_steps: int) -> Truth:
+def parse_truth(value: Any, place: Place, n_steps: int) -> Truth:
+    """The ``truth`` block: ``n_steps`` states and the true landmarks."""
     data = table(value, place, ("trajectory", "landmarks"))
     rows = sequence(entry(data, "trajectory", place), place.at("trajectory"), length=n_steps)
     trajectory = np.array(
@@ -144,7 +145,7 @@ def parse_measurements(data: Any, file: str) -> Measurements:
     dt = number(entry(data, "dt", top), top.at("dt"), low=0, low_open=True)
     bs = vector(entry(data, "base_station", top), top.at("base_station"), 3)
     raw_steps = sequence(entry(data, "steps", top), top.at("steps"), min_length=1)
-    truth = _parse_truth(data["truth"], top.at("truth"), len(raw_steps)) if "truth" in data else None
+    truth = parse_truth(data["truth"], top.at("truth"), len(raw_steps)) if "truth" in data else None
     steps = []
     for i, raw in enumerate(raw_steps):
         where = top.at(f"step {i + 1}")
@@ -186,14 +187,19 @@ def measurements_to_dict(m: Measurements) -> dict[str, Any]:
         ],
     }
     if m.truth is not None:
-        doc["truth"] = {
-            "trajectory": m.truth.trajectory.tolist(),
-            "landmarks": [
-                {"type": t, ("position" if t == "SP" else "virtual_anchor"): x.tolist()}
-                for t, x in m.truth.landmarks
-            ],
-        }
+        doc["truth"] = truth_to_dict(m.truth)
     return doc
+
+
+def truth_to_dict(truth: Truth) -> dict[str, Any]:
+    """The ``truth`` block of a measurement or result file."""
+    return {
+        "trajectory": truth.trajectory.tolist(),
+        "landmarks": [
+            {"type": t, ("position" if t == "SP" else "virtual_anchor"): x.tolist()}
+            for t, x in truth.landmarks
+        ],
+    }
 
 
 def write_measurements(m: Measurements, path: str | Path) -> None:

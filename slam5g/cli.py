@@ -11,6 +11,7 @@ import os
 import sys
 from collections import Counter
 from collections.abc import Sequence
+from pathlib import Path
 
 from model.documents import load_document
 from model.fields import FormatError, Place, text
@@ -76,13 +77,62 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _choice(value: str, choices: tuple[str, ...], flag: str) -> tuple[str, ...]:
+    if value == "both":
+        return choices
+    if value not in choices:
+        raise ValueError(f"{flag}: found {value!r}, expected one of {', '.join((*choices, 'both'))}")
+    return (value,)
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from slam5g.pipeline import BACKENDS_AVAILABLE, RunRequest, run, summary
+
+    request = RunRequest(
+        scenario=load_scenario(args.scenario),
+        scenario_label=args.scenario,
+        out=Path(args.out),
+        backends=BACKENDS_AVAILABLE if args.backend == "both" else (args.backend,),
+        likelihoods=_choice(args.likelihood, ("all-paths", "specular"), "--likelihood"),
+        measurements=Path(args.measurements) if args.measurements else None,
+        particles=args.particles,
+        known_vehicle=args.known_vehicle,
+        associations=args.associations,
+        steps=args.steps,
+        seed=args.seed,
+    )
+    metrics = run(request)
+    print(f"{args.out}: results of scenario {request.scenario.name!r}, seed {args.seed}")
+    if metrics:
+        print(summary(metrics))
+    return 0
+
+
+def cmd_evaluate(args: argparse.Namespace) -> int:
+    from slam5g.metrics import evaluate
+    from slam5g.pipeline import summary, write_metrics
+    from slam5g.results import read_result
+
+    metrics = [evaluate(read_result(path), path) for path in args.results]
+    write_metrics(metrics, Path(args.out))
+    print(f"{args.out}: metrics of {len(metrics)} result(s)")
+    print(summary(metrics))
+    return 0
+
+
 def describe_file(path: str) -> str:
     """Validate one scenario, likelihood or measurement file and describe it in one line."""
     data = load_document(path)
     top = Place(path)
     if not isinstance(data, dict) or "format" not in data:
         top.at("format").fail(data.get("format") if isinstance(data, dict) else data, "a format field")
-    kind = text(data["format"], top.at("format"), (SCENARIO_FORMAT, LIKELIHOOD_FORMAT, MEASUREMENTS_FORMAT))
+    from slam5g.results import RESULT_FORMAT, parse_result
+
+    kind = text(
+        data["format"],
+        top.at("format"),
+        (SCENARIO_FORMAT, LIKELIHOOD_FORMAT, MEASUREMENTS_FORMAT, RESULT_FORMAT),
+    )
     if kind == SCENARIO_FORMAT:
         s = parse_scenario(data, path)
         return (
@@ -92,6 +142,9 @@ def describe_file(path: str) -> str:
     if kind == LIKELIHOOD_FORMAT:
         model = parse_likelihood(data, path)
         return f"{path}: valid {kind}: rows {', '.join(model.rows)}"
+    if kind == RESULT_FORMAT:
+        r = parse_result(data, path)
+        return f"{path}: valid {kind}: {r.backend}, {r.likelihood}, {len(r.steps)} steps"
     m = parse_measurements(data, path)
     truth = "with truth" if m.truth is not None else "without truth"
     clusters = sum(len(s.clusters) for s in m.steps)
@@ -129,7 +182,41 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sim.set_defaults(run=cmd_simulate)
 
-    check = sub.add_parser("check", help="validate scenario, likelihood and measurement files")
+    run = sub.add_parser(
+        "run", help="estimate: simulate (or read) measurements, run the estimators, score them"
+    )
+    run.add_argument("scenario", nargs="?", default="paper", metavar="SCENARIO", help=scenario_help)
+    run.add_argument("--measurements", metavar="F", help="read measurements instead of simulating them")
+    run.add_argument(
+        "--backend",
+        default="both",
+        choices=("filter", "smoother", "both"),
+        help="estimator backend (default: every backend the library has)",
+    )
+    run.add_argument("--likelihood", default="both", help="all-paths, specular or both (default both)")
+    run.add_argument(
+        "--particles", type=_positive, default=2000, help="particles of the SLAM filter (default 2000)"
+    )
+    run.add_argument(
+        "--known-vehicle", action="store_true", help="use the true vehicle states (mapping only)"
+    )
+    run.add_argument(
+        "--associations",
+        default="filter",
+        choices=("filter", "truth"),
+        help="the smoother's associations: the filter's hypothesis or the source labels",
+    )
+    run.add_argument("--steps", type=_positive, help="truncate to the first K steps")
+    run.add_argument("--seed", type=_non_negative, default=0, help="random seed (default 0)")
+    run.add_argument("--out", default="slam5g-out", help="output folder (default slam5g-out)")
+    run.set_defaults(run=cmd_run)
+
+    ev = sub.add_parser("evaluate", help="metrics of result files")
+    ev.add_argument("results", nargs="+", metavar="RESULT")
+    ev.add_argument("--out", default="metrics.json", help="metrics JSON to write (default metrics.json)")
+    ev.set_defaults(run=cmd_evaluate)
+
+    check = sub.add_parser("check", help="validate scenario, likelihood, measurement and result files")
     check.add_argument("files", nargs="+", metavar="FILE")
     check.set_defaults(run=cmd_check)
     return parser

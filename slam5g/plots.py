@@ -105,3 +105,92 @@ def plot_scenario(scenario: Scenario, measurements: Measurements, step: int, pat
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
+
+
+STYLE = {"all-paths": "-", "specular": "--"}
+BACKEND_COLOUR = {"filter": "tab:blue", "smoother": "tab:green"}
+
+
+def _label(m: dict) -> str:
+    return f"{m['backend']}, {m['likelihood']}"
+
+
+def plot_gospa_per_type(metrics: list[dict], path: str | Path) -> Path:
+    """GOSPA per landmark type over time, every result in one figure (the paper's Fig. "GOSPA")."""
+    types = list(dict.fromkeys(t for m in metrics for t in m["gospa"]["per_type"]))
+    fig, axes = plt.subplots(1, len(types), figsize=(4.2 * len(types), 3.6), sharey=True, squeeze=False)
+    for ax, t in zip(axes[0], types, strict=True):
+        for m in metrics:
+            values = m["gospa"]["per_type"].get(t)
+            if values is None:
+                continue
+            steps = np.arange(1, len(values) + 1)
+            ax.plot(
+                steps,
+                values,
+                STYLE.get(m["likelihood"], "-"),
+                color=BACKEND_COLOUR.get(m["backend"]),
+                label=_label(m),
+            )
+        ax.set_title(f"{t}")
+        ax.set_xlabel("time step")
+        ax.grid(alpha=0.3)
+    axes[0, 0].set_ylabel("GOSPA [m]")
+    axes[0, 0].legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return Path(path)
+
+
+def plot_gospa_overall(metrics: list[dict], path: str | Path) -> Path:
+    """Overall GOSPA (all surfaces, position only) over time (the paper's Fig. "GOSPA_VAs")."""
+    fig, ax = plt.subplots(figsize=(6, 3.8))
+    for m in metrics:
+        values = m["gospa"]["overall"]
+        ax.plot(
+            np.arange(1, len(values) + 1),
+            values,
+            STYLE.get(m["likelihood"], "-"),
+            color=BACKEND_COLOUR.get(m["backend"]),
+            label=_label(m),
+        )
+    ax.set_xlabel("time step")
+    ax.set_ylabel("GOSPA [m]")
+    ax.set_title("overall GOSPA of the surfaces")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return Path(path)
+
+
+def plot_maps(estimates: list, path: str | Path) -> Path:
+    """The final estimated map of each result over the true landmarks, with the trajectory."""
+    fig, axes = plt.subplots(1, len(estimates), figsize=(5 * len(estimates), 5), squeeze=False)
+    for ax, est in zip(axes[0], estimates, strict=True):
+        truth = est.truth
+        if truth is not None:
+            ax.plot(truth.trajectory[:, 0], truth.trajectory[:, 1], "k-", lw=1, label="true trajectory")
+            for t, x in truth.landmarks:
+                ax.scatter(*x[:2], marker="D", s=70, facecolors="none", edgecolors=TYPE_COLOURS[t])
+        traj = est.final.trajectory
+        ax.plot(traj[:, 0], traj[:, 1], color="tab:cyan", lw=1, label="estimated trajectory")
+        for e in est.final.map:
+            ax.scatter(*e.position[:2], marker="x", s=60, color=TYPE_COLOURS.get(e.type, "k"))
+            ax.annotate(e.type, e.position[:2], textcoords="offset points", xytext=(5, -10), fontsize=8)
+        ax.set_title(f"{est.backend}, {est.likelihood}: final map")
+        ax.set_aspect("equal")
+        ax.grid(alpha=0.3)
+        ax.set_xlabel("x [m]")
+    axes[0, 0].set_ylabel("y [m]")
+    handles = [
+        plt.Line2D([], [], marker="D", ls="", mfc="none", color="0.3", label="true VA / scatterer"),
+        plt.Line2D([], [], marker="x", ls="", color="0.3", label="estimate"),
+    ]
+    axes[0, 0].legend(handles=axes[0, 0].get_legend_handles_labels()[0] + handles, fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return Path(path)

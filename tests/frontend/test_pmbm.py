@@ -190,7 +190,7 @@ def closed_form(kind, mean, cov, paths, prior_weight):
 def test_detection_update_equals_the_closed_form_kalman_update(rng, n_paths):
     """The EKF update of a known Gaussian against the stacked Kalman update (first path + d̂ rows),
     per type; the Bernoulli's weight is r Σ_m w_m p_D ℓ_m(Z)."""
-    p = params("all-paths")
+    p = params("all-paths", linearisation="ekf", iterations=1)
     mean = MR_VA + np.array([0.3, -0.2, 0.1])
     cov = np.diag([0.5, 0.2, 0.3]) ** 2
     paths = mr_cluster(n_paths, rng, "VR") if n_paths > 1 else first_path("SM", MR_VA)[None]

@@ -13,12 +13,26 @@ from model.likelihood_file import parse_likelihood
 from model.measurements import measurements_to_dict, parse_measurements, read_measurements
 from model.scenario import parse_scenario, read_scenario
 from model.simulate import seed_stream, simulate
+from slam5g.results import parse_result
 
 ROOT = Path(__file__).resolve().parents[2]
 KIM = ROOT / "slam5g" / "scenarios" / "kim2020.toml"
 SCENARIO = tomllib.loads(KIM.read_text())
 MEASUREMENTS = measurements_to_dict(simulate(replace(read_scenario(KIM), steps=2), seed_stream(0, 0)))
 LIKELIHOOD = {"format": "slam5g-likelihood/1", "likelihood": SCENARIO["likelihood"]}
+
+
+def _result_doc():
+    from backend.filtering import filter_known_vehicle
+    from frontend.params import PmbmParams
+    from model.measurements import parse_measurements
+    from slam5g.results import estimate_to_dict
+
+    m = parse_measurements(MEASUREMENTS, "m.json")
+    return estimate_to_dict(filter_known_vehicle(m, PmbmParams.from_scenario(read_scenario(KIM), "specular")))
+
+
+RESULT = _result_doc()
 
 values = st.recursive(
     st.none()
@@ -71,8 +85,13 @@ FUZZ = settings(max_examples=300, deadline=None, suppress_health_check=[HealthCh
 
 @pytest.mark.parametrize(
     ("parse", "valid"),
-    [(parse_scenario, SCENARIO), (parse_measurements, MEASUREMENTS), (parse_likelihood, LIKELIHOOD)],
-    ids=["scenario", "measurements", "likelihood"],
+    [
+        (parse_scenario, SCENARIO),
+        (parse_measurements, MEASUREMENTS),
+        (parse_likelihood, LIKELIHOOD),
+        (parse_result, RESULT),
+    ],
+    ids=["scenario", "measurements", "likelihood", "result"],
 )
 @FUZZ
 @given(data=st.data())
@@ -84,7 +103,7 @@ def test_mutated_documents_raise_only_format_errors(parse, valid, data):
         assert str(e).startswith("fuzz") and "expected" in str(e)
 
 
-@pytest.mark.parametrize("parse", [parse_scenario, parse_measurements, parse_likelihood])
+@pytest.mark.parametrize("parse", [parse_scenario, parse_measurements, parse_likelihood, parse_result])
 @FUZZ
 @given(doc=values)
 def test_arbitrary_values_raise_only_format_errors(parse, doc):

@@ -1,0 +1,124 @@
+"""``slam5g run``: measurements (simulated or read), every requested estimator, result files,
+metrics, plots and a summary table (SPEC §8).
+
+Seed streams (SPEC §3): stream 0 simulates; the estimator runs of a likelihood variant take a
+fixed stream each (all-paths 1, specular 2), so every backend and both likelihoods of a seed see
+the same measurements, and a run of one variant reproduces that variant of a run of both.
+Runs execute one after another, so their per-step times are comparable.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from backend.estimate import Estimate
+from backend.filtering import filter_known_vehicle
+from frontend.params import PmbmParams
+from model.measurements import Measurements, read_measurements
+from model.scenario import Scenario
+from model.simulate import SIMULATOR_STREAM, seed_stream, simulate
+from slam5g import __version__
+from slam5g.metrics import evaluate, summary_row, table_text
+from slam5g.results import result_name, write_result
+
+ESTIMATOR_STREAM = {"all-paths": 1, "specular": 2}
+#: The backends this version of the library has.
+BACKENDS_AVAILABLE = ("filter",)
+
+
+@dataclass(frozen=True)
+class RunRequest:
+    """What ``slam5g run`` was asked to do."""
+
+    scenario: Scenario
+    scenario_label: str
+    out: Path
+    backends: tuple[str, ...] = BACKENDS_AVAILABLE
+    likelihoods: tuple[str, ...] = ("all-paths", "specular")
+    measurements: Path | None = None
+    particles: int = 2000
+    known_vehicle: bool = False
+    associations: str = "filter"
+    steps: int | None = None
+    seed: int = 0
+
+
+def load_measurements(request: RunRequest) -> Measurements:
+    """Simulated (simulator stream of the seed) or read measurements, truncated to ``steps``."""
+    scenario = request.scenario
+    if request.measurements is None:
+        if request.steps is not None:
+            scenario = scenario.truncated(request.steps)
+        return simulate(scenario, seed_stream(request.seed, SIMULATOR_STREAM))
+    m = read_measurements(request.measurements)
+    name = str(request.measurements)
+    if not np.isclose(m.dt, scenario.dt, rtol=0, atol=1e-12):
+        raise ValueError(f"{name}: dt: found {m.dt}, expected {scenario.dt} (the scenario's)")
+    if not np.allclose(m.base_station, scenario.bs, rtol=0, atol=1e-9):
+        raise ValueError(
+            f"{name}: base_station: found {m.base_station.tolist()}, expected {list(scenario.base_station)}"
+        )
+    return m.truncated(request.steps) if request.steps is not None else m
+
+
+def run_estimator(request: RunRequest, measurements: Measurements, backend: str, likelihood: str) -> Estimate:
+    """One estimator run."""
+    if backend not in BACKENDS_AVAILABLE:
+        raise ValueError(f"--backend: found {backend!r}, expected one of {', '.join(BACKENDS_AVAILABLE)}")
+    if not request.known_vehicle:
+        raise ValueError("full SLAM (unknown vehicle) is not available yet: add --known-vehicle")
+    params = PmbmParams.from_scenario(request.scenario, likelihood)
+    config: dict[str, Any] = {
+        "scenario": request.scenario_label,
+        "seed": request.seed,
+        "particles": 1,
+        "known_vehicle": request.known_vehicle,
+        "steps": len(measurements.steps),
+        "proposal": "none (known vehicle)",
+        "measurements": str(request.measurements) if request.measurements else "simulated",
+        "estimator_stream": ESTIMATOR_STREAM[likelihood],
+        "version": __version__,
+    }
+    return filter_known_vehicle(measurements, params, config)
+
+
+def run(request: RunRequest) -> list[dict[str, Any]]:
+    """Everything ``slam5g run`` does; returns the metrics of each result (when truth is known)."""
+    request.out.mkdir(parents=True, exist_ok=True)
+    measurements = load_measurements(request)
+    estimates, metrics = [], []
+    for likelihood in request.likelihoods:
+        for backend in request.backends:
+            estimate = run_estimator(request, measurements, backend, likelihood)
+            path = write_result(estimate, request.out / result_name(backend, likelihood))
+            estimates.append(estimate)
+            if estimate.truth is not None:
+                metrics.append(evaluate(estimate, str(path)))
+    if metrics:
+        write_metrics(metrics, request.out / "metrics.json")
+        draw(metrics, estimates, request.out)
+    return metrics
+
+
+def write_metrics(metrics: list[dict[str, Any]], path: Path) -> Path:
+    path.write_text(json.dumps({"results": metrics}, indent=1, allow_nan=False))
+    return path
+
+
+def draw(metrics: list[dict[str, Any]], estimates: list[Estimate], out: Path) -> list[Path]:
+    from slam5g.plots import plot_gospa_overall, plot_gospa_per_type, plot_maps
+
+    return [
+        plot_gospa_per_type(metrics, out / "gospa-per-type.png"),
+        plot_gospa_overall(metrics, out / "gospa-overall.png"),
+        plot_maps(estimates, out / "map.png"),
+    ]
+
+
+def summary(metrics: list[dict[str, Any]]) -> str:
+    return table_text([summary_row(m) for m in metrics])

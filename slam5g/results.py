@@ -1,0 +1,171 @@
+"""Result files: one estimate of one backend and likelihood (SPEC §8 "Result", ``slam5g-result/1``).
+
+A bound that is infinite (a landmark never detected) is written as ``null``.  Files are written
+atomically (a temporary file renamed into place).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from backend.estimate import Bound, Estimate, FinalEstimate, MapEntry, Runtime, StepEstimate
+from model.documents import load_json
+from model.environment import LANDMARK_TYPES
+from model.fields import Place, entry, format_field, integer, matrix, number, sequence, table, text, vector
+from model.likelihood import VARIANTS
+from model.measurements import parse_truth, truth_to_dict
+
+RESULT_FORMAT = "slam5g-result/1"
+BACKENDS = ("filter", "smoother")
+
+
+def result_name(backend: str, likelihood: str) -> str:
+    """``result-<backend>-<likelihood>.json``."""
+    return f"result-{backend}-{likelihood}.json"
+
+
+def _map_to_list(entries: tuple[MapEntry, ...]) -> list[dict[str, Any]]:
+    return [
+        {"type": e.type, "position": e.position.tolist(), "cov": e.cov.tolist(), "existence": e.existence}
+        for e in entries
+    ]
+
+
+def estimate_to_dict(estimate: Estimate) -> dict[str, Any]:
+    """The JSON document of an estimate."""
+    doc: dict[str, Any] = {
+        "format": RESULT_FORMAT,
+        "backend": estimate.backend,
+        "likelihood": estimate.likelihood,
+        "config": estimate.config,
+        "steps": [
+            {
+                "k": s.k,
+                "vehicle": s.vehicle.tolist(),
+                "vehicle_cov": s.vehicle_cov.tolist(),
+                "map": _map_to_list(s.map),
+                "time_s": s.time_s,
+            }
+            for s in estimate.steps
+        ],
+        "final": {
+            "trajectory": estimate.final.trajectory.tolist(),
+            "trajectory_cov": estimate.final.trajectory_cov.tolist(),
+            "map": _map_to_list(estimate.final.map),
+        },
+        "runtime": {"total_s": estimate.runtime.total_s, "peak_memory_mb": estimate.runtime.peak_memory_mb},
+    }
+    if estimate.bound is not None:
+        doc["bound"] = {
+            "vehicle_std": estimate.bound.vehicle_std.tolist(),
+            "landmark_std": [
+                None if not np.all(np.isfinite(s)) else s.tolist() for s in estimate.bound.landmark_std
+            ],
+        }
+    if estimate.truth is not None:
+        doc["truth"] = truth_to_dict(estimate.truth)
+    return doc
+
+
+def write_result(estimate: Estimate, path: str | Path) -> Path:
+    """Write an estimate atomically; returns the path."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    try:
+        tmp.write_text(json.dumps(estimate_to_dict(estimate), allow_nan=False))
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+    return path
+
+
+def _parse_map(value: Any, place: Place) -> tuple[MapEntry, ...]:
+    out = []
+    for i, item in enumerate(sequence(value, place)):
+        at = place.at(i)
+        data = table(item, at, ("type", "position", "cov", "existence"))
+        out.append(
+            MapEntry(
+                text(entry(data, "type", at), at.at("type"), LANDMARK_TYPES[1:]),
+                vector(entry(data, "position", at), at.at("position"), 3),
+                matrix(entry(data, "cov", at), at.at("cov"), 3, 3),
+                number(entry(data, "existence", at), at.at("existence"), low=0, high=1),
+            )
+        )
+    return tuple(out)
+
+
+def parse_result(data: Any, file: str) -> Estimate:
+    """A parsed result document, validated."""
+    top = Place(file)
+    format_field(data, top, RESULT_FORMAT)
+    table(
+        data,
+        top,
+        ("format", "backend", "likelihood", "config", "steps", "final", "bound", "runtime", "truth"),
+    )
+    raw_steps = sequence(entry(data, "steps", top), top.at("steps"), min_length=1)
+    steps = []
+    for i, raw in enumerate(raw_steps):
+        at = top.at(f"step {i + 1}")
+        s = table(raw, at, ("k", "vehicle", "vehicle_cov", "map", "time_s"))
+        steps.append(
+            StepEstimate(
+                integer(entry(s, "k", at), at.at("k"), low=i + 1, high=i + 1),
+                vector(entry(s, "vehicle", at), at.at("vehicle"), 7),
+                matrix(entry(s, "vehicle_cov", at), at.at("vehicle_cov"), 4, 4),
+                _parse_map(entry(s, "map", at), at.at("map")),
+                number(entry(s, "time_s", at), at.at("time_s"), low=0),
+            )
+        )
+    n = len(steps)
+    fin_at = top.at("final")
+    fin = table(entry(data, "final", top), fin_at, ("trajectory", "trajectory_cov", "map"))
+    covs = sequence(entry(fin, "trajectory_cov", fin_at), fin_at.at("trajectory_cov"), length=n)
+    final = FinalEstimate(
+        matrix(entry(fin, "trajectory", fin_at), fin_at.at("trajectory"), n, 7),
+        np.array([matrix(c, fin_at.at("trajectory_cov").at(i), 4, 4) for i, c in enumerate(covs)]).reshape(
+            n, 4, 4
+        ),
+        _parse_map(entry(fin, "map", fin_at), fin_at.at("map")),
+    )
+    rt_at = top.at("runtime")
+    rt = table(entry(data, "runtime", top), rt_at, ("total_s", "peak_memory_mb"))
+    runtime = Runtime(
+        number(entry(rt, "total_s", rt_at), rt_at.at("total_s"), low=0),
+        number(entry(rt, "peak_memory_mb", rt_at), rt_at.at("peak_memory_mb"), low=0),
+    )
+    truth = parse_truth(data["truth"], top.at("truth"), n) if "truth" in data else None
+    bound = None
+    if "bound" in data:
+        b_at = top.at("bound")
+        b = table(data["bound"], b_at, ("vehicle_std", "landmark_std"))
+        stds = sequence(entry(b, "landmark_std", b_at), b_at.at("landmark_std"))
+        landmark = np.array(
+            [
+                [math.inf] * 3 if s is None else vector(s, b_at.at("landmark_std").at(i), 3, low=0)
+                for i, s in enumerate(stds)
+            ]
+        ).reshape(-1, 3)
+        bound = Bound(matrix(entry(b, "vehicle_std", b_at), b_at.at("vehicle_std"), n, 4, low=0), landmark)
+    return Estimate(
+        backend=text(entry(data, "backend", top), top.at("backend"), BACKENDS),
+        likelihood=text(entry(data, "likelihood", top), top.at("likelihood"), VARIANTS),
+        config=dict(table(entry(data, "config", top), top.at("config"))),
+        steps=tuple(steps),
+        final=final,
+        runtime=runtime,
+        bound=bound,
+        truth=truth,
+    )
+
+
+def read_result(path: str | Path) -> Estimate:
+    """Read and validate a result file."""
+    return parse_result(load_json(path), str(path))

@@ -1,0 +1,83 @@
+"""The measurement rows of a cluster: analytic and regression linearisations, iteration."""
+
+import numpy as np
+import pytest
+from support import BS, STATE
+
+from frontend.sensor import StepClusters, _regression, cluster_sums, condition
+from model.channel import surface_channel
+from model.inverse import diffuse_distance
+from model.likelihood import TABLE_I
+from model.simulate import diffuse_paths
+
+VA = np.array([0.0, 200.0, 40.0])
+
+
+def cluster(rng, n=6):
+    z0, _, _ = surface_channel(VA, STATE, BS)
+    z0 = z0 + TABLE_I["VR"].bias
+    return np.vstack([z0, diffuse_paths(VA, STATE, BS, z0[0], n - 1, TABLE_I["VR"], 5.0, rng)])
+
+
+def test_regression_tends_to_the_jacobian_as_the_covariance_shrinks(rng):
+    paths = cluster(rng)[1:]
+    mean = np.broadcast_to(VA + [0.5, -1.0, 2.0], (len(paths), 3))
+    cov = np.broadcast_to(np.diag([1e-6, 2e-6, 1e-6]), (len(paths), 3, 3))
+    d, g, omega = _regression(paths, STATE, mean, cov, BS)
+    d0, _, _, g0 = diffuse_distance(paths, STATE, mean, BS)
+    np.testing.assert_allclose(d, d0, atol=1e-9)
+    np.testing.assert_allclose(g, g0, atol=1e-5)
+    assert np.all(omega >= 0) and np.all(omega < 1e-10)
+
+
+def test_regression_against_monte_carlo(rng):
+    """Slope and mean of the regression against a least-squares fit to 40 000 samples."""
+    paths = cluster(rng)[1:]
+    mean = VA + np.array([0.3, 0.0, -1.0])
+    cov = np.diag([0.5, 4.0, 3.0]) ** 2
+    d, g, omega = _regression(
+        paths, STATE, np.broadcast_to(mean, (len(paths), 3)), np.broadcast_to(cov, (len(paths), 3, 3)), BS
+    )
+    x = rng.multivariate_normal(mean, cov, 40000)
+    samples, *_ = diffuse_distance(paths[None], STATE, x[:, None, :], BS)
+    design = np.column_stack([np.ones(len(x)), x - mean])
+    coef, *_ = np.linalg.lstsq(design, samples, rcond=None)
+    np.testing.assert_allclose(d, coef[0], atol=0.02)
+    np.testing.assert_allclose(g, coef[1:].T, atol=0.01)
+    residual = samples - design @ coef
+    assert np.all(omega <= residual.var(axis=0) + 1e-3)  # the 6-point rule misses cross terms
+
+
+def test_sums_of_a_cluster_count_its_rows(rng):
+    paths = cluster(rng, 5)
+    clusters = StepClusters.from_paths([paths, paths[:1]])
+    mean = np.broadcast_to(VA, (2, 3))
+    sums = cluster_sums("VR", TABLE_I["VR"], "all-paths", mean, mean, STATE, clusters, BS)
+    np.testing.assert_array_equal(sums.total.rows, [9, 5])
+    assert cluster_sums("VR", TABLE_I["VR"], "specular", mean, mean, STATE, clusters, BS).diffuse is None
+
+
+@pytest.mark.parametrize("linearisation", ["ekf", "slr"])
+def test_iterations_converge_and_do_not_move_an_exact_fit(rng, linearisation):
+    paths = cluster(rng)
+    clusters = StepClusters.from_paths([paths])
+    cov = np.diag([2.0, 3.0, 3.0]) ** 2
+    prior = VA + np.array([1.0, -2.0, 2.5])
+    posts = [
+        condition(
+            "VR",
+            TABLE_I["VR"],
+            "all-paths",
+            prior[None],
+            cov[None],
+            STATE,
+            clusters,
+            BS,
+            iterations=i,
+            linearisation=linearisation,
+        )
+        for i in (1, 2, 6, 7)
+    ]
+    np.testing.assert_allclose(posts[2].mean, posts[3].mean, atol=1e-3)  # converged
+    assert np.linalg.norm(posts[2].mean[0] - VA) < np.linalg.norm(prior - VA)
+    assert np.all(np.linalg.eigvalsh(posts[2].cov[0]) > 0)

@@ -1,0 +1,123 @@
+"""`slam5g run --known-vehicle` and `slam5g evaluate` end to end."""
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from model.measurements import read_measurements
+from slam5g.cli import main
+from slam5g.results import estimate_to_dict, parse_result, read_result
+
+ROOT = Path(__file__).resolve().parents[2]
+UNSEEN = sorted((ROOT / "tests" / "data" / "scenarios").glob("*.toml"))
+
+
+@pytest.fixture(scope="module")
+def paper_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("run")
+    assert main(["run", "paper", "--known-vehicle", "--seed", "1", "--out", str(out)]) == 0
+    return out
+
+
+def test_run_writes_results_metrics_and_plots(paper_run):
+    names = {p.name for p in paper_run.iterdir()}
+    assert {"result-filter-all-paths.json", "result-filter-specular.json", "metrics.json"} <= names
+    assert {"gospa-per-type.png", "gospa-overall.png", "map.png"} <= names
+    metrics = json.loads((paper_run / "metrics.json").read_text())["results"]
+    assert [(m["backend"], m["likelihood"]) for m in metrics] == [
+        ("filter", "all-paths"),
+        ("filter", "specular"),
+    ]
+
+
+def test_paper_run_maps_all_four_surfaces_with_the_right_types(paper_run):
+    result = read_result(paper_run / "result-filter-all-paths.json")
+    last = result.steps[-1].map
+    truth = result.truth.landmarks
+    assert sorted(e.type for e in last) == sorted(t for t, _ in truth)
+    for t, x in truth:
+        assert min(np.linalg.norm(e.position - x) for e in last if e.type == t) < 2.0
+    m = json.loads((paper_run / "metrics.json").read_text())["results"][0]
+    assert all(v is not None for v in m["time_to_map"].values())
+    assert m["type_accuracy"] == 1.0 and m["vehicle"]["nees"] is None and m["vehicle"]["position_mae"] == 0.0
+    assert m["gospa"]["overall"][-1] < 2.0 and len(m["gospa"]["overall"]) == 40
+
+
+def test_result_files_round_trip(paper_run):
+    path = paper_run / "result-filter-specular.json"
+    doc = json.loads(path.read_text())
+    assert estimate_to_dict(parse_result(doc, str(path))) == doc
+    assert doc["config"]["known_vehicle"] is True and doc["config"]["seed"] == 1
+    assert len(doc["bound"]["landmark_std"]) == 4 and np.all(np.array(doc["bound"]["vehicle_std"]) == 0)
+
+
+def test_evaluate_reproduces_the_run_metrics(paper_run, tmp_path, capsys):
+    files = [str(paper_run / f"result-filter-{v}.json") for v in ("all-paths", "specular")]
+    out = tmp_path / "m.json"
+    assert main(["evaluate", *files, "--out", str(out)]) == 0
+    again = json.loads(out.read_text())["results"]
+    before = json.loads((paper_run / "metrics.json").read_text())["results"]
+    for a, b in zip(again, before, strict=True):
+        assert a["gospa"] == b["gospa"] and a["time_to_map"] == b["time_to_map"]
+    assert "| filter | all-paths |" in capsys.readouterr().out
+
+
+def test_run_reads_a_measurement_file(tmp_path):
+    m = tmp_path / "m.json"
+    assert main(["simulate", "kim2020", "--seed", "2", "--steps", "6", "--out", str(m)]) == 0
+    out = tmp_path / "o"
+    args = ["run", "kim2020", "--known-vehicle", "--measurements", str(m), "--likelihood", "specular"]
+    assert main([*args, "--out", str(out)]) == 0
+    result = read_result(out / "result-filter-specular.json")
+    assert len(result.steps) == 6 and result.config["measurements"] == str(m)
+    np.testing.assert_array_equal(result.truth.trajectory, read_measurements(m).truth.trajectory)
+
+
+def test_run_checks_the_measurements_against_the_scenario(tmp_path, capsys):
+    m = tmp_path / "m.json"
+    main(["simulate", "kim2020", "--steps", "2", "--out", str(m)])
+    doc = json.loads(m.read_text())
+    doc["dt"] = 0.25
+    del doc["truth"]
+    for c in (c for s in doc["steps"] for c in s["clusters"]):
+        c.pop("source")
+    m.write_text(json.dumps(doc))
+    assert (
+        main(["run", "kim2020", "--known-vehicle", "--measurements", str(m), "--out", str(tmp_path / "o")])
+        == 2
+    )
+    assert "dt: found 0.25, expected 0.5" in capsys.readouterr().err
+    doc["dt"] = 0.5
+    m.write_text(json.dumps(doc))
+    assert (
+        main(["run", "kim2020", "--known-vehicle", "--measurements", str(m), "--out", str(tmp_path / "o")])
+        == 2
+    )
+    assert "--known-vehicle needs the true trajectory" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("path", UNSEEN, ids=[p.stem for p in UNSEEN])
+def test_unseen_scenarios_are_mapped(path, tmp_path):
+    """Scenarios nothing was tuned on: every surface mapped with the right type."""
+    out = tmp_path / "o"
+    assert (
+        main(
+            [
+                "run",
+                str(path),
+                "--known-vehicle",
+                "--likelihood",
+                "all-paths",
+                "--seed",
+                "3",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
+    m = json.loads((out / "metrics.json").read_text())["results"][0]
+    assert all(v is not None for v in m["time_to_map"].values())
+    assert m["type_accuracy"] == 1.0 and m["final"]["gospa_overall"] < 3.0
