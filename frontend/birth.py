@@ -60,7 +60,7 @@ def _inverse(kind: str, z: Array, state: Array, bs: Array) -> Array:
 
 
 def birth_gaussian(kind: str, first: Array, std: Array, state: Array, bs: Array) -> tuple[Array, Array]:
-    """μ_b and P_b of first paths ``first`` (J, 5) (bias removed) at states (..., 1, 7).
+    """μ_b and P_b of first paths ``first`` (T, 5) (bias removed) at states (T, 7).
 
     Symmetric sigma points z0 ± sqrt(d) σ_i e_i over the d parameters the inverse uses; the
     covariance is taken about the inverse of z0 itself, which is the mean.
@@ -71,29 +71,30 @@ def birth_gaussian(kind: str, first: Array, std: Array, state: Array, bs: Array)
     offsets = np.zeros((2 * d, 5))
     offsets[np.arange(d), used] = math.sqrt(d) * std[used]
     offsets[d + np.arange(d), used] = -math.sqrt(d) * std[used]
-    sigma = first[None, :, :] + offsets[:, None, :]  # (2d, J, 5)
-    points = _inverse(kind, sigma, state[..., None, :, :], bs)  # (..., 2d, J, 3)
-    dev = points - mean[..., None, :, :]
-    cov = np.einsum("...sji,...sjk->...jik", dev, dev) / (2 * d)
+    sigma = first[:, None, :] + offsets[None, :, :]  # (T, 2d, 5)
+    points = _inverse(kind, sigma, state[:, None, :], bs)  # (T, 2d, 3)
+    dev = points - mean[:, None, :]
+    cov = np.einsum("tsi,tsk->tik", dev, dev) / (2 * d)
     return mean, cov
 
 
 def newborns(params: PmbmParams, clusters: StepClusters, states: Array) -> Newborns:
     """The newborn of every cluster for every particle state (N, 7)."""
     bs = params.bs
-    state = states[:, None, :]
     n, j, m = len(states), clusters.count, len(params.types)
-    log_terms = np.full((n, j, m), -math.inf)
-    means = np.empty((n, j, m, 3))
-    covs = np.empty((n, j, m, 3, 3))
+    pair_state = np.repeat(states, j, axis=0)  # pairs (particle, cluster), particle-major
+    paths = clusters.pairs(np.tile(np.arange(j), n))
+    log_terms = np.full((n * j, m), -math.inf)
+    means = np.empty((n * j, m, 3))
+    covs = np.empty((n * j, m, 3, 3))
     log_prior = params.log_type_prior()
     for t, kind in enumerate(params.types):
         row = params.likelihood[kind]
-        mean, cov = birth_gaussian(kind, clusters.first - row.bias, row.std, state, bs)
+        mean, cov = birth_gaussian(kind, paths.first - row.bias, row.std, pair_state, bs)
         log_diffuse = 0.0
-        if params.variant == "all-paths" and row.multipath and clusters.diffuse.shape[0]:
+        if params.variant == "all-paths" and row.multipath and len(paths.pair):
             # Σ_l log N(d̂^l(z^l, s, μ_b); μ_d, σ_d²), point-evaluated at μ_b (SPEC §6)
-            dif = cluster_sums(kind, row, params.variant, mean, mean, state, clusters, bs, AOD_ROWS).diffuse
+            dif = cluster_sums(kind, row, params.variant, mean, mean, pair_state, paths, bs, AOD_ROWS).diffuse
             assert dif is not None
             log_diffuse = -0.5 * (dif.quadratic + dif.log_var + dif.rows * math.log(2 * math.pi))
         if kind != "SP":
@@ -103,34 +104,40 @@ def newborns(params: PmbmParams, clusters: StepClusters, states: Array) -> Newbo
                 params.variant,
                 mean,
                 cov,
-                state,
-                clusters,
+                pair_state,
+                paths,
                 bs,
                 iterations=params.iterations,
                 linearisation=params.linearisation,
                 first_rows=AOD_ROWS,
             )
-            means[:, :, t], covs[:, :, t] = post.mean, post.cov
+            means[:, t], covs[:, t] = post.mean, post.cov
         else:
-            means[:, :, t], covs[:, :, t] = mean, cov
+            means[:, t], covs[:, t] = mean, cov
         p_d = detection_probability(
-            kind, mean, state, bs, params.detection_probability, params.visibility_radius
+            kind, mean, pair_state, bs, params.detection_probability, params.visibility_radius
         )
         away = np.linalg.norm(mean - bs, axis=-1) >= params.birth.min_bs_distance
         with np.errstate(divide="ignore"):
             log_valid = np.log(np.where(away, p_d, 0.0) / params.detection_probability)
-        log_terms[:, :, t] = log_prior[t] + log_valid
+        log_terms[:, t] = log_prior[t] + log_valid
         if params.variant == "all-paths":
-            log_terms[:, :, t] += row.log_size(clusters.size) + log_diffuse
+            log_terms[:, t] += row.log_size(paths.size) + log_diffuse
     log_rho = (
         params.birth.log_weight(params.clutter, params.detection_probability)
         + math.log(params.detection_probability)
         + logsumexp(log_terms, axis=-1)
     )
-    log_c = np.broadcast_to(params.log_clutter(clusters.size), (n, j))
+    log_c = np.tile(params.log_clutter(clusters.size), n)
     log_weight = np.logaddexp(log_c, log_rho)
     with np.errstate(invalid="ignore"):
         existence = np.where(np.isfinite(log_rho), np.exp(log_rho - log_weight), 0.0)
         type_weights = np.exp(log_terms - logsumexp(log_terms, axis=-1, keepdims=True))
     type_weights = np.where(np.isfinite(type_weights), type_weights, 1.0 / m)
-    return Newborns(log_weight, existence, type_weights, means, covs)
+    return Newborns(
+        log_weight.reshape(n, j),
+        existence.reshape(n, j),
+        type_weights.reshape(n, j, m),
+        means.reshape(n, j, m, 3),
+        covs.reshape(n, j, m, 3, 3),
+    )

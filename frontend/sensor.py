@@ -1,9 +1,11 @@
 """The sensor as the filter sees it: a step's clusters as arrays, the measurement rows they give
 a landmark position (first path and diffuse distances), and the detection probability.
 
-Rows are linearised at a point x_lin and expressed as residuals at the prior mean μ
-(ẽ = y - g(x_lin) + G (x_lin - μ)), so one function serves the EKF (x_lin = μ), the iterated EKF
-and the birth conditioning.
+The rows are computed for a flat batch of T *pairs* (a landmark Gaussian, a vehicle state, a
+cluster): the filter gates first and then updates only the pairs that can associate, and a
+newborn is a pair of a particle and a cluster.  Rows are linearised at a point x_lin and
+expressed as residuals at the prior mean μ (ẽ = y - g(x_lin) + G (x_lin - μ)), so one function
+serves the EKF, the iterated updates and the birth conditioning.
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ from model.inverse import diffuse_distance
 from model.likelihood import TypeLikelihood, Variant
 
 Array = NDArray[np.float64]
+Index = NDArray[np.int64]
 
 FIRST_PATH_ROWS = np.arange(5)
 AOD_ROWS = np.array([3, 4])
@@ -35,16 +38,14 @@ class StepClusters:
     ----------
     first : (J, 5) first paths z0.
     size : (J,) cluster sizes |Z|.
-    diffuse : (P, 5) every diffuse path (l >= 1) of the step.
-    owner : (P,) the cluster of each diffuse path.
-    membership : (P, J) one-hot owner matrix, for per-cluster sums.
+    diffuse : (P, 5) every diffuse path (l >= 1) of the step, grouped by cluster.
+    start : (J,) index in ``diffuse`` of each cluster's first diffuse path.
     """
 
     first: Array
-    size: NDArray[np.int64]
+    size: Index
     diffuse: Array
-    owner: NDArray[np.int64]
-    membership: Array
+    start: Index
 
     @classmethod
     def from_paths(cls, clusters: Sequence[ArrayLike]) -> StepClusters:
@@ -53,20 +54,55 @@ class StepClusters:
             raise ValueError("StepClusters: a cluster has no path")
         first = np.array([p[0] for p in paths]).reshape(-1, 5)
         size = np.array([len(p) for p in paths], dtype=np.int64)
-        diffuse = np.vstack([p[1:] for p in paths]) if paths else np.empty((0, 5))
-        owner = np.repeat(np.arange(len(paths)), size - 1)
-        membership = np.zeros((len(owner), len(paths)))
-        membership[np.arange(len(owner)), owner] = 1.0
-        return cls(first, size, diffuse.reshape(-1, 5), owner, membership)
+        diffuse = np.vstack([p[1:] for p in paths]).reshape(-1, 5) if paths else np.empty((0, 5))
+        start = (
+            np.concatenate([[0], np.cumsum(size - 1)[:-1]]).astype(np.int64)
+            if paths
+            else np.empty(0, np.int64)
+        )
+        return cls(first, size, diffuse, start)
 
     @property
     def count(self) -> int:
         return len(self.first)
 
+    def pairs(self, cluster: Index) -> PairPaths:
+        """The paths of pairs whose clusters are ``cluster`` (T,)."""
+        cluster = np.asarray(cluster, dtype=np.int64)
+        counts = self.size[cluster] - 1
+        pair = np.repeat(np.arange(len(cluster)), counts)
+        within = np.arange(len(pair)) - np.repeat(np.cumsum(counts) - counts, counts)
+        return PairPaths(
+            self.first[cluster], self.size[cluster], self.diffuse[self.start[cluster][pair] + within], pair
+        )
+
+
+@dataclass(frozen=True, eq=False)
+class PairPaths:
+    """The paths of T pairs: first paths (T, 5), sizes (T,), and the diffuse paths (Q, 5) with the
+    pair each belongs to (Q,), grouped by pair."""
+
+    first: Array
+    size: Index
+    diffuse: Array
+    pair: Index
+
+    def __len__(self) -> int:
+        return len(self.first)
+
+
+def _segment_sum(values: Array, pair: Index, n: int) -> Array:
+    """Sum ``values`` (Q, ...) over runs of equal, non-decreasing ``pair`` into (n, ...)."""
+    out = np.zeros((n, *values.shape[1:]))
+    if len(pair):
+        starts = np.flatnonzero(np.r_[True, pair[1:] != pair[:-1]])
+        out[pair[starts]] = np.add.reduceat(values, starts, axis=0)
+    return out
+
 
 @dataclass(frozen=True)
 class ClusterSums:
-    """Information sums of the first-path rows and of the diffuse rows, per cluster."""
+    """Information sums of the first-path rows and of the diffuse rows, per pair."""
 
     first: RowSums
     diffuse: RowSums | None
@@ -83,12 +119,12 @@ def cluster_sums(
     prior_mean: Array,
     x_lin: Array,
     state: Array,
-    clusters: StepClusters,
+    paths: PairPaths,
     bs: Array,
-    first_rows: NDArray[np.int64] = FIRST_PATH_ROWS,
+    first_rows: Index = FIRST_PATH_ROWS,
     lin_cov: Array | None = None,
 ) -> ClusterSums:
-    """Rows of every cluster for a landmark of type ``kind``, linearised at ``x_lin``.
+    """Rows of each pair's cluster for a landmark of type ``kind``, linearised at ``x_lin``.
 
     First path: ẽ = wrap(z0 - bias - h(x_lin, s)) + H (x_lin - μ), variances first_path_std²
     (the components ``first_rows`` only).  All-paths variant and a type with diffuse paths: one
@@ -104,38 +140,38 @@ def cluster_sums(
 
     Parameters
     ----------
-    prior_mean, x_lin : (..., J, 3) the prior mean and the linearisation point per cluster [m].
-    state : (..., 1, 7) vehicle states, broadcast over the clusters.
-    lin_cov : (..., J, 3, 3) covariance of the regression density, or None for the EKF rows.
+    prior_mean, x_lin : (T, 3) the prior mean and the linearisation point of each pair [m].
+    state : (T, 7) the vehicle state of each pair.
+    paths : the pairs' clusters.
+    lin_cov : (T, 3, 3) covariance of the regression density, or None for the analytic rows.
 
     Returns
     -------
-    Sums with batch shape (..., J).
+    Sums with batch shape (T,).
     """
     h, dh, _ = channel(kind, x_lin, state, bs)
-    offset = x_lin - prior_mean
-    e = wrap_channel(clusters.first - row.bias - h) + np.einsum("...ri,...i->...r", dh, offset)
-    first = row_sums(e[..., first_rows], dh[..., first_rows, :], row.std[first_rows] ** 2)
-    if variant == "specular" or not row.multipath or clusters.diffuse.shape[0] == 0:
+    e = wrap_channel(paths.first - row.bias - h) + np.einsum("tri,ti->tr", dh, x_lin - prior_mean)
+    first = row_sums(e[:, first_rows], dh[:, first_rows, :], row.std[first_rows] ** 2)
+    if variant == "specular" or not row.multipath or len(paths.pair) == 0:
         return ClusterSums(first, None)
     assert row.diffuse_mean is not None and row.diffuse_std is not None
-    owner = clusters.owner
-    x_p = x_lin[..., owner, :]
+    q = paths.pair
+    x_q = x_lin[q]
     if lin_cov is None:
-        d, _, _, g = diffuse_distance(clusters.diffuse, state, x_p, bs)
+        d, _, _, g = diffuse_distance(paths.diffuse, state[q], x_q, bs)
         var = np.full(d.shape, row.diffuse_std**2)
     else:
-        d, g, omega = _regression(clusters.diffuse, state, x_p, lin_cov[..., owner, :, :], bs)
+        d, g, omega = _regression(paths.diffuse, state[q], x_q, lin_cov[q], bs)
         var = row.diffuse_std**2 + omega
-    e_d = row.diffuse_mean - d + np.sum(g * (x_p - prior_mean[..., owner, :]), axis=-1)
-    m = clusters.membership
-    w = g / var[..., None]
+    e_d = row.diffuse_mean - d + np.sum(g * (x_q - prior_mean[q]), axis=-1)
+    w = g / var[:, None]
+    n = len(paths)
     diffuse = RowSums(
-        info=np.einsum("...pi,...pk,pj->...jik", w, g, m),
-        vector=np.einsum("...pi,...p,pj->...ji", w, e_d, m),
-        quadratic=np.einsum("...p,pj->...j", e_d**2 / var, m),
-        log_var=np.einsum("...p,pj->...j", np.log(var), m),
-        rows=np.broadcast_to((clusters.size - 1).astype(float), e.shape[:-1]),
+        info=_segment_sum(w[:, :, None] * g[:, None, :], q, n),
+        vector=_segment_sum(w * e_d[:, None], q, n),
+        quadratic=_segment_sum(e_d**2 / var, q, n),
+        log_var=_segment_sum(np.log(var), q, n),
+        rows=(paths.size - 1).astype(float),
     )
     return ClusterSums(first, diffuse)
 
@@ -143,12 +179,12 @@ def cluster_sums(
 def _regression(paths: Array, state: Array, mean: Array, cov: Array, bs: Array) -> tuple[Array, Array, Array]:
     """Statistical linear regression of d̂(z^l, s, x) over x ~ N(mean, cov), per diffuse path.
 
-    Returns the mean ḡ (..., P), the regression Jacobian G (..., P, 3) and the residual variance Ω
-    (..., P), from the six symmetric sigma points mean ± √3 L e_i (L L^T = cov).
+    Returns the mean ḡ (Q,), the regression Jacobian G (Q, 3) and the residual variance Ω (Q,),
+    from the six symmetric sigma points mean ± √3 L e_i (L Lᵀ = cov).
     """
     chol = np.linalg.cholesky(cov + 1e-12 * np.eye(3))
-    offsets = np.sqrt(3.0) * np.concatenate([chol, -chol], axis=-1)  # (..., P, 3, 6)
-    points = mean[..., :, None] + offsets  # (..., P, 3, 6)
+    offsets = np.sqrt(3.0) * np.concatenate([chol, -chol], axis=-1)  # (Q, 3, 6)
+    points = mean[..., :, None] + offsets
     d, *_ = diffuse_distance(paths[..., None, :], state[..., None, :], np.swapaxes(points, -1, -2), bs)
     mean_d = d.mean(axis=-1)
     dev = d - mean_d[..., None]
@@ -160,14 +196,12 @@ def _regression(paths: Array, state: Array, mean: Array, cov: Array, bs: Array) 
 
 @dataclass(frozen=True, eq=False)
 class Conditioned:
-    """A Gaussian conditioned on clusters: posterior (..., J, 3) and (..., J, 3, 3), the log
-    marginal likelihood of the rows used (..., J) and the first-path Mahalanobis distance about
-    the prior (..., J), for gating."""
+    """Gaussians conditioned on clusters: posterior (T, 3) and (T, 3, 3) and the log marginal
+    likelihood of the rows used (T,)."""
 
     mean: Array
     cov: Array
     log_marginal: Array
-    first_mahalanobis: Array
 
 
 def condition(
@@ -177,14 +211,14 @@ def condition(
     mean: Array,
     cov: Array,
     state: Array,
-    clusters: StepClusters,
+    paths: PairPaths,
     bs: Array,
     *,
     iterations: int = 1,
     linearisation: str = "slr",
-    first_rows: NDArray[np.int64] = FIRST_PATH_ROWS,
+    first_rows: Index = FIRST_PATH_ROWS,
 ) -> Conditioned:
-    """Condition N(mean, cov) (..., J, 3) on each cluster's rows (:func:`cluster_sums`).
+    """Condition N(mean, cov) (T, 3) on each pair's cluster rows (:func:`cluster_sums`).
 
     The first pass linearises about the prior; each further pass about the latest posterior
     (iterated EKF, or iterated posterior linearisation with ``linearisation = "slr"``), always
@@ -192,14 +226,25 @@ def condition(
     """
     prior_info = inverse(cov)
     x_lin, lin_cov = mean, (cov if linearisation == "slr" else None)
-    for it in range(iterations):
-        sums = cluster_sums(kind, row, variant, mean, x_lin, state, clusters, bs, first_rows, lin_cov)
-        if it == 0:
-            gate = mahalanobis(cov, sums.first, prior_info)
+    post_cov, log_marginal = cov, np.zeros(len(mean))
+    for _ in range(iterations):
+        sums = cluster_sums(kind, row, variant, mean, x_lin, state, paths, bs, first_rows, lin_cov)
         x_lin, post_cov, log_marginal = update(mean, cov, sums.total, prior_info)
         if lin_cov is not None:
             lin_cov = post_cov
-    return Conditioned(x_lin, post_cov, log_marginal, gate)
+    return Conditioned(x_lin, post_cov, log_marginal)
+
+
+def first_path_gate(
+    kind: str, row: TypeLikelihood, mean: Array, cov: Array, state: Array, clusters: StepClusters, bs: Array
+) -> Array:
+    """First-path Mahalanobis distance (S, J) of every landmark Gaussian (S) and cluster (J):
+    eᵀ (H P Hᵀ + R)⁻¹ e with e = wrap(z0 - bias - h(μ, s)), H linearised at the mean."""
+    h, dh, _ = channel(kind, mean, state, bs)
+    e = wrap_channel(clusters.first[None, :, :] - row.bias - h[:, None, :])
+    var = np.broadcast_to(row.std**2, e.shape)
+    sums = row_sums(e, np.broadcast_to(dh[:, None], (*e.shape, 3)), var)
+    return mahalanobis(cov[:, None], sums)
 
 
 def detection_probability(

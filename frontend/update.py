@@ -15,7 +15,7 @@ one.  The landmark update (SPEC §6) linearises the first path analytically and 
 analytically (``linearisation = "ekf"``) or by statistical linear regression over the prior
 (``"slr"``, the default: see :func:`frontend.sensor.cluster_sums`); with ``iterations`` > 1 both
 are redone about the latest posterior (iterated EKF, or iterated posterior linearisation).
-Pairs whose first-path Mahalanobis distance exceeds the gate get ρ = 0.
+Pairs whose first-path Mahalanobis distance exceeds the gate get ρ = 0 and are not updated.
 """
 
 from __future__ import annotations
@@ -28,10 +28,13 @@ from numpy.typing import NDArray
 from scipy.special import logsumexp
 
 from frontend.params import PmbmParams
-from frontend.sensor import StepClusters, condition, detection_probability
+from frontend.sensor import StepClusters, condition, detection_probability, first_path_gate
 from model.channel import los_channel
 
 Array = NDArray[np.float64]
+
+#: Types whose weight in a Bernoulli is below this are not updated (their ρ_m counts as 0).
+NEGLIGIBLE_TYPE_WEIGHT = 1e-12
 
 
 @dataclass(frozen=True, eq=False)
@@ -95,6 +98,10 @@ def detect(
 ) -> Detections:
     """Case d) for every Bernoulli (S) and cluster (J).
 
+    Only the (Bernoulli, cluster, type) triples that pass the first-path gate, with a type weight
+    above ``NEGLIGIBLE_TYPE_WEIGHT`` and a non-zero p_D, are updated; the others get ρ_m = 0 (and,
+    where they are not updated, the prior Gaussian).
+
     Parameters
     ----------
     existence : (S,); type_weights : (S, M); mean : (S, M, 3); cov : (S, M, 3, 3)
@@ -102,30 +109,36 @@ def detect(
     p_d : (S, M) detection probabilities of the type means.
     """
     s, j, m = len(existence), clusters.count, len(params.types)
-    state = states[:, None, :]
     log_terms = np.full((s, j, m), -math.inf)
-    means = np.empty((s, j, m, 3))
-    covs = np.empty((s, j, m, 3, 3))
+    means = np.broadcast_to(mean[:, None], (s, j, m, 3)).copy()
+    covs = np.broadcast_to(cov[:, None], (s, j, m, 3, 3)).copy()
     with np.errstate(divide="ignore"):
         log_prior = np.log(type_weights * p_d) + np.log(existence)[:, None]
     for t, kind in enumerate(params.types):
         row = params.likelihood[kind]
+        live = np.flatnonzero((type_weights[:, t] > NEGLIGIBLE_TYPE_WEIGHT) & (p_d[:, t] > 0))
+        if live.size == 0 or j == 0:
+            continue
+        gate = first_path_gate(kind, row, mean[live, t], cov[live, t], states[live], clusters, params.bs)
+        i, c = np.nonzero(gate <= params.gate)
+        if i.size == 0:
+            continue
+        rows = live[i]
         post = condition(
             kind,
             row,
             params.variant,
-            np.broadcast_to(mean[:, None, t], (s, j, 3)),
-            np.broadcast_to(cov[:, None, t], (s, j, 3, 3)),
-            state,
-            clusters,
+            mean[rows, t],
+            cov[rows, t],
+            states[rows],
+            clusters.pairs(c),
             params.bs,
             iterations=params.iterations,
             linearisation=params.linearisation,
         )
-        means[:, :, t], covs[:, :, t], log_marginal = post.mean, post.cov, post.log_marginal
-        gated = post.first_mahalanobis > params.gate
-        log_l = log_marginal + (row.log_size(clusters.size) if params.variant == "all-paths" else 0.0)
-        log_terms[:, :, t] = np.where(gated, -math.inf, log_prior[:, None, t] + log_l)
+        means[rows, c, t], covs[rows, c, t] = post.mean, post.cov
+        log_l = post.log_marginal + (row.log_size(clusters.size[c]) if params.variant == "all-paths" else 0.0)
+        log_terms[rows, c, t] = log_prior[rows, t] + log_l
     log_weight = logsumexp(log_terms, axis=-1)
     with np.errstate(invalid="ignore"):
         w = np.exp(log_terms - log_weight[..., None])

@@ -50,17 +50,27 @@ def test_regression_against_monte_carlo(rng):
 
 def test_sums_of_a_cluster_count_its_rows(rng):
     paths = cluster(rng, 5)
-    clusters = StepClusters.from_paths([paths, paths[:1]])
-    mean = np.broadcast_to(VA, (2, 3))
-    sums = cluster_sums("VR", TABLE_I["VR"], "all-paths", mean, mean, STATE, clusters, BS)
-    np.testing.assert_array_equal(sums.total.rows, [9, 5])
-    assert cluster_sums("VR", TABLE_I["VR"], "specular", mean, mean, STATE, clusters, BS).diffuse is None
+    clusters = StepClusters.from_paths([paths, paths[:1], paths[:3]])
+    pairs = clusters.pairs(np.array([2, 0, 1, 0]))
+    mean = np.broadcast_to(VA, (4, 3))
+    state = np.tile(STATE, (4, 1))
+    sums = cluster_sums("VR", TABLE_I["VR"], "all-paths", mean, mean, state, pairs, BS)
+    np.testing.assert_array_equal(sums.total.rows, [7, 9, 5, 9])
+    np.testing.assert_array_equal(pairs.diffuse[pairs.pair == 1], paths[1:])
+    np.testing.assert_array_equal(pairs.diffuse[pairs.pair == 0], paths[1:3])
+    # the sums of a pair do not depend on the other pairs of the batch
+    alone = cluster_sums(
+        "VR", TABLE_I["VR"], "all-paths", mean[:1], mean[:1], state[:1], clusters.pairs(np.array([0])), BS
+    )
+    np.testing.assert_allclose(alone.total.info[0], sums.total.info[1])
+    np.testing.assert_allclose(alone.total.quadratic[0], sums.total.quadratic[3])
+    assert cluster_sums("VR", TABLE_I["VR"], "specular", mean, mean, state, pairs, BS).diffuse is None
 
 
 @pytest.mark.parametrize("linearisation", ["ekf", "slr"])
-def test_iterations_converge_and_do_not_move_an_exact_fit(rng, linearisation):
+def test_iterations_converge_towards_the_truth(rng, linearisation):
     paths = cluster(rng)
-    clusters = StepClusters.from_paths([paths])
+    pairs = StepClusters.from_paths([paths]).pairs(np.array([0]))
     cov = np.diag([2.0, 3.0, 3.0]) ** 2
     prior = VA + np.array([1.0, -2.0, 2.5])
     posts = [
@@ -70,8 +80,8 @@ def test_iterations_converge_and_do_not_move_an_exact_fit(rng, linearisation):
             "all-paths",
             prior[None],
             cov[None],
-            STATE,
-            clusters,
+            STATE[None],
+            pairs,
             BS,
             iterations=i,
             linearisation=linearisation,
