@@ -12,10 +12,12 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from model.channel import channel
+from model.channel import channel, scatter_channel
+from model.environment import incidence_point, scatterer_visible, surface_plane, surface_visible
 from model.inverse import diffuse_distance
 from model.likelihood import LikelihoodModel, Variant
 from model.measurements import Measurements, parse_source
+from model.vehicle import transition
 
 Array = NDArray[np.float64]
 
@@ -51,4 +53,58 @@ def landmark_std(information: Array) -> Array:
     for j, a in enumerate(information):
         if np.linalg.matrix_rank(a) == 3:
             out[j] = np.sqrt(np.diag(np.linalg.inv(a)))
+    return out
+
+
+def vehicle_bound(
+    truth_trajectory: Array,
+    landmarks: list[tuple[str, Array]],
+    bs: Array,
+    likelihood: LikelihoodModel,
+    variant: Variant,
+    detection_probability: float,
+    bs_visible: list[bool],
+    visibility_radius: float | None,
+    dt: float,
+    process_noise_std: Array,
+    prior_std: Array,
+) -> Array:
+    """Posterior Cramér–Rao bound of [x, y, heading, B] per step with the true map (K, 4) stds.
+
+    The recursion of Tichavský et al. (1998) for additive Gaussian process noise:
+    J_1 = P_0⁻¹ + I_1, J_k = (Q + F J_{k-1}⁻¹ Fᵀ)⁻¹ + I_k, F the motion Jacobian at the true
+    state.  I_k is the expected measurement information at the true state: p_D Hᵀ R⁻¹ H for the
+    first path of every visible source (the BS where its line of sight is free), and in the
+    all-paths variant (E|Z| - 1) p_D gᵀ g / σ_d² for the diffuse paths of a multi-path surface,
+    with g = ∂d̂/∂s at a scatter point μ_d behind the incidence point.
+    """
+    q = np.diag(np.asarray(process_noise_std, dtype=float) ** 2)
+    info = np.diag(1.0 / np.asarray(prior_std, dtype=float) ** 2)
+    out = np.empty((len(truth_trajectory), 4))
+    for k, state in enumerate(truth_trajectory):
+        if k:
+            _, f = transition(truth_trajectory[k - 1], dt)
+            info = np.linalg.inv(q + f @ np.linalg.inv(info) @ f.T)
+        sources = [("BS", bs)] if bs_visible[k] else []
+        for kind, x in landmarks:
+            visible = (
+                scatterer_visible(x, state[:3], visibility_radius or 0.0)
+                if kind == "SP"
+                else surface_visible(x, state[:3], bs)
+            )
+            if visible:
+                sources.append((kind, x))
+        for kind, x in sources:
+            row = likelihood[kind]
+            _, _, dh_s = channel(kind, x, state, bs)
+            info = info + detection_probability * dh_s.T @ (dh_s / row.std[:, None] ** 2)
+            if variant == "all-paths" and row.multipath and row.diffuse_mean is not None and row.diffuse_std:
+                x0, _, _ = incidence_point(x, state[:3], bs)
+                _, n = surface_plane(x, bs)
+                z, _, _ = scatter_channel(x0 + row.diffuse_mean * n, state, bs)
+                _, _, g, _ = diffuse_distance(z, state, x, bs)
+                info = (
+                    info + detection_probability * (row.mean_size - 1) * np.outer(g, g) / row.diffuse_std**2
+                )
+        out[k] = np.sqrt(np.diag(np.linalg.inv(info)))
     return out

@@ -1,6 +1,7 @@
 """The filtering backend: the front end's own online estimate, as an :class:`Estimate`.
 
-With a known vehicle (the paper's mapping experiment) the PMBM map filter runs with one particle
+Full SLAM runs the Rao-Blackwellised particle filter (:func:`filter_slam`).  With a known
+vehicle (the paper's mapping experiment) the PMBM map filter runs with one particle
 at the true state of every step; its estimate at step k is the map of its best global hypothesis
 (SPEC §6 "Outputs"), and its final estimate the map at the last step.
 """
@@ -13,13 +14,17 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
+from tqdm import tqdm
 
-from backend.bound import landmark_information, landmark_std
+from backend.bound import landmark_information, landmark_std, vehicle_bound
 from backend.estimate import Bound, Estimate, FinalEstimate, MapEntry, Runtime, StepEstimate
 from frontend.params import PmbmParams
+from frontend.particles import ParticleParams, ParticleSlam
 from frontend.pmbm import Landmark, PmbmFilter
 from frontend.sensor import StepClusters
 from model.measurements import Measurements
+from model.scenario import Scenario
+from model.vehicle import ESTIMATED
 
 Array = NDArray[np.float64]
 
@@ -74,4 +79,94 @@ def filter_known_vehicle(
         runtime=Runtime(total, peak_memory_mb()),
         bound=bound,
         truth=measurements.truth,
+    )
+
+
+def filter_slam(
+    measurements: Measurements,
+    scenario: Scenario,
+    params: PmbmParams,
+    particles: ParticleParams,
+    rng: np.random.Generator,
+    config: dict[str, Any] | None = None,
+    progress: bool = False,
+) -> Estimate:
+    """Run the Rao-Blackwellised particle SLAM filter on ``measurements``.
+
+    The prior on the state of step 1 is N(initial_state + prior_offset, diag(prior_std)²) of the
+    scenario (SPEC §8), the process noise its ``process_noise_std``.  The online estimate at step k
+    is the weighted mean of the particles (before resampling) and the map of the best global
+    hypothesis of the heaviest particle; the final estimate the weighted ancestral trajectories of
+    the final particles and the final map.  With truth, the bound is the posterior Cramér–Rao
+    bound of the vehicle with the true map (:func:`backend.bound.vehicle_bound`) and the landmark
+    bound of :func:`backend.bound.landmark_information`.
+    """
+    vehicle = scenario.vehicle
+    prior = np.asarray(vehicle.initial_state, dtype=float)
+    prior[ESTIMATED] += np.asarray(vehicle.prior_offset)
+    start = time.perf_counter()
+    slam = ParticleSlam(
+        params,
+        particles,
+        prior,
+        np.asarray(vehicle.prior_std),
+        np.asarray(vehicle.process_noise_std),
+        measurements.dt,
+        rng,
+    )
+    steps = []
+    diagnostics = []
+    for step in tqdm(
+        measurements.steps, desc=f"SLAM {params.variant}", unit="step", disable=not progress, leave=False
+    ):
+        t0 = time.perf_counter()
+        out = slam.step(step.k, step_clusters(measurements, step.k))
+        heaviest = int(np.argmax(slam.log_weights))
+        entries = map_entries(slam.map.landmarks(heaviest))
+        steps.append(StepEstimate(step.k, out.mean, out.cov, entries, time.perf_counter() - t0))
+        diagnostics.append(
+            {
+                "k": step.k,
+                "ess": out.ess,
+                "resampled": out.resampled,
+                "degenerate": out.degenerate,
+                "proposal_paths": out.proposal_paths,
+            }
+        )
+    trajectory, trajectory_cov = slam.trajectory()
+    total = time.perf_counter() - start
+    bound = None
+    if measurements.truth is not None:
+        truth = measurements.truth
+        vehicle_std = vehicle_bound(
+            truth.trajectory,
+            list(truth.landmarks),
+            measurements.base_station,
+            params.likelihood,
+            params.variant,
+            params.detection_probability,
+            [params.bs_detection_probability(k) > 0 for k in range(1, len(steps) + 1)],
+            params.visibility_radius,
+            measurements.dt,
+            np.asarray(vehicle.process_noise_std),
+            np.asarray(vehicle.prior_std),
+        )
+        bound = Bound(
+            vehicle_std, landmark_std(landmark_information(measurements, params.likelihood, params.variant))
+        )
+    return Estimate(
+        backend="filter",
+        likelihood=params.variant,
+        config={
+            **(config or {}),
+            "known_vehicle": False,
+            "particles": particles.particles,
+            "proposal": particles.proposal,
+        },
+        steps=tuple(steps),
+        final=FinalEstimate(trajectory, trajectory_cov, steps[-1].map),
+        runtime=Runtime(total, peak_memory_mb()),
+        bound=bound,
+        truth=measurements.truth,
+        extra={"diagnostics": diagnostics, "slam": slam},
     )

@@ -18,8 +18,6 @@ from collections.abc import Iterator
 import numpy as np
 from numpy.typing import NDArray
 from scipy.optimize import linear_sum_assignment
-from scipy.sparse import csr_matrix
-from scipy.sparse.csgraph import connected_components
 
 Assignment = NDArray[np.int64]
 
@@ -78,15 +76,28 @@ def murty(cost: NDArray[np.float64]) -> Iterator[tuple[Assignment, float]]:
 
 def blocks(cost: NDArray[np.float64]) -> list[tuple[NDArray[np.int64], NDArray[np.int64]]]:
     """Independent blocks of a cost matrix: (rows, columns) of each connected component of the
-    bipartite graph of feasible pairs.  Columns no row can use are left out."""
+    bipartite graph of feasible pairs.  Columns no row can use are left out.
+
+    Rows are connected when they share a feasible column; components come from repeated
+    boolean products of the (n, n) row adjacency (n is small here).
+    """
     feasible = np.isfinite(cost)
-    n, m = cost.shape
-    rows, cols = np.nonzero(feasible)
-    graph = csr_matrix((np.ones(rows.size), (rows, n + cols)), shape=(n + m, n + m))
-    _, label = connected_components(graph, directed=False)
+    shared = feasible.astype(np.int64)
+    adjacency = ((shared @ shared.T) > 0) | np.eye(len(cost), dtype=bool)
+    reach = adjacency
+    while True:
+        grown = (reach.astype(np.int64) @ adjacency.astype(np.int64)) > 0
+        if np.array_equal(grown, reach):
+            break
+        reach = grown
     out = []
-    for comp in np.unique(label[:n]):
-        out.append((np.flatnonzero(label[:n] == comp), np.flatnonzero(label[n:] == comp)))
+    assigned = np.zeros(len(cost), dtype=bool)
+    for i in range(len(cost)):
+        if assigned[i]:
+            continue
+        rows = np.flatnonzero(reach[i])
+        assigned[rows] = True
+        out.append((rows, np.flatnonzero(feasible[rows].any(axis=0))))
     return out
 
 

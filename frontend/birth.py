@@ -31,26 +31,26 @@ from frontend.sensor import AOD_ROWS, StepClusters, cluster_sums, condition, det
 from model.inverse import scatter_point, virtual_anchor_from_path
 
 Array = NDArray[np.float64]
+Index = NDArray[np.int64]
 
 
 @dataclass(frozen=True, eq=False)
 class Newborns:
-    """One newborn per (particle, cluster), batch shape (N, J).
+    """The new-landmark hypothesis of every (particle, cluster), batch shape (N, J).
+
+    The Gaussians are computed only for the newborns that some global hypothesis keeps
+    (:func:`newborn_gaussians`); the weights need the VA inverse alone.
 
     Attributes
     ----------
     log_weight : (N, J) log(c(Z) + ρ_U(Z)), the weight of the new-landmark hypothesis.
     existence : (N, J) r = ρ_U / (c + ρ_U).
     type_weights : (N, J, M)
-    mean : (N, J, M, 3) [m]
-    cov : (N, J, M, 3, 3) [m²]
     """
 
     log_weight: Array
     existence: Array
     type_weights: Array
-    mean: Array
-    cov: Array
 
 
 def _inverse(kind: str, z: Array, state: Array, bs: Array) -> Array:
@@ -79,50 +79,32 @@ def birth_gaussian(kind: str, first: Array, std: Array, state: Array, bs: Array)
 
 
 def newborns(params: PmbmParams, clusters: StepClusters, states: Array) -> Newborns:
-    """The newborn of every cluster for every particle state (N, 7)."""
+    """The newborn weights, existences and type weights of every cluster for every particle
+    state (N, 7)."""
     bs = params.bs
     n, j, m = len(states), clusters.count, len(params.types)
     pair_state = np.repeat(states, j, axis=0)  # pairs (particle, cluster), particle-major
     paths = clusters.pairs(np.tile(np.arange(j), n))
     log_terms = np.full((n * j, m), -math.inf)
-    means = np.empty((n * j, m, 3))
-    covs = np.empty((n * j, m, 3, 3))
     log_prior = params.log_type_prior()
     for t, kind in enumerate(params.types):
         row = params.likelihood[kind]
-        mean, cov = birth_gaussian(kind, paths.first - row.bias, row.std, pair_state, bs)
-        log_diffuse = 0.0
-        if params.variant == "all-paths" and row.multipath and len(paths.pair):
-            # Σ_l log N(d̂^l(z^l, s, μ_b); μ_d, σ_d²), point-evaluated at μ_b (SPEC §6)
-            dif = cluster_sums(kind, row, params.variant, mean, mean, pair_state, paths, bs, AOD_ROWS).diffuse
-            assert dif is not None
-            log_diffuse = -0.5 * (dif.quadratic + dif.log_var + dif.rows * math.log(2 * math.pi))
-        if kind != "SP":
-            post = condition(
-                kind,
-                row,
-                params.variant,
-                mean,
-                cov,
-                pair_state,
-                paths,
-                bs,
-                iterations=params.iterations,
-                linearisation=params.linearisation,
-                first_rows=AOD_ROWS,
-            )
-            means[:, t], covs[:, t] = post.mean, post.cov
-        else:
-            means[:, t], covs[:, t] = mean, cov
+        mean = _inverse(kind, paths.first - row.bias, pair_state, bs)
         p_d = detection_probability(
             kind, mean, pair_state, bs, params.detection_probability, params.visibility_radius
         )
         away = np.linalg.norm(mean - bs, axis=-1) >= params.birth.min_bs_distance
         with np.errstate(divide="ignore"):
-            log_valid = np.log(np.where(away, p_d, 0.0) / params.detection_probability)
-        log_terms[:, t] = log_prior[t] + log_valid
+            log_terms[:, t] = log_prior[t] + np.log(np.where(away, p_d, 0.0) / params.detection_probability)
         if params.variant == "all-paths":
-            log_terms[:, t] += row.log_size(paths.size) + log_diffuse
+            log_terms[:, t] += row.log_size(paths.size)
+            if row.multipath and len(paths.pair):
+                # Σ_l log N(d̂^l(z^l, s, μ_b); μ_d, σ_d²), point-evaluated at μ_b (SPEC §6)
+                dif = cluster_sums(
+                    kind, row, params.variant, mean, mean, pair_state, paths, bs, AOD_ROWS
+                ).diffuse
+                assert dif is not None
+                log_terms[:, t] += -0.5 * (dif.quadratic + dif.log_var + dif.rows * math.log(2 * math.pi))
     log_rho = (
         params.birth.log_weight(params.clutter, params.detection_probability)
         + math.log(params.detection_probability)
@@ -134,10 +116,36 @@ def newborns(params: PmbmParams, clusters: StepClusters, states: Array) -> Newbo
         existence = np.where(np.isfinite(log_rho), np.exp(log_rho - log_weight), 0.0)
         type_weights = np.exp(log_terms - logsumexp(log_terms, axis=-1, keepdims=True))
     type_weights = np.where(np.isfinite(type_weights), type_weights, 1.0 / m)
-    return Newborns(
-        log_weight.reshape(n, j),
-        existence.reshape(n, j),
-        type_weights.reshape(n, j, m),
-        means.reshape(n, j, m, 3),
-        covs.reshape(n, j, m, 3, 3),
-    )
+    return Newborns(log_weight.reshape(n, j), existence.reshape(n, j), type_weights.reshape(n, j, m))
+
+
+def newborn_gaussians(
+    params: PmbmParams, clusters: StepClusters, states: Array, cluster: Index
+) -> tuple[Array, Array]:
+    """The Gaussians (T, M, 3) and (T, M, 3, 3) of the newborns of clusters ``cluster`` (T,) at
+    states (T, 7): N(μ_b, P_b) per type, conditioned on the AOD and (all-paths) the d̂ rows."""
+    bs = params.bs
+    paths = clusters.pairs(cluster)
+    t_count, m = len(cluster), len(params.types)
+    means = np.empty((t_count, m, 3))
+    covs = np.empty((t_count, m, 3, 3))
+    for t, kind in enumerate(params.types):
+        row = params.likelihood[kind]
+        mean, cov = birth_gaussian(kind, paths.first - row.bias, row.std, states, bs)
+        if kind != "SP" and t_count:
+            post = condition(
+                kind,
+                row,
+                params.variant,
+                mean,
+                cov,
+                states,
+                paths,
+                bs,
+                iterations=params.iterations,
+                linearisation=params.linearisation,
+                first_rows=AOD_ROWS,
+            )
+            mean, cov = post.mean, post.cov
+        means[:, t], covs[:, t] = mean, cov
+    return means, covs

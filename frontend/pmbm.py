@@ -27,11 +27,10 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.special import logsumexp
 
 from frontend.assignment import kbest_iter
 from frontend.bernoulli import AssociationLog, Bernoullis
-from frontend.birth import newborns
+from frontend.birth import newborn_gaussians, newborns
 from frontend.params import PmbmParams
 from frontend.sensor import StepClusters
 from frontend.update import bs_detections, detect, detection_probabilities, misdetect
@@ -169,13 +168,13 @@ class PmbmFilter:
                 f"(sizes {clusters.size.tolist()}); check the likelihood table and the clutter model"
             )
         dead = ~np.isfinite(log_likelihood)
-        self._materialise(k, tables, weights, miss, det, born, dead)
+        self._materialise(k, tables, weights, miss, det, born, dead, clusters, states)
         self.last = UpdateStats(
             sum(len(h.log_weight) for h in self.hypotheses), len(self.bernoullis), assignments
         )
         return log_likelihood
 
-    def _materialise(self, k, tables, weights, miss, det, born, dead) -> None:
+    def _materialise(self, k, tables, weights, miss, det, born, dead, clusters, states) -> None:
         """Turn child keys into the new Bernoulli store and the new hypothesis tables, then prune."""
         store, p = self.bernoullis, self.params
         n_rows, n_clusters = len(store), born.existence.shape[1]
@@ -205,12 +204,13 @@ class PmbmFilter:
             det.cov[d_src, d_j],
             self.log.extend(k, d_j, store.history[d_src]),
         )
+        born_mean, born_cov = newborn_gaussians(p, clusters, states[b_n], b_j)
         newborn = Bernoullis(
             b_n,
             born.existence[b_n, b_j],
             born.type_weights[b_n, b_j],
-            born.mean[b_n, b_j],
-            born.cov[b_n, b_j],
+            born_mean,
+            born_cov,
             self.log.extend(k, b_j, np.full(len(b_j), -1, np.int64)),
         )
         # keys are sorted, and the three groups are contiguous in this order
@@ -253,6 +253,54 @@ class PmbmFilter:
             GlobalHypotheses(np.where(h.table >= 0, renumber[np.maximum(h.table, 0)], -1), h.log_weight)
             for h in fixed
         ]
+
+    def best_rows(self) -> tuple[Index, Index]:
+        """The Bernoulli rows of every particle's best global hypothesis: (particle, row) pairs."""
+        particle, rows = [], []
+        for n, hyp in enumerate(self.hypotheses):
+            r = hyp.table[hyp.best]
+            r = r[r >= 0]
+            particle.append(np.full(len(r), n, np.int64))
+            rows.append(r)
+        return np.concatenate(particle + [np.empty(0, np.int64)]), np.concatenate(
+            rows + [np.empty(0, np.int64)]
+        )
+
+    def select(self, indices: Index) -> None:
+        """Resampling: new particle p gets a copy of the map of old particle ``indices[p]``.
+
+        Rows are duplicated per new particle (each particle's rows are updated at its own state);
+        association histories are immutable and stay shared.
+        """
+        cache: dict[int, tuple[Index, Index]] = {}
+        rows, owners, hypotheses = [], [], []
+        offset = 0
+        for p, i in enumerate(np.asarray(indices).tolist()):
+            if i not in cache:
+                table = self.hypotheses[i].table
+                used, inverse = np.unique(table[table >= 0], return_inverse=True)
+                relative = np.full(table.shape, -1, np.int64)
+                relative[table >= 0] = inverse
+                cache[i] = (used, relative)
+            used, relative = cache[i]
+            rows.append(used)
+            owners.append(np.full(len(used), p, np.int64))
+            hypotheses.append(
+                GlobalHypotheses(
+                    np.where(relative >= 0, relative + offset, -1), self.hypotheses[i].log_weight
+                )
+            )
+            offset += len(used)
+        store = self.bernoullis.take(np.concatenate(rows + [np.empty(0, np.int64)]))
+        self.bernoullis = Bernoullis(
+            np.concatenate(owners + [np.empty(0, np.int64)]),
+            store.existence,
+            store.type_weights,
+            store.mean,
+            store.cov,
+            store.history,
+        )
+        self.hypotheses = hypotheses
 
     def landmarks(
         self, particle: int = 0, hypothesis: int | None = None, min_existence: float | None = None
@@ -326,7 +374,7 @@ def _enumerate(
             if w < threshold:
                 break
             found.append((w, h, assignment))
-    log_total = float(logsumexp([w for w, _, _ in found]))
+    log_total = _log_sum(np.array([w for w, _, _ in found]))
     kept = sorted((f for f in found if f[0] >= threshold), key=lambda f: -f[0])[:cap]
     return kept, log_total
 
@@ -352,14 +400,24 @@ def _child_keys(prior: GlobalHypotheses, chosen, particle: int, n_rows: int, n_c
     return out
 
 
+def _log_sum(values: Array) -> float:
+    """log Σ exp(values) of a small 1-D array (scipy's logsumexp costs ~20 µs a call)."""
+    top = float(np.max(values))
+    if not math.isfinite(top):
+        return top
+    return top + math.log(float(np.sum(np.exp(values - top))))
+
+
 def _tidy(table: Index, log_weight: Array) -> GlobalHypotheses:
     """Drop tracks that no hypothesis has, merge identical hypotheses, normalise the weights."""
     table = table[:, np.any(table >= 0, axis=0)]
     if table.shape[1] == 0:
         return GlobalHypotheses(table[:1], np.zeros(1))
+    if len(table) == 1:
+        return GlobalHypotheses(table, np.zeros(1))
     unique, inverse = np.unique(table, axis=0, return_inverse=True)
     inverse = inverse.reshape(-1)
     merged = np.full(len(unique), -math.inf)
     np.logaddexp.at(merged, inverse, log_weight)
-    merged -= logsumexp(merged)
+    merged -= _log_sum(merged)
     return GlobalHypotheses(unique, merged)

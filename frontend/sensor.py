@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from frontend.gaussian import RowSums, inverse, mahalanobis, row_sums, update
+from frontend.gaussian import RowSums, inverse, row_sums, update
 from model.channel import channel
 from model.environment import scatterer_visible, surface_visible
 from model.geometry import wrap_channel
@@ -241,10 +241,9 @@ def first_path_gate(
     """First-path Mahalanobis distance (S, J) of every landmark Gaussian (S) and cluster (J):
     eᵀ (H P Hᵀ + R)⁻¹ e with e = wrap(z0 - bias - h(μ, s)), H linearised at the mean."""
     h, dh, _ = channel(kind, mean, state, bs)
+    innovation = np.einsum("sri,sij,sqj->srq", dh, cov, dh) + np.diag(row.std**2)
     e = wrap_channel(clusters.first[None, :, :] - row.bias - h[:, None, :])
-    var = np.broadcast_to(row.std**2, e.shape)
-    sums = row_sums(e, np.broadcast_to(dh[:, None], (*e.shape, 3)), var)
-    return mahalanobis(cov[:, None], sums)
+    return np.einsum("sjr,srq,sjq->sj", e, np.linalg.inv(innovation), e)
 
 
 def detection_probability(

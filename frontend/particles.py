@@ -1,0 +1,264 @@
+"""Rao-Blackwellised particle SLAM (paper §III.B "Vehicle prediction/update", SPEC §6).
+
+Particles carry the estimated part [x, y, heading, B] of the vehicle state (height, speed and
+turn rate are known inputs); each particle carries its own PMBM map, all held by one
+:class:`~frontend.pmbm.PmbmFilter` whose updates are batched over the particles.  A step:
+
+1. prediction N(m, C): the prior at step 1, v(s) with Q afterwards (eq. ``dynamicmodel``);
+2. a draw from the proposal q (informed by default, :mod:`frontend.proposal`; or the bootstrap
+   q = N(m, C)), with the importance correction log N(s; m, C) - log q(s);
+3. the map prediction and update at the drawn states, giving log Σ_h l^{n,h} per particle;
+4. log-domain weights ω ∝ ω Σ_h l^{n,h} N(s; m, C) / q(s), normalised;
+5. the weighted-mean estimate (circular mean for the heading) and the weighted covariance;
+6. systematic resampling when the effective sample size falls below ``ess_threshold`` N, with
+   optional roughening; or, as in the authors' code, every particle redrawn around the weighted
+   mean each step (``resampling = "redraw"``; each particle keeps its map).
+
+Each particle's ancestral trajectory is kept through resampling (the smoother needs it).
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.special import logsumexp
+
+from frontend.params import PmbmParams
+from frontend.pmbm import PmbmFilter
+from frontend.proposal import MappedLandmarks, informed_proposal, log_gaussian, sample_gaussian
+from frontend.sensor import StepClusters
+from model.geometry import wrap
+from model.vehicle import ESTIMATED, estimated_part, transition, with_estimated
+
+Array = NDArray[np.float64]
+Index = NDArray[np.int64]
+
+#: Variance added to exactly-known components of a prediction so that it can be sampled.
+MIN_VARIANCE = 1e-18
+
+
+@dataclass(frozen=True)
+class ParticleParams:
+    """Particle-filter parameters (SPEC §6, §9).
+
+    Attributes
+    ----------
+    particles : N.
+    proposal : "informed" (FastSLAM-2.0 style, the default) or "bootstrap".
+    resampling : "systematic" (when ESS < ess_threshold N) or "redraw" (the authors' redraw of
+        every particle around the weighted mean each step).
+    ess_threshold : resample when the effective sample size falls below this fraction of N.
+    roughening : after resampling, jitter each component by N(0, (roughening σ_j N^(-1/4))²),
+        σ_j the weighted standard deviation of component j (0: off).
+    proposal_gate : first-path Mahalanobis gate (5 dof) of the paths the proposal uses; 52 is the
+        1 - 1e-9 quantile, wide enough for the paper's prior offset of 3 sigma in every component.
+    proposal_min_existence, proposal_min_type_weight : a landmark is used by the proposal when
+        its existence and its dominant type weight reach these.
+    proposal_iterations : Gauss-Newton linearisations of the proposal.
+    """
+
+    particles: int = 2000
+    proposal: str = "informed"
+    resampling: str = "systematic"
+    ess_threshold: float = 0.5
+    roughening: float = 0.0
+    proposal_gate: float = 52.0
+    proposal_min_existence: float = 0.99
+    proposal_min_type_weight: float = 0.99
+    proposal_iterations: int = 2
+
+    def __post_init__(self) -> None:
+        if self.particles < 1:
+            raise ValueError(f"ParticleParams: particles is {self.particles}, expected >= 1")
+        if self.proposal not in ("informed", "bootstrap"):
+            raise ValueError(f"ParticleParams: proposal {self.proposal!r}, expected informed or bootstrap")
+        if self.resampling not in ("systematic", "redraw"):
+            raise ValueError(f"ParticleParams: resampling {self.resampling!r}, expected systematic or redraw")
+
+
+@dataclass(frozen=True, eq=False)
+class SlamStep:
+    """What a step produced: the estimate (7,), its covariance (4, 4) over [x, y, heading, B],
+    the effective sample size before resampling, whether it resampled, whether every particle's
+    likelihood vanished (the weights were then reset), and the mean number of paths the proposal
+    used."""
+
+    k: int
+    mean: Array
+    cov: Array
+    ess: float
+    resampled: bool
+    degenerate: bool
+    proposal_paths: float
+
+
+def systematic_resample(weights: Array, rng: np.random.Generator) -> Index:
+    """Systematic resampling: indices i with u_j = (U + j) / N, U ~ U[0, 1), in the CDF of the weights."""
+    n = len(weights)
+    cdf = np.cumsum(weights)
+    cdf[-1] = 1.0
+    return np.searchsorted(cdf, (rng.random() + np.arange(n)) / n, side="right").clip(0, n - 1)
+
+
+def weighted_estimate(states: Array, weights: Array) -> tuple[Array, Array]:
+    """Weighted mean state (7,) (circular mean of the heading, unwrapped next to the heaviest
+    particle) and the weighted covariance (4, 4) of [x, y, heading, B] (heading deviations
+    wrapped)."""
+    est = estimated_part(states)
+    reference = est[np.argmax(weights), 2]
+    dev_heading = wrap(est[:, 2] - reference)
+    circular = math.atan2(float(weights @ np.sin(dev_heading)), float(weights @ np.cos(dev_heading)))
+    mean_est = weights @ est
+    mean_est[2] = reference + circular
+    dev = est - mean_est
+    dev[:, 2] = wrap(est[:, 2] - mean_est[2])
+    cov = np.einsum("n,ni,nj->ij", weights, dev, dev)
+    mean = states[np.argmax(weights)].copy()
+    mean[ESTIMATED] = mean_est
+    return mean, 0.5 * (cov + cov.T)
+
+
+class ParticleSlam:
+    """The Rao-Blackwellised particle SLAM filter.
+
+    Parameters
+    ----------
+    pmbm : map-filter parameters.
+    particles : particle-filter parameters.
+    prior_state : (7,) prior mean of the state of step 1 (known inputs included).
+    prior_std : (4,) prior standard deviations of [x, y, heading, B].
+    process_noise_std : (4,) Q.
+    dt : time step [s].
+    rng : the run's random generator.
+    """
+
+    def __init__(
+        self,
+        pmbm: PmbmParams,
+        particles: ParticleParams,
+        prior_state: Array,
+        prior_std: Array,
+        process_noise_std: Array,
+        dt: float,
+        rng: np.random.Generator,
+    ) -> None:
+        self.params = particles
+        self.map = PmbmFilter(pmbm, particles.particles)
+        self.prior_state = np.asarray(prior_state, dtype=float)
+        self.prior_cov = np.diag(np.asarray(prior_std, dtype=float) ** 2)
+        self.process_cov = np.diag(np.asarray(process_noise_std, dtype=float) ** 2)
+        self.dt = dt
+        self.rng = rng
+        n = particles.particles
+        self.states: Array | None = None
+        self.log_weights = np.full(n, -math.log(n))
+        self.paths: list[Array] = []  # per step the (N, 7) states of the current particles' ancestors
+
+    @property
+    def weights(self) -> Array:
+        return np.exp(self.log_weights)
+
+    def _mapped(self) -> MappedLandmarks:
+        p = self.params
+        particle, rows = self.map.best_rows()
+        b = self.map.bernoullis
+        w = b.type_weights[rows]
+        kind = np.argmax(w, axis=1)
+        keep = (b.existence[rows] >= p.proposal_min_existence) & (w.max(axis=1) >= p.proposal_min_type_weight)
+        rows, kind = rows[keep], kind[keep]
+        return MappedLandmarks(particle[keep], kind, b.mean[rows, kind], b.cov[rows, kind])
+
+    def step(self, k: int, clusters: StepClusters) -> SlamStep:
+        """Process the clusters of step k."""
+        n = self.params.particles
+        if self.states is None:
+            template = np.tile(self.prior_state, (n, 1))
+            cov = self.prior_cov
+        else:
+            template, _ = transition(self.states, self.dt)
+            cov = self.process_cov
+        predicted = estimated_part(template)
+        deterministic = not np.any(np.diag(cov) > 0)
+        cov = np.broadcast_to(cov + MIN_VARIANCE * np.diag(np.diag(cov) == 0), (n, 4, 4))
+        used = np.zeros(n)
+        if deterministic:
+            drawn, correction = predicted, np.zeros(n)
+        else:
+            mean, q_cov = predicted, cov
+            if self.params.proposal == "informed":
+                mean, q_cov, used = informed_proposal(
+                    self.map.params,
+                    k,
+                    predicted,
+                    cov,
+                    template,
+                    clusters,
+                    self._mapped(),
+                    self.params.proposal_gate,
+                    self.params.proposal_iterations,
+                )
+            drawn = sample_gaussian(self.rng, mean, q_cov)
+            correction = log_gaussian(drawn, predicted, cov) - log_gaussian(drawn, mean, q_cov)
+        states = with_estimated(template, drawn)
+        self.map.predict()
+        log_likelihood = self.map.update(k, clusters, states)
+        log_w = self.log_weights + log_likelihood + correction
+        degenerate = not np.any(np.isfinite(log_w))
+        if degenerate:
+            warnings.warn(
+                f"step {k}: every particle's likelihood vanished; weights reset to uniform",
+                RuntimeWarning,
+                stacklevel=2,
+            )
+            log_w = np.zeros(n)
+        log_w = np.where(np.isnan(log_w), -np.inf, log_w)
+        self.log_weights = log_w - logsumexp(log_w)
+        self.states = states
+        self.paths.append(states)
+        weights = self.weights
+        mean_state, est_cov = weighted_estimate(states, weights)
+        ess = float(1.0 / np.sum(weights**2))
+        resampled = False
+        if self.params.resampling == "redraw":
+            self._redraw(mean_state, est_cov)
+            resampled = True
+        elif ess < self.params.ess_threshold * n:
+            self._resample(est_cov)
+            resampled = True
+        return SlamStep(k, mean_state, est_cov, ess, resampled, degenerate, float(np.mean(used)))
+
+    def _resample(self, est_cov: Array) -> None:
+        assert self.states is not None
+        n = self.params.particles
+        idx = systematic_resample(self.weights, self.rng)
+        self.map.select(idx)
+        self.states = self.states[idx]
+        if self.params.roughening > 0:
+            std = self.params.roughening * np.sqrt(np.diag(est_cov)) * n ** (-1 / 4)
+            est = estimated_part(self.states) + self.rng.normal(0.0, std, (n, 4))
+            self.states = with_estimated(self.states, est)
+        self.paths = [p[idx] for p in self.paths]
+        self.paths[-1] = self.states
+        self.log_weights = np.full(n, -math.log(n))
+
+    def _redraw(self, mean_state: Array, est_cov: Array) -> None:
+        """The authors' scheme: every particle redrawn from N(weighted mean, weighted covariance)."""
+        n = self.params.particles
+        cov = est_cov + MIN_VARIANCE * np.eye(4)
+        est = sample_gaussian(
+            self.rng, np.broadcast_to(mean_state[ESTIMATED], (n, 4)), np.broadcast_to(cov, (n, 4, 4))
+        )
+        self.states = with_estimated(mean_state, est)
+        self.paths[-1] = self.states
+        self.log_weights = np.full(n, -math.log(n))
+
+    def trajectory(self) -> tuple[Array, Array]:
+        """The weighted ancestral trajectories of the current particles: mean (K, 7) and
+        covariance (K, 4, 4) per step (SPEC §8 ``final`` of the filter)."""
+        weights = self.weights
+        out = [weighted_estimate(states, weights) for states in self.paths]
+        return np.array([m for m, _ in out]), np.array([c for _, c in out])

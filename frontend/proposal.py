@@ -1,0 +1,197 @@
+"""Proposals for the vehicle particles (SPEC §6 "Proposal").
+
+The LOS path is far more informative (3 mm, 1e-4 rad) than the process noise (0.2 m), so a
+bootstrap proposal N(v(s), Q) leaves a handful of particles inside the likelihood.  The informed
+proposal is, per particle, the linearised Gaussian posterior of [x, y, heading, B] given its
+prediction N(m, C) and the paths it can already explain with confidence — the LOS path and the
+first paths of its confidently mapped landmarks, each found by nearest-neighbour gating on the
+first path — as in FastSLAM 2.0 (Montemerlo et al. 2003).  A particle drawn from it,
+s ~ q = N(μ, P), gets the importance-weight correction log N(s; m, C) - log q(s), so that
+w ∝ w_prev p(Z | s) p(s | s_prev) / q(s) stays exact whatever the proposal.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from frontend.params import PmbmParams
+from frontend.sensor import StepClusters
+from model.channel import channel
+from model.geometry import wrap_channel
+from model.vehicle import with_estimated
+
+Array = NDArray[np.float64]
+Index = NDArray[np.int64]
+
+
+@dataclass(frozen=True, eq=False)
+class MappedLandmarks:
+    """Confidently mapped landmarks of each particle's best hypothesis (one row per landmark).
+
+    Attributes
+    ----------
+    particle : (L,) owner; kind : (L,) index into the filter's types; mean : (L, 3); cov : (L, 3, 3)
+    """
+
+    particle: Index
+    kind: Index
+    mean: Array
+    cov: Array
+
+
+def log_gaussian(x: Array, mean: Array, cov: Array) -> Array:
+    """log N(x; mean, cov) over the last axis (batched)."""
+    d = x - mean
+    chol = np.linalg.cholesky(cov)
+    z = np.linalg.solve(chol, d[..., None])[..., 0]
+    logdet = 2.0 * np.sum(np.log(np.diagonal(chol, axis1=-2, axis2=-1)), axis=-1)
+    return -0.5 * (np.sum(z**2, axis=-1) + logdet + d.shape[-1] * math.log(2.0 * math.pi))
+
+
+def sample_gaussian(rng: np.random.Generator, mean: Array, cov: Array) -> Array:
+    """One draw from each N(mean_n, cov_n) (batched)."""
+    chol = np.linalg.cholesky(cov)
+    return mean + np.einsum("...ij,...j->...i", chol, rng.standard_normal(mean.shape))
+
+
+def gaussian_posterior(
+    prior_mean: Array, prior_cov: Array, residual: Array, jacobian: Array, noise: Array, owner: Index
+) -> tuple[Array, Array]:
+    """Posterior of N(prior_mean, prior_cov) (N, 4) given measurement blocks owned by particles.
+
+    Block r (owner[r]) has residual e_r (R, 5) at the prior mean, Jacobian H_r (R, 5, 4) and noise
+    covariance N_r (R, 5, 5): Λ = C⁻¹ + Σ_r H_rᵀ N_r⁻¹ H_r, μ = m + Λ⁻¹ Σ_r H_rᵀ N_r⁻¹ e_r.
+    """
+    n = len(prior_mean)
+    w = np.swapaxes(jacobian, -1, -2) @ np.linalg.inv(noise)  # (R, 4, 5)
+    info = np.linalg.inv(prior_cov) + _accumulate(w @ jacobian, owner, n)
+    vector = _accumulate(np.einsum("rij,rj->ri", w, residual), owner, n)
+    cov = np.linalg.inv(info)
+    cov = 0.5 * (cov + np.swapaxes(cov, -1, -2))
+    return prior_mean + np.einsum("nij,nj->ni", cov, vector), cov
+
+
+def _accumulate(values: Array, owner: Index, n: int) -> Array:
+    out = np.zeros((n, *values.shape[1:]))
+    np.add.at(out, owner, values)
+    return out
+
+
+def informed_proposal(
+    params: PmbmParams,
+    k: int,
+    predicted: Array,
+    predicted_cov: Array,
+    template: Array,
+    clusters: StepClusters,
+    mapped: MappedLandmarks,
+    gate: float,
+    iterations: int = 2,
+) -> tuple[Array, Array, Index]:
+    """The informed proposal N(μ_n, P_n) of every particle.
+
+    Parameters
+    ----------
+    predicted : (N, 4) predicted mean m of [x, y, heading, B]; predicted_cov : (N, 4, 4) C.
+    template : (N, 7) states supplying the known inputs (z, speed, turn rate).
+    clusters : the step's clusters; mapped : the particles' confident landmarks.
+    gate : first-path Mahalanobis gate (5 degrees of freedom) for using a path.
+    iterations : Gauss-Newton linearisations (about m, then about the latest mean).
+
+    Returns
+    -------
+    mean (N, 4), cov (N, 4, 4), and the number of paths used per particle (N,).
+    """
+    n = len(predicted)
+    bs = params.bs
+    sources_particle = [np.arange(n)] if params.bs_detection_probability(k) > 0 else []
+    sources_kind = [np.full(n, -1)] if sources_particle else []
+    sources_mean = [np.broadcast_to(bs, (n, 3))] if sources_particle else []
+    sources_cov = [np.zeros((n, 3, 3))] if sources_particle else []
+    if len(mapped.particle):
+        sources_particle.append(mapped.particle)
+        sources_kind.append(mapped.kind)
+        sources_mean.append(mapped.mean)
+        sources_cov.append(mapped.cov)
+    if not sources_particle or clusters.count == 0:
+        return predicted, predicted_cov, np.zeros(n, dtype=np.int64)
+    owner = np.concatenate(sources_particle)
+    kind = np.concatenate(sources_kind)
+    lm_mean = np.concatenate(sources_mean)
+    lm_cov = np.concatenate(sources_cov)
+
+    # nearest-neighbour association on the prediction, each source and cluster at most once
+    h, dh_lm, dh_s, std = _first_paths(params, kind, lm_mean, with_estimated(template, predicted)[owner])
+    noise = np.einsum("rij,rjk,rlk->ril", dh_lm, lm_cov, dh_lm) + _diag(std**2)
+    innovation_cov = np.einsum("rij,rjk,rlk->ril", dh_s, predicted_cov[owner], dh_s) + noise
+    e = wrap_channel(clusters.first[None, :, :] - h[:, None, :])
+    d2 = np.einsum("rji,rik,rjk->rj", e, np.linalg.inv(innovation_cov), e)
+    d2[np.ix_(kind == -1, clusters.size > 1)] = np.inf  # the LOS path is a one-path cluster
+    rows, cols = _greedy(owner, d2, gate)
+    used = np.bincount(owner[rows], minlength=n)
+    if rows.size == 0:
+        return predicted, predicted_cov, used
+    owner, kind, lm_mean, noise = owner[rows], kind[rows], lm_mean[rows], noise[rows]
+    z = clusters.first[cols]
+
+    mean, cov = predicted, predicted_cov
+    for it in range(iterations):
+        if it:
+            h, dh_lm, dh_s, _ = _first_paths(params, kind, lm_mean, with_estimated(template, mean)[owner])
+        else:
+            h, dh_s = h[rows], dh_s[rows]
+        # Gauss-Newton about the latest mean, expressed at the prediction
+        residual = wrap_channel(z - h) + np.einsum("rij,rj->ri", dh_s, mean[owner] - predicted[owner])
+        mean, cov = gaussian_posterior(predicted, predicted_cov, residual, dh_s, noise, owner)
+    return mean, cov, used
+
+
+def _diag(v: Array) -> Array:
+    out = np.zeros((*v.shape, v.shape[-1]))
+    idx = np.arange(v.shape[-1])
+    out[..., idx, idx] = v
+    return out
+
+
+def _first_paths(params: PmbmParams, kind: Index, landmark: Array, state: Array):
+    """Predicted first path (bias added), its Jacobians and noise std of every source row."""
+    r = len(kind)
+    h = np.empty((r, 5))
+    dh_lm = np.empty((r, 5, 3))
+    dh_s = np.empty((r, 5, 4))
+    std = np.empty((r, 5))
+    for t, name in [(-1, "BS"), *enumerate(params.types)]:
+        sel = np.flatnonzero(kind == t)
+        if sel.size == 0:
+            continue
+        row = params.likelihood[name]
+        z, d_lm, d_s = channel(name, landmark[sel], state[sel], params.bs)
+        h[sel], dh_lm[sel], dh_s[sel], std[sel] = z + row.bias, d_lm, d_s, row.std
+    return h, dh_lm, dh_s, std
+
+
+def _greedy(owner: Index, d2: Array, gate: float) -> tuple[Index, Index]:
+    """Per particle, pair sources and clusters by increasing Mahalanobis distance under the gate,
+    each source and each cluster at most once."""
+    rows, cols = np.nonzero(d2 <= gate)
+    if rows.size == 0:
+        return rows, cols
+    order = np.lexsort((d2[rows, cols], owner[rows]))
+    rows, cols = rows[order], cols[order]
+    keep_rows, keep_cols = [], []
+    current, taken_rows, taken_cols = -1, set(), set()
+    for r, c in zip(rows.tolist(), cols.tolist(), strict=True):
+        p = owner[r]
+        if p != current:
+            current, taken_rows, taken_cols = p, set(), set()
+        if r in taken_rows or c in taken_cols:
+            continue
+        taken_rows.add(r)
+        taken_cols.add(c)
+        keep_rows.append(r)
+        keep_cols.append(c)
+    return np.array(keep_rows, dtype=np.int64), np.array(keep_cols, dtype=np.int64)
