@@ -62,6 +62,8 @@ class PmbmParams:
     max_hypotheses : global hypotheses kept after an update.
     prune_weight : assignments lighter than this times the best one are not enumerated.
     min_existence : Bernoullis below this existence are removed.
+    min_type_weight : types whose weight in a Bernoulli is below this are no longer updated (their
+        ρ_m counts as 0): a pruning threshold like ``min_existence``; 0 updates every type.
     estimate_existence : Bernoullis at or above this existence form the map estimate.
     gate : first-path Mahalanobis gate (5 degrees of freedom); pairs beyond it cannot associate.
     iterations : linearisations of the landmark update (1: about the prior; more: each about the
@@ -84,6 +86,7 @@ class PmbmParams:
     max_hypotheses: int = 200
     prune_weight: float = 1e-3
     min_existence: float = 1e-5
+    min_type_weight: float = 1e-12
     estimate_existence: float = 0.4
     gate: float = 60.0
     iterations: int = 2

@@ -54,8 +54,11 @@ class ParticleParams:
     ess_threshold : resample when the effective sample size falls below this fraction of N.
     roughening : after resampling, jitter each component by N(0, (roughening σ_j N^(-1/4))²),
         σ_j the weighted standard deviation of component j (0: off).
-    proposal_gate : first-path Mahalanobis gate (5 dof) of the paths the proposal uses; 52 is the
+    proposal_gate : first-path Mahalanobis gate (5 dof) of the paths the proposal uses; 50.7 is the
         1 - 1e-9 quantile, wide enough for the paper's prior offset of 3 sigma in every component.
+    proposal_los_gate : the (wide) gate of the LOS path: a particle whose state and map drifted
+        together must still see the BS; clutter falls this close to the LOS path with
+        probability ~1e-6 per step in the paper scenario.
     proposal_min_existence, proposal_min_type_weight : a landmark is used by the proposal when
         its existence and its dominant type weight reach these.
     proposal_iterations : Gauss-Newton linearisations of the proposal.
@@ -66,7 +69,8 @@ class ParticleParams:
     resampling: str = "systematic"
     ess_threshold: float = 0.5
     roughening: float = 0.0
-    proposal_gate: float = 52.0
+    proposal_gate: float = 50.7
+    proposal_los_gate: float = 1e4
     proposal_min_existence: float = 0.99
     proposal_min_type_weight: float = 0.99
     proposal_iterations: int = 2
@@ -94,6 +98,18 @@ class SlamStep:
     resampled: bool
     degenerate: bool
     proposal_paths: float
+
+
+def normalise_log_weights(log_weights: Array) -> tuple[Array, bool]:
+    """Normalised log weights (log-sum-exp 0) and whether they were degenerate.
+
+    NaNs count as -inf; when every weight is -inf (every particle's likelihood vanished) the
+    weights are reset to uniform and ``True`` is returned, so that nothing downstream sees NaN.
+    """
+    log_w = np.where(np.isnan(log_weights), -np.inf, log_weights)
+    if not np.any(np.isfinite(log_w)):
+        return np.full(len(log_w), -math.log(len(log_w))), True
+    return log_w - logsumexp(log_w), False
 
 
 def systematic_resample(weights: Array, rng: np.random.Generator) -> Index:
@@ -199,24 +215,22 @@ class ParticleSlam:
                     clusters,
                     self._mapped(),
                     self.params.proposal_gate,
+                    self.params.proposal_los_gate,
                     self.params.proposal_iterations,
+                    spread=weighted_estimate(template, self.weights)[1],
                 )
             drawn = sample_gaussian(self.rng, mean, q_cov)
             correction = log_gaussian(drawn, predicted, cov) - log_gaussian(drawn, mean, q_cov)
         states = with_estimated(template, drawn)
         self.map.predict()
         log_likelihood = self.map.update(k, clusters, states)
-        log_w = self.log_weights + log_likelihood + correction
-        degenerate = not np.any(np.isfinite(log_w))
+        self.log_weights, degenerate = normalise_log_weights(self.log_weights + log_likelihood + correction)
         if degenerate:
             warnings.warn(
                 f"step {k}: every particle's likelihood vanished; weights reset to uniform",
                 RuntimeWarning,
                 stacklevel=2,
             )
-            log_w = np.zeros(n)
-        log_w = np.where(np.isnan(log_w), -np.inf, log_w)
-        self.log_weights = log_w - logsumexp(log_w)
         self.states = states
         self.paths.append(states)
         weights = self.weights

@@ -90,64 +90,135 @@ def informed_proposal(
     clusters: StepClusters,
     mapped: MappedLandmarks,
     gate: float,
+    los_gate: float,
     iterations: int = 2,
+    spread: Array | None = None,
 ) -> tuple[Array, Array, Index]:
-    """The informed proposal N(μ_n, P_n) of every particle.
+    """The informed proposal N(μ_n, P_n) of every particle, built in two stages.
+
+    1. The LOS path: the one-path cluster nearest to the predicted LOS path within ``los_gate``
+       (wide: a particle whose map and state drifted together must still see the BS).
+    2. The first paths of the confidently mapped landmarks, gated within ``gate`` against the
+       stage-1 posterior, so that a landmark mapped from a wrong state cannot pull the particle
+       away from the LOS.
+
+    The posterior of the prediction given the paths of both stages is then linearised
+    ``iterations`` times (Gauss-Newton).
 
     Parameters
     ----------
     predicted : (N, 4) predicted mean m of [x, y, heading, B]; predicted_cov : (N, 4, 4) C.
     template : (N, 7) states supplying the known inputs (z, speed, turn rate).
     clusters : the step's clusters; mapped : the particles' confident landmarks.
-    gate : first-path Mahalanobis gate (5 degrees of freedom) for using a path.
-    iterations : Gauss-Newton linearisations (about m, then about the latest mean).
+    gate, los_gate : first-path Mahalanobis gates (5 degrees of freedom).
+    spread : (4, 4) covariance of the predictions across the particles, added to C for the LOS
+        association only: Q is the noise of one step, and a cloud that drifted as a whole (say
+        after a step without LOS) is farther from the LOS than Q says.
 
     Returns
     -------
     mean (N, 4), cov (N, 4, 4), and the number of paths used per particle (N,).
     """
     n = len(predicted)
-    bs = params.bs
-    sources_particle = [np.arange(n)] if params.bs_detection_probability(k) > 0 else []
-    sources_kind = [np.full(n, -1)] if sources_particle else []
-    sources_mean = [np.broadcast_to(bs, (n, 3))] if sources_particle else []
-    sources_cov = [np.zeros((n, 3, 3))] if sources_particle else []
-    if len(mapped.particle):
-        sources_particle.append(mapped.particle)
-        sources_kind.append(mapped.kind)
-        sources_mean.append(mapped.mean)
-        sources_cov.append(mapped.cov)
-    if not sources_particle or clusters.count == 0:
-        return predicted, predicted_cov, np.zeros(n, dtype=np.int64)
-    owner = np.concatenate(sources_particle)
-    kind = np.concatenate(sources_kind)
-    lm_mean = np.concatenate(sources_mean)
-    lm_cov = np.concatenate(sources_cov)
+    no_los = MappedLandmarks(
+        np.empty(0, np.int64), np.empty(0, np.int64), np.empty((0, 3)), np.empty((0, 3, 3))
+    )
+    los = no_los
+    if params.bs_detection_probability(k) > 0:
+        los = MappedLandmarks(
+            np.arange(n), np.full(n, -1), np.broadcast_to(params.bs, (n, 3)), np.zeros((n, 3, 3))
+        )
+    single = clusters.size == 1
+    gate_cov = predicted_cov if spread is None else predicted_cov + spread
+    stage1 = _associate(params, los, predicted, gate_cov, template, clusters, los_gate, single)
+    mean1, cov1 = _posterior(params, stage1, predicted, predicted_cov, template, iterations)
+    stage2 = _associate(
+        params, mapped, mean1, cov1, template, clusters, gate, np.ones(clusters.count, bool), stage1
+    )
+    chosen = _Chosen.concatenate(stage1, stage2)
+    mean, cov = _posterior(params, chosen, predicted, predicted_cov, template, iterations)
+    return mean, cov, np.bincount(chosen.owner, minlength=n)
 
-    # nearest-neighbour association on the prediction, each source and cluster at most once
-    h, dh_lm, dh_s, std = _first_paths(params, kind, lm_mean, with_estimated(template, predicted)[owner])
-    noise = np.einsum("rij,rjk,rlk->ril", dh_lm, lm_cov, dh_lm) + _diag(std**2)
-    innovation_cov = np.einsum("rij,rjk,rlk->ril", dh_s, predicted_cov[owner], dh_s) + noise
+
+@dataclass(frozen=True, eq=False)
+class _Chosen:
+    """Sources paired with clusters: owner particle, source type (-1: BS), landmark mean and
+    covariance, and the cluster's first path."""
+
+    owner: Index
+    kind: Index
+    mean: Array
+    cov: Array
+    cluster: Index
+    z: Array
+
+    @staticmethod
+    def concatenate(a: _Chosen, b: _Chosen) -> _Chosen:
+        return _Chosen(
+            *(
+                np.concatenate([getattr(a, f), getattr(b, f)])
+                for f in ("owner", "kind", "mean", "cov", "cluster", "z")
+            )
+        )
+
+
+def _associate(
+    params: PmbmParams,
+    sources: MappedLandmarks,
+    mean: Array,
+    cov: Array,
+    template: Array,
+    clusters: StepClusters,
+    gate: float,
+    allowed: NDArray[np.bool_],
+    taken: _Chosen | None = None,
+) -> _Chosen:
+    """Nearest-neighbour pairs of sources and clusters under ``gate`` against N(mean, cov) of the
+    sources' particles; each source and cluster used once per particle (clusters in ``taken``
+    excluded), only clusters in ``allowed``."""
+    owner, kind = sources.particle, sources.kind
+    if len(owner) == 0 or clusters.count == 0:
+        return _Chosen(owner[:0], kind[:0], sources.mean[:0], sources.cov[:0], owner[:0], np.empty((0, 5)))
+    h, dh_lm, dh_s, std = _first_paths(params, kind, sources.mean, with_estimated(template, mean)[owner])
+    s_cov = np.einsum("rij,rjk,rlk->ril", dh_s, cov[owner], dh_s)
+    s_cov += np.einsum("rij,rjk,rlk->ril", dh_lm, sources.cov, dh_lm) + _diag(std**2)
     e = wrap_channel(clusters.first[None, :, :] - h[:, None, :])
-    d2 = np.einsum("rji,rik,rjk->rj", e, np.linalg.inv(innovation_cov), e)
-    d2[np.ix_(kind == -1, clusters.size > 1)] = np.inf  # the LOS path is a one-path cluster
+    d2 = np.einsum("rji,rik,rjk->rj", e, np.linalg.inv(s_cov), e)
+    d2[:, ~allowed] = np.inf
+    if taken is not None and len(taken.owner):
+        d2[
+            np.isin(
+                owner[:, None] * clusters.count + np.arange(clusters.count)[None, :],
+                taken.owner * clusters.count + taken.cluster,
+            )
+        ] = np.inf
     rows, cols = _greedy(owner, d2, gate)
-    used = np.bincount(owner[rows], minlength=n)
-    if rows.size == 0:
-        return predicted, predicted_cov, used
-    owner, kind, lm_mean, noise = owner[rows], kind[rows], lm_mean[rows], noise[rows]
-    z = clusters.first[cols]
+    return _Chosen(owner[rows], kind[rows], sources.mean[rows], sources.cov[rows], cols, clusters.first[cols])
 
+
+def _posterior(
+    params: PmbmParams,
+    chosen: _Chosen,
+    predicted: Array,
+    predicted_cov: Array,
+    template: Array,
+    iterations: int,
+) -> tuple[Array, Array]:
+    """Gauss-Newton posterior of the prediction given the chosen first paths."""
+    if len(chosen.owner) == 0:
+        return predicted, predicted_cov
     mean, cov = predicted, predicted_cov
-    for it in range(iterations):
-        if it:
-            h, dh_lm, dh_s, _ = _first_paths(params, kind, lm_mean, with_estimated(template, mean)[owner])
-        else:
-            h, dh_s = h[rows], dh_s[rows]
-        # Gauss-Newton about the latest mean, expressed at the prediction
-        residual = wrap_channel(z - h) + np.einsum("rij,rj->ri", dh_s, mean[owner] - predicted[owner])
-        mean, cov = gaussian_posterior(predicted, predicted_cov, residual, dh_s, noise, owner)
-    return mean, cov, used
+    for _ in range(iterations):
+        h, dh_lm, dh_s, std = _first_paths(
+            params, chosen.kind, chosen.mean, with_estimated(template, mean)[chosen.owner]
+        )
+        noise = np.einsum("rij,rjk,rlk->ril", dh_lm, chosen.cov, dh_lm) + _diag(std**2)
+        # linearised about the latest mean, expressed at the prediction
+        residual = wrap_channel(chosen.z - h) + np.einsum(
+            "rij,rj->ri", dh_s, mean[chosen.owner] - predicted[chosen.owner]
+        )
+        mean, cov = gaussian_posterior(predicted, predicted_cov, residual, dh_s, noise, chosen.owner)
+    return mean, cov
 
 
 def _diag(v: Array) -> Array:

@@ -33,9 +33,6 @@ from model.channel import los_channel
 
 Array = NDArray[np.float64]
 
-#: Types whose weight in a Bernoulli is below this are not updated (their ρ_m counts as 0).
-NEGLIGIBLE_TYPE_WEIGHT = 1e-12
-
 
 @dataclass(frozen=True, eq=False)
 class Misdetections:
@@ -99,7 +96,7 @@ def detect(
     """Case d) for every Bernoulli (S) and cluster (J).
 
     Only the (Bernoulli, cluster, type) triples that pass the first-path gate, with a type weight
-    above ``NEGLIGIBLE_TYPE_WEIGHT`` and a non-zero p_D, are updated; the others get ρ_m = 0 (and,
+    above ``params.min_type_weight`` and a non-zero p_D, are updated; the others get ρ_m = 0 (and,
     where they are not updated, the prior Gaussian).
 
     Parameters
@@ -116,7 +113,7 @@ def detect(
         log_prior = np.log(type_weights * p_d) + np.log(existence)[:, None]
     for t, kind in enumerate(params.types):
         row = params.likelihood[kind]
-        live = np.flatnonzero((type_weights[:, t] > NEGLIGIBLE_TYPE_WEIGHT) & (p_d[:, t] > 0))
+        live = np.flatnonzero((type_weights[:, t] > params.min_type_weight) & (p_d[:, t] > 0))
         if live.size == 0 or j == 0:
             continue
         gate = first_path_gate(kind, row, mean[live, t], cov[live, t], states[live], clusters, params.bs)

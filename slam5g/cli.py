@@ -101,7 +101,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         steps=args.steps,
         seed=args.seed,
     )
-    metrics = run(request)
+    metrics = run(request, progress=sys.stderr.isatty())
     print(f"{args.out}: results of scenario {request.scenario.name!r}, seed {args.seed}")
     if metrics:
         print(summary(metrics))

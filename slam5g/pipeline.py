@@ -17,8 +17,9 @@ from typing import Any
 import numpy as np
 
 from backend.estimate import Estimate
-from backend.filtering import filter_known_vehicle
+from backend.filtering import filter_known_vehicle, filter_slam
 from frontend.params import PmbmParams
+from frontend.particles import ParticleParams
 from model.measurements import Measurements, read_measurements
 from model.scenario import Scenario
 from model.simulate import SIMULATOR_STREAM, seed_stream, simulate
@@ -66,35 +67,38 @@ def load_measurements(request: RunRequest) -> Measurements:
     return m.truncated(request.steps) if request.steps is not None else m
 
 
-def run_estimator(request: RunRequest, measurements: Measurements, backend: str, likelihood: str) -> Estimate:
-    """One estimator run."""
+def run_estimator(
+    request: RunRequest, measurements: Measurements, backend: str, likelihood: str, progress: bool = False
+) -> Estimate:
+    """One estimator run: the PMBM map filter along the true trajectory (``known_vehicle``) or
+    the particle SLAM filter, on the estimator stream of the likelihood variant."""
     if backend not in BACKENDS_AVAILABLE:
         raise ValueError(f"--backend: found {backend!r}, expected one of {', '.join(BACKENDS_AVAILABLE)}")
-    if not request.known_vehicle:
-        raise ValueError("full SLAM (unknown vehicle) is not available yet: add --known-vehicle")
     params = PmbmParams.from_scenario(request.scenario, likelihood)
     config: dict[str, Any] = {
         "scenario": request.scenario_label,
         "seed": request.seed,
-        "particles": 1,
-        "known_vehicle": request.known_vehicle,
         "steps": len(measurements.steps),
-        "proposal": "none (known vehicle)",
         "measurements": str(request.measurements) if request.measurements else "simulated",
         "estimator_stream": ESTIMATOR_STREAM[likelihood],
         "version": __version__,
     }
-    return filter_known_vehicle(measurements, params, config)
+    if request.known_vehicle:
+        return filter_known_vehicle(measurements, params, {**config, "proposal": "none (known vehicle)"})
+    rng = seed_stream(request.seed, ESTIMATOR_STREAM[likelihood])
+    particles = ParticleParams(particles=request.particles)
+    return filter_slam(measurements, request.scenario, params, particles, rng, config, progress=progress)
 
 
-def run(request: RunRequest) -> list[dict[str, Any]]:
-    """Everything ``slam5g run`` does; returns the metrics of each result (when truth is known)."""
+def run(request: RunRequest, progress: bool = False) -> list[dict[str, Any]]:
+    """Everything ``slam5g run`` does; returns the metrics of each result (when truth is known).
+    ``progress`` shows a progress bar over the steps of each SLAM run."""
     request.out.mkdir(parents=True, exist_ok=True)
     measurements = load_measurements(request)
     estimates, metrics = [], []
     for likelihood in request.likelihoods:
         for backend in request.backends:
-            estimate = run_estimator(request, measurements, backend, likelihood)
+            estimate = run_estimator(request, measurements, backend, likelihood, progress)
             path = write_result(estimate, request.out / result_name(backend, likelihood))
             estimates.append(estimate)
             if estimate.truth is not None:
@@ -111,13 +115,23 @@ def write_metrics(metrics: list[dict[str, Any]], path: Path) -> Path:
 
 
 def draw(metrics: list[dict[str, Any]], estimates: list[Estimate], out: Path) -> list[Path]:
-    from slam5g.plots import plot_gospa_overall, plot_gospa_per_type, plot_maps
+    from slam5g.plots import (
+        plot_gospa_overall,
+        plot_gospa_per_type,
+        plot_maps,
+        plot_vehicle_errors,
+        plot_vehicle_mae,
+    )
 
-    return [
+    paths = [
         plot_gospa_per_type(metrics, out / "gospa-per-type.png"),
         plot_gospa_overall(metrics, out / "gospa-overall.png"),
         plot_maps(estimates, out / "map.png"),
     ]
+    if not all(e.config.get("known_vehicle") for e in estimates):
+        paths.append(plot_vehicle_errors(metrics, estimates, out / "vehicle-errors.png"))
+        paths.append(plot_vehicle_mae(metrics, out / "vehicle-mae.png"))
+    return paths
 
 
 def summary(metrics: list[dict[str, Any]]) -> str:

@@ -194,3 +194,72 @@ def plot_maps(estimates: list, path: str | Path) -> Path:
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return Path(path)
+
+
+def plot_vehicle_errors(metrics: list[dict], estimates: list, path: str | Path) -> Path:
+    """Position, heading and clock-bias errors over time for every result, with the bound."""
+    fig, axes = plt.subplots(1, 3, figsize=(14, 3.8))
+    keys = [
+        ("position_error", "position error [m]"),
+        ("heading_error", "heading error [rad]"),
+        ("clock_bias_error", "clock-bias error [m]"),
+    ]
+    drawn_bound = False
+    for m, est in zip(metrics, estimates, strict=True):
+        if est.config.get("known_vehicle"):
+            continue
+        for ax, (key, _) in zip(axes, keys, strict=True):
+            values = m["vehicle"][key]
+            ax.semilogy(
+                np.arange(1, len(values) + 1),
+                np.maximum(values, 1e-6),
+                STYLE.get(m["likelihood"], "-"),
+                color=BACKEND_COLOUR.get(m["backend"]),
+                label=_label(m),
+            )
+        if est.bound is not None and not drawn_bound:
+            std = est.bound.vehicle_std
+            bounds = [np.hypot(std[:, 0], std[:, 1]), std[:, 2], std[:, 3]]
+            for ax, b in zip(axes, bounds, strict=True):
+                ax.semilogy(np.arange(1, len(b) + 1), b, ":", color="k", label=f"bound ({est.likelihood})")
+            drawn_bound = True
+    for ax, (_, label) in zip(axes, keys, strict=True):
+        ax.set_xlabel("time step")
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3, which="both")
+    axes[0].legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return Path(path)
+
+
+def plot_vehicle_mae(metrics: list[dict], path: str | Path) -> Path:
+    """Mean absolute errors (steps k >= 3) of position, heading and clock bias per result, the
+    paper's Fig. "positioning"."""
+    fig, axes = plt.subplots(1, 3, figsize=(11, 3.6))
+    keys = [
+        ("position_mae", "position MAE [m]"),
+        ("heading_mae", "heading MAE [rad]"),
+        ("clock_bias_mae", "clock-bias MAE [m]"),
+    ]
+    labels = [_label(m) for m in metrics]
+    for ax, (key, title) in zip(axes, keys, strict=True):
+        values = [m["vehicle"][key] or 0.0 for m in metrics]
+        ax.bar(
+            range(len(values)),
+            values,
+            color=[BACKEND_COLOUR.get(m["backend"]) for m in metrics],
+            hatch=None,
+            alpha=0.85,
+        )
+        for i, m in enumerate(metrics):
+            if m["likelihood"] == "specular":
+                ax.patches[i].set_hatch("//")
+        ax.set_xticks(range(len(values)), labels, rotation=20, fontsize=8)
+        ax.set_title(title)
+        ax.grid(alpha=0.3, axis="y")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return Path(path)

@@ -121,3 +121,58 @@ def test_unseen_scenarios_are_mapped(path, tmp_path):
     m = json.loads((out / "metrics.json").read_text())["results"][0]
     assert all(v is not None for v in m["time_to_map"].values())
     assert m["type_accuracy"] == 1.0 and m["final"]["gospa_overall"] < 3.0
+
+
+def test_slam_run_writes_the_vehicle_block_and_plots(tmp_path):
+    out = tmp_path / "slam"
+    assert (
+        main(
+            [
+                "run",
+                "paper",
+                "--particles",
+                "60",
+                "--steps",
+                "6",
+                "--likelihood",
+                "all-paths",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
+    metrics = json.loads((out / "metrics.json").read_text())["results"][0]
+    v = metrics["vehicle"]
+    assert len(v["position_error"]) == 6 and v["position_mae"] < 0.2 and len(v["nees"]) == 6
+    assert 0 < v["position_bound_rmse"] < 0.05
+    result = read_result(out / "result-filter-all-paths.json")
+    assert result.config["particles"] == 60 and result.config["known_vehicle"] is False
+    assert result.config["proposal"] == "informed" and np.all(result.bound.vehicle_std > 0)
+    assert np.all(np.linalg.eigvalsh(result.steps[-1].vehicle_cov) >= 0)
+    assert {"vehicle-errors.png", "vehicle-mae.png"} <= {p.name for p in out.iterdir()}
+
+
+def test_slam_runs_reproduce_by_seed(tmp_path):
+    docs = []
+    for name in ("a", "b"):
+        out = tmp_path / name
+        main(
+            [
+                "run",
+                "kim2020",
+                "--particles",
+                "20",
+                "--steps",
+                "3",
+                "--likelihood",
+                "specular",
+                "--seed",
+                "5",
+                "--out",
+                str(out),
+            ]
+        )
+        doc = json.loads((out / "result-filter-specular.json").read_text())
+        docs.append([s["vehicle"] for s in doc["steps"]])
+    assert docs[0] == docs[1]
