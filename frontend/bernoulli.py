@@ -117,6 +117,9 @@ class AssociationLog:
             parents = self.parent[frontier]
             frontier = np.unique(parents[parents >= 0])
         new_id = np.cumsum(alive) - 1
+        if not alive.any():
+            self.step, self.cluster, self.parent = self.step[:0], self.cluster[:0], self.parent[:0]
+            return np.full(len(keep), -1, np.int64)
         parent = self.parent[alive]
         self.parent = np.where(parent >= 0, new_id[np.maximum(parent, 0)], -1)
         self.step = self.step[alive]

@@ -49,15 +49,17 @@ class FilterError(RuntimeError):
 
 @dataclass(frozen=True, eq=False)
 class GlobalHypotheses:
-    """A particle's global hypotheses: (H, T) Bernoulli rows (-1: no landmark) and log weights (H,)
-    normalised to log-sum-exp 0."""
+    """A particle's global hypotheses: (H, T) Bernoulli rows (-1: no landmark), log weights (H,)
+    normalised to log-sum-exp 0, and for each hypothesis the last node of its BS detections in
+    the association log (H,) (-1: none yet), which the smoother needs for its LOS factors."""
 
     table: Index
     log_weight: Array
+    bs_history: Index
 
     @classmethod
     def initial(cls) -> GlobalHypotheses:
-        return cls(np.zeros((1, 0), dtype=np.int64), np.zeros(1))
+        return cls(np.zeros((1, 0), dtype=np.int64), np.zeros(1), np.full(1, -1, np.int64))
 
     @property
     def best(self) -> int:
@@ -146,6 +148,7 @@ class PmbmFilter:
         n_rows, n_clusters = len(store), clusters.count
         tables: list[Index] = []
         weights: list[Array] = []
+        bs_links: list[tuple[Index, Index]] = []  # per particle: (parent node, cluster or -1) per hypothesis
         log_likelihood = np.empty(self.particles)
         assignments = 0
         for n, prior in enumerate(self.hypotheses):
@@ -158,23 +161,25 @@ class PmbmFilter:
             if not chosen:
                 tables.append(np.full((len(prior.log_weight), prior.table.shape[1]), -1, np.int64))
                 weights.append(prior.log_weight)
+                bs_links.append((prior.bs_history, np.full(len(prior.log_weight), -1, np.int64)))
                 continue
             assignments += len(chosen)
             tables.append(_child_keys(prior, chosen, n, n_rows, n_clusters))
             weights.append(np.array([w for w, _, _ in chosen]))
+            bs_links.append(_bs_links(prior, chosen))
         if self.particles == 1 and not np.isfinite(log_likelihood[0]):
             raise FilterError(
                 f"step {k}: no association of its {n_clusters} clusters is possible "
                 f"(sizes {clusters.size.tolist()}); check the likelihood table and the clutter model"
             )
         dead = ~np.isfinite(log_likelihood)
-        self._materialise(k, tables, weights, miss, det, born, dead, clusters, states)
+        self._materialise(k, tables, weights, bs_links, miss, det, born, dead, clusters, states)
         self.last = UpdateStats(
             sum(len(h.log_weight) for h in self.hypotheses), len(self.bernoullis), assignments
         )
         return log_likelihood
 
-    def _materialise(self, k, tables, weights, miss, det, born, dead, clusters, states) -> None:
+    def _materialise(self, k, tables, weights, bs_links, miss, det, born, dead, clusters, states) -> None:
         """Turn child keys into the new Bernoulli store and the new hypothesis tables, then prune."""
         store, p = self.bernoullis, self.params
         n_rows, n_clusters = len(store), born.existence.shape[1]
@@ -215,6 +220,7 @@ class PmbmFilter:
         )
         # keys are sorted, and the three groups are contiguous in this order
         new_store = Bernoullis.concatenate([missed, detected, newborn])
+        bs_nodes = self._bs_nodes(k, [b for b, d in zip(bs_links, dead, strict=True) if not d])
         hypotheses = []
         for n, (table, log_w) in enumerate(zip(tables, weights, strict=True)):
             if dead[n]:
@@ -223,8 +229,25 @@ class PmbmFilter:
             rows = np.where(table >= 0, np.searchsorted(keys, np.maximum(table, 0)), -1)
             alive = rows >= 0
             alive[alive] = new_store.existence[rows[alive]] >= p.min_existence
-            hypotheses.append(_tidy(np.where(alive, rows, -1), log_w))
+            hypotheses.append(_tidy(np.where(alive, rows, -1), log_w, next(bs_nodes)))
         self._compact(new_store, store, hypotheses, dead)
+
+    def _bs_nodes(self, k: int, links: list[tuple[Index, Index]]):
+        """Association-log nodes of the BS detections of step k: one node per distinct (parent,
+        cluster), so that equal histories stay equal; yields each particle's (H,) node ids."""
+        parents = np.concatenate([p for p, _ in links] + [np.empty(0, np.int64)])
+        clusters = np.concatenate([c for _, c in links] + [np.empty(0, np.int64)])
+        detected = clusters >= 0
+        pairs, inverse = np.unique(
+            np.column_stack([parents[detected], clusters[detected]]), axis=0, return_inverse=True
+        )
+        created = self.log.extend(k, pairs[:, 1], pairs[:, 0])
+        nodes = parents.copy()
+        nodes[detected] = created[inverse.reshape(-1)]
+        start = 0
+        for p, _ in links:
+            yield nodes[start : start + len(p)]
+            start += len(p)
 
     def _compact(self, new_store: Bernoullis, old_store: Bernoullis, hypotheses, dead) -> None:
         """Keep only the referenced Bernoulli rows (and association nodes), renumbering tables.
@@ -239,20 +262,26 @@ class PmbmFilter:
             table = hyp.table
             if dead[n]:
                 table = np.where(table >= 0, table + offset, -1)
-            fixed.append(GlobalHypotheses(table, hyp.log_weight))
+            fixed.append(GlobalHypotheses(table, hyp.log_weight, hyp.bs_history))
         used = np.unique(np.concatenate([h.table.ravel() for h in fixed] + [[-1]]))
         used = used[used >= 0]
         renumber = np.full(len(merged), -1, np.int64)
         renumber[used] = np.arange(len(used))
         compact = merged.take(used)
-        history = self.log.compact(compact.history)
+        bs = np.concatenate([h.bs_history for h in fixed])
+        kept = self.log.compact(np.concatenate([compact.history, bs]))
+        history, bs = kept[: len(compact)], kept[len(compact) :]
         self.bernoullis = Bernoullis(
             compact.particle, compact.existence, compact.type_weights, compact.mean, compact.cov, history
         )
-        self.hypotheses = [
-            GlobalHypotheses(np.where(h.table >= 0, renumber[np.maximum(h.table, 0)], -1), h.log_weight)
-            for h in fixed
-        ]
+        self.hypotheses = []
+        start = 0
+        for h in fixed:
+            table = np.where(h.table >= 0, renumber[np.maximum(h.table, 0)], -1)
+            self.hypotheses.append(
+                GlobalHypotheses(table, h.log_weight, bs[start : start + len(h.log_weight)])
+            )
+            start += len(h.log_weight)
 
     def best_rows(self) -> tuple[Index, Index]:
         """The Bernoulli rows of every particle's best global hypothesis: (particle, row) pairs."""
@@ -285,9 +314,10 @@ class PmbmFilter:
             used, relative = cache[i]
             rows.append(used)
             owners.append(np.full(len(used), p, np.int64))
+            old = self.hypotheses[i]
             hypotheses.append(
                 GlobalHypotheses(
-                    np.where(relative >= 0, relative + offset, -1), self.hypotheses[i].log_weight
+                    np.where(relative >= 0, relative + offset, -1), old.log_weight, old.bs_history
                 )
             )
             offset += len(used)
@@ -301,6 +331,12 @@ class PmbmFilter:
             store.history,
         )
         self.hypotheses = hypotheses
+
+    def bs_detections(self, particle: int = 0, hypothesis: int | None = None) -> list[tuple[int, int]]:
+        """The (step, cluster) detections of the BS in one global hypothesis (default: the best)."""
+        hyp = self.hypotheses[particle]
+        h = hyp.best if hypothesis is None else hypothesis
+        return self.log.history(int(hyp.bs_history[h]))
 
     def landmarks(
         self, particle: int = 0, hypothesis: int | None = None, min_existence: float | None = None
@@ -408,16 +444,24 @@ def _log_sum(values: Array) -> float:
     return top + math.log(float(np.sum(np.exp(values - top))))
 
 
-def _tidy(table: Index, log_weight: Array) -> GlobalHypotheses:
-    """Drop tracks that no hypothesis has, merge identical hypotheses, normalise the weights."""
+def _tidy(table: Index, log_weight: Array, bs_history: Index) -> GlobalHypotheses:
+    """Drop tracks that no hypothesis has, merge identical hypotheses (same landmarks and the same
+    BS detections), normalise the weights."""
     table = table[:, np.any(table >= 0, axis=0)]
-    if table.shape[1] == 0:
-        return GlobalHypotheses(table[:1], np.zeros(1))
     if len(table) == 1:
-        return GlobalHypotheses(table, np.zeros(1))
-    unique, inverse = np.unique(table, axis=0, return_inverse=True)
+        return GlobalHypotheses(table, np.zeros(1), bs_history)
+    unique, inverse = np.unique(np.column_stack([table, bs_history]), axis=0, return_inverse=True)
     inverse = inverse.reshape(-1)
     merged = np.full(len(unique), -math.inf)
     np.logaddexp.at(merged, inverse, log_weight)
     merged -= _log_sum(merged)
-    return GlobalHypotheses(unique, merged)
+    return GlobalHypotheses(unique[:, :-1], merged, unique[:, -1])
+
+
+def _bs_links(prior: GlobalHypotheses, chosen) -> tuple[Index, Index]:
+    """Per posterior hypothesis: the prior's BS node and the cluster assigned to the BS (-1)."""
+    parents = np.array([prior.bs_history[h] for _, h, _ in chosen], dtype=np.int64)
+    clusters = np.array(
+        [int(np.flatnonzero(a == 0)[0]) if np.any(a == 0) else -1 for _, _, a in chosen], dtype=np.int64
+    )
+    return parents, clusters

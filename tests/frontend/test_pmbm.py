@@ -258,3 +258,14 @@ def test_params_from_scenario():
     assert kim.types == ("SM", "MR", "VR", "SP") and kim.visibility_radius == 50.0
     with pytest.raises(ValueError, match="variant"):
         replace(kim, variant="both")
+
+
+def test_the_best_hypothesis_records_its_bs_detections(rng):
+    f = PmbmFilter(params("all-paths"))
+    z_los, _, _ = los_channel(STATE, BS)
+    run_one(f, [mr_cluster(3, rng), z_los], k=1)
+    run_one(f, [z_los, mr_cluster(3, rng)], k=2)
+    run_one(f, [mr_cluster(3, rng)], k=3)
+    assert f.bs_detections() == [(1, 1), (2, 0)]
+    (lm,) = f.landmarks()
+    assert lm.history == ((1, 0), (2, 1), (3, 0))
