@@ -1,0 +1,16 @@
+"""GTSAM custom factors over the model's residual functions (SPEC §7)."""
+
+from factors.adapter import FactorShapeError, custom_factor, noise_model
+from factors.channel import channel_factor, diffuse_factor, los_factor
+from factors.vehicle import motion_factor, prior_factor
+
+__all__ = [
+    "FactorShapeError",
+    "channel_factor",
+    "custom_factor",
+    "diffuse_factor",
+    "los_factor",
+    "motion_factor",
+    "noise_model",
+    "prior_factor",
+]
