@@ -18,6 +18,7 @@ from tqdm import tqdm
 
 from backend.bound import landmark_information, landmark_std, vehicle_bound
 from backend.estimate import Bound, Estimate, FinalEstimate, MapEntry, Runtime, StepEstimate
+from backend.hypothesis import best_pair, from_filter
 from frontend.params import PmbmParams
 from frontend.particles import ParticleParams, ParticleSlam
 from frontend.pmbm import Landmark, PmbmFilter
@@ -97,9 +98,11 @@ def filter_slam(
     scenario (SPEC §8), the process noise its ``process_noise_std``.  The online estimate at step k
     is the weighted mean of the particles (before resampling) and the map of the best global
     hypothesis of the heaviest particle; the final estimate the weighted ancestral trajectories of
-    the final particles and the final map.  With truth, the bound is the posterior Cramér–Rao
-    bound of the vehicle with the true map (:func:`backend.bound.vehicle_bound`) and the landmark
-    bound of :func:`backend.bound.landmark_information`.
+    the final particles and the final map.  ``extra["hypotheses"]`` holds each step's heaviest
+    (particle, global hypothesis) pair as plain data, for the online smoother.  With truth, the
+    bound is the posterior Cramér–Rao bound of the vehicle with the true map
+    (:func:`backend.bound.vehicle_bound`) and the landmark bound of
+    :func:`backend.bound.landmark_information`.
     """
     vehicle = scenario.vehicle
     prior = np.asarray(vehicle.initial_state, dtype=float)
@@ -116,6 +119,7 @@ def filter_slam(
     )
     steps = []
     diagnostics = []
+    per_step = []
     for step in tqdm(
         measurements.steps, desc=f"SLAM {params.variant}", unit="step", disable=not progress, leave=False
     ):
@@ -124,6 +128,8 @@ def filter_slam(
         heaviest = int(np.argmax(slam.log_weights))
         entries = map_entries(slam.map.landmarks(heaviest))
         steps.append(StepEstimate(step.k, out.mean, out.cov, entries, time.perf_counter() - t0))
+        weight, particle, hypothesis = best_pair(slam)
+        per_step.append(from_filter(slam, particle, hypothesis, weight))
         diagnostics.append(
             {
                 "k": step.k,
@@ -168,5 +174,5 @@ def filter_slam(
         runtime=Runtime(total, peak_memory_mb()),
         bound=bound,
         truth=measurements.truth,
-        extra={"diagnostics": diagnostics, "slam": slam},
+        extra={"diagnostics": diagnostics, "slam": slam, "hypotheses": per_step},
     )

@@ -189,6 +189,10 @@ def summary_row(metrics: dict[str, Any]) -> dict[str, str]:
     row["mapped"] = f"{len(mapped)}/{len(metrics['time_to_map'])}"
     row["type acc."] = fmt(metrics["type_accuracy"], 2)
     row["pos. MAE [m]"] = fmt(v["position_mae"])
+    row["pos. RMSE [m]"] = fmt(v["position_rmse"], 4)
+    row["bound RMSE [m]"] = fmt(v["position_bound_rmse"], 4)
+    row["final pos. RMSE [m]"] = fmt(metrics["final"]["position_rmse"], 4)
+    row["final GOSPA [m]"] = fmt(metrics["final"]["gospa_overall"])
     row["s/step"] = fmt(_mean(metrics["runtime"]["per_step_s"]), 4)
     return row
 

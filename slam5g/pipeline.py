@@ -18,6 +18,8 @@ import numpy as np
 
 from backend.estimate import Estimate
 from backend.filtering import filter_known_vehicle, filter_slam
+from backend.hypothesis import best_from_filter, from_truth
+from backend.smoothing import GraphModel, smooth
 from frontend.params import PmbmParams
 from frontend.particles import ParticleParams
 from model.measurements import Measurements, read_measurements
@@ -29,7 +31,7 @@ from slam5g.results import result_name, write_result
 
 ESTIMATOR_STREAM = {"all-paths": 1, "specular": 2}
 #: The backends this version of the library has.
-BACKENDS_AVAILABLE = ("filter",)
+BACKENDS_AVAILABLE = ("filter", "smoother")
 
 
 @dataclass(frozen=True)
@@ -67,13 +69,11 @@ def load_measurements(request: RunRequest) -> Measurements:
     return m.truncated(request.steps) if request.steps is not None else m
 
 
-def run_estimator(
-    request: RunRequest, measurements: Measurements, backend: str, likelihood: str, progress: bool = False
+def run_filter(
+    request: RunRequest, measurements: Measurements, likelihood: str, progress: bool = False
 ) -> Estimate:
-    """One estimator run: the PMBM map filter along the true trajectory (``known_vehicle``) or
-    the particle SLAM filter, on the estimator stream of the likelihood variant."""
-    if backend not in BACKENDS_AVAILABLE:
-        raise ValueError(f"--backend: found {backend!r}, expected one of {', '.join(BACKENDS_AVAILABLE)}")
+    """The filter run of one likelihood variant: the PMBM map filter along the true trajectory
+    (``known_vehicle``) or the particle SLAM filter, on the estimator stream of the variant."""
     params = PmbmParams.from_scenario(request.scenario, likelihood)
     config: dict[str, Any] = {
         "scenario": request.scenario_label,
@@ -90,16 +90,44 @@ def run_estimator(
     return filter_slam(measurements, request.scenario, params, particles, rng, config, progress=progress)
 
 
+def run_smoother(request: RunRequest, measurements: Measurements, filtered: Estimate) -> Estimate:
+    """The smoother of the filter run ``filtered``: its heaviest (particle, hypothesis) pair, or
+    with ``associations = "truth"`` the source labels (initial values from the filter)."""
+    model = GraphModel.from_scenario(request.scenario, filtered.likelihood)
+    config = {**filtered.config, "associations": request.associations}
+    slam = filtered.extra["slam"]
+    if request.associations == "truth":
+        final = from_truth(measurements, request.scenario.likelihood, filtered.final.trajectory)
+        return smooth(model, final, [final] * len(measurements.steps), measurements, config)
+    return smooth(model, best_from_filter(slam)[0], filtered.extra["hypotheses"], measurements, config)
+
+
 def run(request: RunRequest, progress: bool = False) -> list[dict[str, Any]]:
     """Everything ``slam5g run`` does; returns the metrics of each result (when truth is known).
-    ``progress`` shows a progress bar over the steps of each SLAM run."""
+    ``progress`` shows a progress bar over the steps of each SLAM run.  The smoother refines the
+    filter's hypothesis, so the filter runs whenever either backend is asked for; with a known
+    vehicle there is nothing to smooth and only the filter runs."""
+    for backend in request.backends:
+        if backend not in BACKENDS_AVAILABLE:
+            raise ValueError(f"--backend: found {backend!r}, expected one of {', '.join(BACKENDS_AVAILABLE)}")
+    if request.known_vehicle and request.backends == ("smoother",):
+        raise ValueError(
+            "--backend smoother needs an unknown vehicle: with --known-vehicle there is nothing to smooth"
+        )
+    if request.associations == "truth" and "smoother" not in request.backends:
+        raise ValueError("--associations truth applies to the smoother: add --backend smoother or both")
     request.out.mkdir(parents=True, exist_ok=True)
     measurements = load_measurements(request)
     estimates, metrics = [], []
     for likelihood in request.likelihoods:
-        for backend in request.backends:
-            estimate = run_estimator(request, measurements, backend, likelihood, progress)
-            path = write_result(estimate, request.out / result_name(backend, likelihood))
+        filtered = run_filter(request, measurements, likelihood, progress)
+        runs = []
+        if "filter" in request.backends:
+            runs.append(filtered)
+        if "smoother" in request.backends and not request.known_vehicle:
+            runs.append(run_smoother(request, measurements, filtered))
+        for estimate in runs:
+            path = write_result(estimate, request.out / result_name(estimate.backend, likelihood))
             estimates.append(estimate)
             if estimate.truth is not None:
                 metrics.append(evaluate(estimate, str(path)))

@@ -99,7 +99,7 @@ def factor_cases(rng, near_degenerate=False):
 @pytest.mark.parametrize("near_degenerate", [False, True])
 def test_jacobians_against_central_differences(rng, near_degenerate):
     for factor, v, sigmas in factor_cases(rng, near_degenerate):
-        a, b = factor.linearize(v).jacobian()
+        a, _ = factor.linearize(v).jacobian()
         np.testing.assert_allclose(a, numerical_whitened_jacobian(factor, v, sigmas), rtol=1e-5, atol=1e-4)
 
 

@@ -1,0 +1,140 @@
+"""A global hypothesis as plain data: what the smoother needs from the front end (SPEC §7).
+
+A :class:`Hypothesis` holds a vehicle trajectory (initial values), the landmarks with their types,
+means and association histories, and the BS detections.  It is built from the filter's winning
+(particle, global hypothesis) pair, or from the measurements' ``source`` labels
+(``--associations truth`` and the Cramér–Rao bound), and it pickles, so graphs can be built
+from it in worker processes.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from frontend.particles import ParticleSlam
+from model.inverse import scatter_point, virtual_anchor_from_path
+from model.likelihood import LikelihoodModel
+from model.measurements import Measurements, parse_source
+
+Array = NDArray[np.float64]
+
+
+@dataclass(frozen=True, eq=False)
+class Track:
+    """A landmark of a hypothesis: type, mean (initial value) [m], existence and its detections
+    ((step, cluster index) oldest first).  ``label`` identifies it across steps (the filter's
+    birth node, or the truth label)."""
+
+    label: str
+    type: str
+    mean: Array
+    existence: float
+    history: tuple[tuple[int, int], ...]
+
+
+@dataclass(frozen=True, eq=False)
+class Hypothesis:
+    """A data-association hypothesis over steps 1..K with initial values.
+
+    Attributes
+    ----------
+    log_weight : log posterior weight (particle x global hypothesis) in the filter.
+    trajectory : (K, 7) vehicle states (the particle's ancestral trajectory).
+    tracks : the landmarks.
+    bs : (step, cluster index) of every LOS path.
+    """
+
+    log_weight: float
+    trajectory: Array
+    tracks: tuple[Track, ...]
+    bs: tuple[tuple[int, int], ...]
+
+    def structure(self, up_to: int | None = None) -> frozenset:
+        """The associations (label, type, step, cluster) up to step ``up_to``, for comparing
+        hypotheses of consecutive steps."""
+        out = {("BS", "BS", k, j) for k, j in self.bs if up_to is None or k <= up_to}
+        for t in self.tracks:
+            out |= {(t.label, t.type, k, j) for k, j in t.history if up_to is None or k <= up_to}
+        return frozenset(out)
+
+
+def ranked_pairs(slam: ParticleSlam) -> list[tuple[float, int, int]]:
+    """Every (log posterior weight, particle, global hypothesis), heaviest first."""
+    out = []
+    for n, hyp in enumerate(slam.map.hypotheses):
+        for h, w in enumerate(hyp.log_weight):
+            out.append((float(slam.log_weights[n] + w), n, h))
+    return sorted(out, key=lambda x: -x[0])
+
+
+def from_filter(slam: ParticleSlam, particle: int, hypothesis: int, log_weight: float) -> Hypothesis:
+    """The hypothesis of one (particle, global hypothesis) pair: the particle's ancestral
+    trajectory, and the Bernoullis of the global hypothesis that form its map (existence >=
+    ``estimate_existence``)."""
+    pmbm = slam.map
+    tracks = []
+    for row in pmbm.hypotheses[particle].table[hypothesis]:
+        if row < 0 or pmbm.bernoullis.existence[row] < pmbm.params.estimate_existence:
+            continue
+        b = pmbm.bernoullis
+        t = int(np.argmax(b.type_weights[row]))
+        history = tuple(pmbm.log.history(int(b.history[row])))
+        tracks.append(
+            Track(
+                f"{history[0][0]}:{history[0][1]}",
+                pmbm.params.types[t],
+                b.mean[row, t].copy(),
+                float(b.existence[row]),
+                history,
+            )
+        )
+    trajectory = np.array([states[particle] for states in slam.paths])
+    return Hypothesis(log_weight, trajectory, tuple(tracks), tuple(pmbm.bs_detections(particle, hypothesis)))
+
+
+def best_pair(slam: ParticleSlam) -> tuple[float, int, int]:
+    """The heaviest (log posterior weight, particle, global hypothesis)."""
+    best = np.array([h.log_weight.max() for h in slam.map.hypotheses]) + slam.log_weights
+    n = int(np.argmax(best))
+    return float(best[n]), n, slam.map.hypotheses[n].best
+
+
+def best_from_filter(slam: ParticleSlam, top: int = 1) -> list[Hypothesis]:
+    """The ``top`` heaviest (particle, global hypothesis) pairs as hypotheses."""
+    return [from_filter(slam, n, h, w) for w, n, h in ranked_pairs(slam)[:top]]
+
+
+def from_truth(
+    measurements: Measurements, likelihood: LikelihoodModel, trajectory: Array | None = None
+) -> Hypothesis:
+    """The hypothesis of the ``source`` labels: every true landmark that is detected, with the
+    true trajectory (or ``trajectory``, e.g. the filter's, as initial values) and landmark means
+    from the first detection's inverse (VA of the first path, x̂ for SP) at that trajectory."""
+    if measurements.truth is None:
+        raise ValueError("the true associations need the measurements' truth and source labels")
+    traj = measurements.truth.trajectory if trajectory is None else trajectory
+    histories: dict[int, list[tuple[int, int]]] = {}
+    bs = []
+    for step in measurements.steps:
+        for j, cluster in enumerate(step.clusters):
+            if cluster.source is None:
+                raise ValueError(f"step {step.k}, cluster {j}: no source label for the true associations")
+            kind, index = parse_source(cluster.source)
+            if kind == "BS":
+                bs.append((step.k, j))
+            elif index is not None:
+                histories.setdefault(index, []).append((step.k, j))
+    tracks = []
+    for index in sorted(histories):
+        kind, _ = measurements.truth.landmarks[index]
+        k, j = histories[index][0]
+        z = measurements.steps[k - 1].clusters[j].paths[0] - likelihood[kind].bias
+        if kind == "SP":
+            mean = scatter_point(z, traj[k - 1], measurements.base_station)[0]
+        else:
+            mean = virtual_anchor_from_path(z, traj[k - 1])[0]
+        tracks.append(Track(f"{kind}:{index}", kind, mean, 1.0, tuple(histories[index])))
+    return Hypothesis(0.0, np.asarray(traj, dtype=float), tuple(tracks), tuple(bs))
