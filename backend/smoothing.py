@@ -222,7 +222,13 @@ def online(
     model: GraphModel, per_step: list[Hypothesis], m: Measurements, marginals: bool = True
 ) -> tuple[list[StepEstimate], dict[str, Any]]:
     """iSAM2 following each step's best hypothesis; ``time_s`` is the incremental update (and,
-    with ``marginals``, the marginal covariances are computed after it and timed apart)."""
+    with ``marginals``, the marginal covariances are computed after it and timed apart).
+
+    iSAM2 takes one Gauss-Newton step per update and relinearises lazily (GTSAM's defaults), so
+    the online estimate of step k can sit a fraction of a standard deviation from the batch
+    optimum of the data up to k; tighter settings (threshold 0.01, every update) cost 6x the
+    time here and do not remove that gap.
+    """
     isam: gtsam.ISAM2 | None = None
     previous: frozenset | None = None
     landmarks: dict[str, int] = {}

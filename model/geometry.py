@@ -62,7 +62,9 @@ def az_el(w: ArrayLike) -> tuple[Array, Array]:
     rho2 = np.maximum(wx**2 + wy**2, 1e-24)
     rho = np.sqrt(rho2)
     r2 = rho2 + wz**2
-    angles = np.stack([np.arctan2(wy, wx), np.arctan2(wz, rho)], axis=-1)
+    angles = np.empty(w.shape[:-1] + (2,))
+    angles[..., 0] = np.arctan2(wy, wx)
+    angles[..., 1] = np.arctan2(wz, rho)
     jac = np.zeros(w.shape[:-1] + (2, 3))
     jac[..., 0, 0] = -wy / rho2
     jac[..., 0, 1] = wx / rho2
@@ -85,15 +87,17 @@ def unit_vector(az: ArrayLike, el: ArrayLike) -> tuple[Array, Array]:
     """
     az, el = np.broadcast_arrays(np.asarray(az, dtype=float), np.asarray(el, dtype=float))
     ca, sa, ce, se = np.cos(az), np.sin(az), np.cos(el), np.sin(el)
-    u = np.stack([ce * ca, ce * sa, se], axis=-1)
-    du = np.stack(
-        [
-            np.stack([-ce * sa, -se * ca], axis=-1),
-            np.stack([ce * ca, -se * sa], axis=-1),
-            np.stack([np.zeros_like(ce), ce], axis=-1),
-        ],
-        axis=-2,
-    )
+    u = np.empty(az.shape + (3,))
+    u[..., 0] = ce * ca
+    u[..., 1] = ce * sa
+    u[..., 2] = se
+    du = np.empty(az.shape + (3, 2))
+    du[..., 0, 0] = -ce * sa
+    du[..., 0, 1] = -se * ca
+    du[..., 1, 0] = u[..., 0]
+    du[..., 1, 1] = -se * sa
+    du[..., 2, 0] = 0.0
+    du[..., 2, 1] = ce
     return u, du
 
 

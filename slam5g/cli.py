@@ -120,6 +120,29 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_compare(args: argparse.Namespace) -> int:
+    from slam5g.metrics import compare_rows, evaluate, table_text
+    from slam5g.pipeline import write_metrics
+    from slam5g.plots import plot_final_errors, plot_gospa_overall, plot_gospa_per_type, plot_vehicle_errors
+    from slam5g.results import read_result
+
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    estimates = [read_result(path) for path in args.results]
+    metrics = [evaluate(e, path) for e, path in zip(estimates, args.results, strict=True)]
+    table = table_text(compare_rows(metrics))
+    write_metrics(metrics, out / "metrics.json")
+    (out / "compare.md").write_text(f"# Comparison of {len(metrics)} results\n\n{table}\n")
+    plot_gospa_per_type(metrics, out / "gospa-per-type.png")
+    plot_gospa_overall(metrics, out / "gospa-overall.png")
+    if any(not e.config.get("known_vehicle") for e in estimates):
+        plot_vehicle_errors(metrics, estimates, out / "errors.png")
+        plot_final_errors(estimates, out / "final-errors.png")
+    print(f"{out}: comparison of {len(metrics)} results")
+    print(table)
+    return 0
+
+
 def describe_file(path: str) -> str:
     """Validate one scenario, likelihood or measurement file and describe it in one line."""
     data = load_document(path)
@@ -215,6 +238,11 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("results", nargs="+", metavar="RESULT")
     ev.add_argument("--out", default="metrics.json", help="metrics JSON to write (default metrics.json)")
     ev.set_defaults(run=cmd_evaluate)
+
+    cmp = sub.add_parser("compare", help="side-by-side table and plots of result files")
+    cmp.add_argument("results", nargs="+", metavar="RESULT")
+    cmp.add_argument("--out", required=True, help="output folder")
+    cmp.set_defaults(run=cmd_compare)
 
     check = sub.add_parser("check", help="validate scenario, likelihood, measurement and result files")
     check.add_argument("files", nargs="+", metavar="FILE")

@@ -205,3 +205,29 @@ def table_text(rows: list[dict[str, str]]) -> str:
     lines = ["| " + " | ".join(keys) + " |", "|" + "---|" * len(keys)]
     lines += ["| " + " | ".join(r.get(k, "") for k in keys) + " |" for r in rows]
     return "\n".join(lines)
+
+
+def compare_rows(metrics: list[dict[str, Any]]) -> list[dict[str, str]]:
+    """The columns of ``slam5g compare``: GOSPA per type, MAE and RMSE per state component
+    (steps k >= 3, online and final), the bound, and the time per step."""
+
+    def fmt(x: float | None, digits: int = 4) -> str:
+        return "—" if x is None else f"{x:.{digits}g}"
+
+    rows = []
+    for m in metrics:
+        v = m["vehicle"]
+        row = {"backend": m["backend"], "likelihood": m["likelihood"]}
+        for t, values in m["gospa"]["per_type"].items():
+            row[f"GOSPA {t} [m]"] = fmt(float(np.mean(values)))
+        row["GOSPA [m]"] = fmt(m["gospa"]["overall_mean"])
+        row["final GOSPA [m]"] = fmt(m["final"]["gospa_overall"])
+        for name, key in (("pos.", "position"), ("heading", "heading"), ("bias", "clock_bias")):
+            row[f"{name} MAE"] = fmt(v[f"{key}_mae"])
+            errors = np.asarray(v[f"{key}_error"])[FIRST_SCORED_STEP - 1 :]
+            row[f"{name} RMSE"] = fmt(float(np.sqrt(np.mean(errors**2))) if errors.size else None)
+        row["final pos. RMSE [m]"] = fmt(m["final"]["position_rmse"])
+        row["bound pos. RMSE [m]"] = fmt(v["position_bound_rmse"])
+        row["s/step"] = fmt(_mean(m["runtime"]["per_step_s"]), 3)
+        rows.append(row)
+    return rows

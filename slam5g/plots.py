@@ -263,3 +263,31 @@ def plot_vehicle_mae(metrics: list[dict], path: str | Path) -> Path:
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return Path(path)
+
+
+def plot_final_errors(estimates: list, path: str | Path) -> Path:
+    """Position error over time of each result's *final* trajectory (the filter's weighted
+    ancestral trajectory, the smoother's batch solution), with the batch bound."""
+    fig, ax = plt.subplots(figsize=(6.5, 3.8))
+    for est in estimates:
+        if est.truth is None:
+            continue
+        err = np.linalg.norm(est.final.trajectory[:, :3] - est.truth.trajectory[:, :3], axis=1)
+        ax.semilogy(
+            np.arange(1, len(err) + 1),
+            np.maximum(err, 1e-6),
+            STYLE.get(est.likelihood, "-"),
+            color=BACKEND_COLOUR.get(est.backend),
+            label=f"{est.backend}, {est.likelihood}",
+        )
+        if est.backend == "smoother" and est.bound is not None:
+            b = np.hypot(est.bound.vehicle_std[:, 0], est.bound.vehicle_std[:, 1])
+            ax.semilogy(np.arange(1, len(b) + 1), b, ":", color="k", label=f"batch bound ({est.likelihood})")
+    ax.set_xlabel("time step")
+    ax.set_ylabel("final position error [m]")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return Path(path)

@@ -176,3 +176,25 @@ def test_slam_runs_reproduce_by_seed(tmp_path):
         doc = json.loads((out / "result-filter-specular.json").read_text())
         docs.append([s["vehicle"] for s in doc["steps"]])
     assert docs[0] == docs[1]
+
+
+def test_run_with_both_backends_and_the_true_associations(tmp_path):
+    out = tmp_path / "both"
+    args = ["run", "paper", "--particles", "40", "--steps", "8", "--likelihood", "all-paths", "--seed", "2"]
+    assert main([*args, "--out", str(out)]) == 0
+    names = {p.name for p in out.iterdir()}
+    assert {"result-filter-all-paths.json", "result-smoother-all-paths.json"} <= names
+    smoother = read_result(out / "result-smoother-all-paths.json")
+    assert smoother.backend == "smoother" and smoother.bound is not None and len(smoother.steps) == 8
+    assert np.all(np.isfinite(smoother.bound.vehicle_std))
+    truth_out = tmp_path / "truth"
+    assert main([*args, "--backend", "smoother", "--associations", "truth", "--out", str(truth_out)]) == 0
+    result = read_result(truth_out / "result-smoother-all-paths.json")
+    assert (
+        result.config["associations"] == "truth" and not (truth_out / "result-filter-all-paths.json").exists()
+    )
+
+
+def test_smoother_needs_an_unknown_vehicle(tmp_path, capsys):
+    assert main(["run", "--known-vehicle", "--backend", "smoother", "--out", str(tmp_path)]) == 2
+    assert "nothing to smooth" in capsys.readouterr().err

@@ -1,0 +1,141 @@
+"""The smoothing backend: graphs of hypotheses, batch and online smoothing, the bound."""
+
+import pickle
+from dataclasses import replace
+
+import gtsam
+import numpy as np
+import pytest
+
+from backend.filtering import filter_slam
+from backend.hypothesis import Track, best_from_filter, from_truth
+from backend.smoothing import GraphModel, batch, build_graph, cramer_rao, landmark_key, online, state_key
+from frontend.params import PmbmParams
+from frontend.particles import ParticleParams
+from model.channel import channel
+from model.measurements import Cluster, Measurements, Step, parse_source
+from model.simulate import seed_stream, simulate
+from model.vehicle import ESTIMATED
+from slam5g.catalog import load_scenario
+
+SCENARIO = load_scenario("paper").truncated(10)
+
+
+@pytest.fixture(scope="module")
+def data():
+    return simulate(SCENARIO, seed_stream(3, 0))
+
+
+def noise_free(m: Measurements) -> Measurements:
+    """The measurements with every first path replaced by h(truth) + bias."""
+    steps = []
+    for step in m.steps:
+        clusters = []
+        for c in step.clusters:
+            kind, j = parse_source(c.source)
+            paths = c.paths.copy()
+            if kind != "clutter":
+                x = m.base_station if kind == "BS" else m.truth.landmarks[j][1]
+                paths[0] = (
+                    channel(kind, x, m.truth.trajectory[step.k - 1], m.base_station)[0]
+                    + SCENARIO.likelihood[kind].bias
+                )
+            clusters.append(Cluster(paths, c.source))
+        steps.append(Step(step.k, tuple(clusters)))
+    return replace(m, steps=tuple(steps))
+
+
+def truth_values(m, hyp, landmarks):
+    v = gtsam.Values()
+    for k, s in enumerate(m.truth.trajectory, start=1):
+        v.insert(state_key(k), s[ESTIMATED].astype(float))
+    for t in hyp.tracks:
+        v.insert(
+            landmark_key(landmarks[t.label]), m.truth.landmarks[int(t.label.split(":")[1])][1].astype(float)
+        )
+    return v
+
+
+def test_the_true_graph_has_no_measurement_error_at_the_truth(data):
+    m = noise_free(data)
+    model = GraphModel.from_scenario(SCENARIO, "specular")
+    model = replace(model, prior_mean=tuple(m.truth.trajectory[0][ESTIMATED]))
+    hyp = from_truth(m, SCENARIO.likelihood)
+    graph, _, landmarks = build_graph(model, hyp, m)
+    assert graph.error(truth_values(m, hyp, landmarks)) < 1e-12
+    # from the filter's perturbed start, LM returns to the truth
+    start = from_truth(m, SCENARIO.likelihood, m.truth.trajectory + np.array([0.5, -0.4, 0, 0.01, 0, 0, 0.3]))
+    trajectory, _, entries, _ = batch(model, start, m)
+    np.testing.assert_allclose(trajectory[:, ESTIMATED], m.truth.trajectory[:, ESTIMATED], atol=1e-5)
+    for e, t in zip(entries, hyp.tracks, strict=True):
+        np.testing.assert_allclose(e.position, m.truth.landmarks[int(t.label.split(":")[1])][1], atol=1e-4)
+
+
+def test_the_bound_is_the_inverse_information_at_the_truth(data):
+    model = GraphModel.from_scenario(SCENARIO, "all-paths")
+    bound = cramer_rao(model, data)
+    hyp = from_truth(data, SCENARIO.likelihood)
+    graph, _, landmarks = build_graph(model, hyp, data)
+    values = truth_values(data, hyp, landmarks)
+    lin = graph.linearize(values)
+    ordering = gtsam.Ordering()
+    keys = [state_key(k) for k in range(1, 11)] + [landmark_key(i) for i in range(len(landmarks))]
+    for key in keys:
+        ordering.push_back(key)
+    info, _ = lin.hessian(ordering)
+    cov = np.linalg.inv(info)
+    std = np.sqrt(np.diag(cov))
+    np.testing.assert_allclose(bound.vehicle_std.ravel(), std[:40], rtol=1e-6)
+    for t in hyp.tracks:
+        i = landmarks[t.label]
+        np.testing.assert_allclose(
+            bound.landmark_std[int(t.label.split(":")[1])], std[40 + 3 * i : 43 + 3 * i], rtol=1e-6
+        )
+
+
+def test_online_isam2_ends_where_the_batch_ends(data):
+    model = GraphModel.from_scenario(SCENARIO, "all-paths")
+    hyp = from_truth(data, SCENARIO.likelihood, data.truth.trajectory + 0.05)
+    trajectory, covs, entries, _ = batch(model, hyp, data)
+    steps, info = online(model, [hyp] * 10, data)
+    assert info["rebuilds"] == 1
+    np.testing.assert_allclose(steps[-1].vehicle[ESTIMATED], trajectory[-1, ESTIMATED], atol=1e-3)
+    np.testing.assert_allclose(steps[-1].vehicle_cov, covs[-1], rtol=0.05, atol=1e-8)
+    for a, b in zip(steps[-1].map, entries, strict=True):
+        # iSAM2 takes one Gauss-Newton step per update: within 0.6 standard deviations
+        assert np.all(np.abs(a.position - b.position) < 0.6 * np.sqrt(np.diag(b.cov)))
+    # each online step only uses the data up to it: step 1 sees the prior and step 1's paths
+    assert np.linalg.norm(steps[0].vehicle[:2] - data.truth.trajectory[0, :2]) < 0.1
+
+
+def test_online_rebuilds_when_the_followed_associations_change(data):
+    model = GraphModel.from_scenario(SCENARIO, "specular")
+    hyp = from_truth(data, SCENARIO.likelihood)
+    changed = replace(
+        hyp, tracks=tuple(replace(t, label=t.label + "'") if i == 0 else t for i, t in enumerate(hyp.tracks))
+    )
+    _, info = online(model, [hyp] * 4 + [changed] * 6, data)
+    assert info["rebuilds"] == 2
+
+
+def test_hypotheses_from_the_filter_and_their_smoothing(data):
+    est = filter_slam(
+        data, SCENARIO, PmbmParams.from_scenario(SCENARIO), ParticleParams(particles=40), seed_stream(3, 1)
+    )
+    slam = est.extra["slam"]
+    (hyp,) = best_from_filter(slam)
+    n = int(np.argmax(slam.log_weights))
+    assert sorted(t.history for t in hyp.tracks) == sorted(lm.history for lm in slam.map.landmarks(n))
+    assert all(data.steps[k - 1].clusters[j].source == "BS" for k, j in hyp.bs)
+    assert len(est.extra["hypotheses"]) == 10 and len(est.extra["hypotheses"][4].trajectory) == 5
+    assert pickle.loads(pickle.dumps(hyp)).structure() == hyp.structure()
+    model = GraphModel.from_scenario(SCENARIO, "all-paths")
+    trajectory, covs, _, _ = batch(model, hyp, data)
+    err = np.linalg.norm(trajectory[2:, :2] - data.truth.trajectory[2:, :2], axis=1)
+    assert np.sqrt(np.mean(err**2)) < 0.05
+    assert np.all(np.linalg.eigvalsh(covs) > 0)
+
+
+def test_tracks_label_landmarks():
+    t = Track("1:0", "MR", np.zeros(3), 1.0, ((1, 0), (2, 3)))
+    assert t.history[-1] == (2, 3)
