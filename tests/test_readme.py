@@ -15,7 +15,7 @@ def quick_start() -> list[str]:
 
 def test_quick_start_has_two_commands():
     main_job, tests = quick_start()
-    assert "pip install ." in main_job and "slam5g run paper" in main_job
+    assert "pip install ." in main_job and main_job.endswith("slam5g run")
     assert "pip install '.[test]'" in tests and tests.endswith("pytest")
 
 
