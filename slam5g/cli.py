@@ -143,6 +143,62 @@ def cmd_compare(args: argparse.Namespace) -> int:
     return 0
 
 
+def _list(value: str, choices: tuple[str, ...], flag: str) -> tuple[str, ...]:
+    items = tuple(v.strip() for v in value.split(",") if v.strip())
+    for v in items:
+        if v not in choices:
+            raise ValueError(f"{flag}: found {v!r}, expected a comma-separated list of {', '.join(choices)}")
+    return items
+
+
+def cmd_sweep(args: argparse.Namespace) -> int:
+    from slam5g.sweep import make_trials, parse_seeds, run_sweep
+
+    scenario = load_scenario(args.scenario)
+    particles = []
+    for item in args.particles.split(","):
+        if not item.strip().isdigit() or int(item) < 1:
+            raise ValueError(f"--particles: found {item!r}, expected comma-separated positive whole numbers")
+        particles.append(int(item))
+    if args.steps is not None:
+        scenario.truncated(args.steps)  # validates --steps
+    trials = make_trials(
+        Path(args.scenario).stem if args.scenario.endswith(".toml") else args.scenario,
+        scenario,
+        parse_seeds(args.seeds),
+        _list(args.likelihood, ("all-paths", "specular"), "--likelihood"),
+        particles,
+        _list(args.backend, ("filter", "smoother"), "--backend"),
+        args.known_vehicle,
+        args.steps,
+    )
+    out = Path(args.out)
+    try:
+        summary = run_sweep(trials, out, args.workers, args.scheduler, progress=sys.stderr.isatty())
+    except KeyboardInterrupt:
+        print(
+            f"slam5g sweep: interrupted; finished trials are kept in {out}, rerun to continue",
+            file=sys.stderr,
+        )
+        return 130
+    print(
+        f"{out}: {summary['trials']} trials, {summary['done']} run, {summary['skipped']} already finished, "
+        f"{len(summary['failed'])} failed"
+    )
+    for failure in summary["failed"]:
+        print(f"  failed: {failure['trial']}: {failure['error']}", file=sys.stderr)
+    return 1 if summary["failed"] else 0
+
+
+def cmd_report(args: argparse.Namespace) -> int:
+    from slam5g.report import report
+
+    table = report(Path(args.dir))
+    print(f"{args.dir}/report.md")
+    print(table)
+    return 0
+
+
 def describe_file(path: str) -> str:
     """Validate one scenario, likelihood or measurement file and describe it in one line."""
     data = load_document(path)
@@ -243,6 +299,23 @@ def build_parser() -> argparse.ArgumentParser:
     cmp.add_argument("results", nargs="+", metavar="RESULT")
     cmp.add_argument("--out", required=True, help="output folder")
     cmp.set_defaults(run=cmd_compare)
+
+    sw = sub.add_parser("sweep", help="Monte-Carlo trials on Dask, resumable")
+    sw.add_argument("scenario", nargs="?", default="paper", metavar="SCENARIO", help=scenario_help)
+    sw.add_argument("--seeds", required=True, help="seeds A:B (half-open) or one seed")
+    sw.add_argument("--likelihood", default="all-paths,specular", help="comma-separated (default both)")
+    sw.add_argument("--backend", default="filter,smoother", help="comma-separated (default both)")
+    sw.add_argument("--particles", default="2000", help="comma-separated particle counts (default 2000)")
+    sw.add_argument("--known-vehicle", action="store_true", help="mapping with the true vehicle states")
+    sw.add_argument("--steps", type=_positive, help="truncate to the first K steps")
+    sw.add_argument("--workers", type=_positive, default=2, help="local cluster workers (default 2)")
+    sw.add_argument("--scheduler", metavar="ADDRESS", help="a running Dask scheduler, e.g. tcp://host:8786")
+    sw.add_argument("--out", required=True, help="output folder")
+    sw.set_defaults(run=cmd_sweep)
+
+    rep = sub.add_parser("report", help="aggregate a sweep into tables and figures")
+    rep.add_argument("dir", metavar="DIR")
+    rep.set_defaults(run=cmd_report)
 
     check = sub.add_parser("check", help="validate scenario, likelihood, measurement and result files")
     check.add_argument("files", nargs="+", metavar="FILE")
