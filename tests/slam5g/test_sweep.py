@@ -124,3 +124,14 @@ def test_sweep_arguments(tmp_path, capsys):
     )
     assert len(known) == 2 and known[0].name == "paper-all-paths-known-vehicle-seed0"
     assert json.loads(json.dumps(known[0].scenario))["name"] == "paper"
+
+
+def test_a_sweep_on_a_running_scheduler(tmp_path):
+    from dask.distributed import LocalCluster
+
+    with LocalCluster(n_workers=1, threads_per_worker=1, dashboard_address=None) as cluster:
+        summary = run_sweep(
+            trials(seeds=range(2), backends=("filter",)), tmp_path, scheduler=cluster.scheduler_address
+        )
+        assert summary["done"] == 2 and cluster.scheduler_address.startswith("tcp://127.0.0.1")
+    assert len(result_files(tmp_path)) == 2
