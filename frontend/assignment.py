@@ -36,20 +36,15 @@ def _solve(cost: NDArray[np.float64]) -> tuple[Assignment, float] | None:
     return assignment, total
 
 
-def murty(cost: NDArray[np.float64]) -> Iterator[tuple[Assignment, float]]:
-    """All feasible assignments of ``cost`` in ascending total cost, lazily (Murty's algorithm).
+def _murty(cost: NDArray[np.float64]) -> Iterator[tuple[Assignment, float]]:
+    """All feasible assignments of a (n, m) block, 1 <= n <= m, in ascending total cost, lazily
+    (Murty's algorithm).
 
     Each popped solution is partitioned into subproblems: for row i, keep the solution's choices
     of rows 0..i-1 fixed and forbid its choice of row i.  The subproblems are disjoint and cover
     every other solution, so popping from a priority queue yields solutions in order.
     """
-    cost = np.asarray(cost, dtype=float)
-    n, m = cost.shape
-    if n > m:
-        raise ValueError(f"kbest: cost has {n} rows and {m} columns, expected rows <= columns")
-    if n == 0:
-        yield np.empty(0, dtype=np.int64), 0.0
-        return
+    n = cost.shape[0]
     first = _solve(cost)
     if first is None:
         return
@@ -143,9 +138,9 @@ def kbest_iter(cost: NDArray[np.float64]) -> Iterator[tuple[Assignment, float]]:
     if any(cols.size < rows.size for rows, cols in parts):
         return  # some block has fewer usable columns than rows: infeasible
     if len(parts) == 1:
-        yield from murty(cost)
+        yield from _murty(cost)
         return
-    streams = [murty(cost[np.ix_(rows, cols)]) for rows, cols in parts]
+    streams = [_murty(cost[np.ix_(rows, cols)]) for rows, cols in parts]
     for pieces, total in _merge(streams):
         assignment = np.empty(n, dtype=np.int64)
         for (rows, cols), piece in zip(parts, pieces, strict=True):
