@@ -21,6 +21,10 @@ from scipy.optimize import linear_sum_assignment
 
 Assignment = NDArray[np.int64]
 
+#: Matrices with at most this many entries are solved whole: splitting into blocks and merging
+#: their solution streams costs more than it saves when few solutions are needed.
+DIRECT_SIZE = 256
+
 
 def _solve(cost: NDArray[np.float64]) -> tuple[Assignment, float] | None:
     """The best assignment of a (n, m) matrix, n <= m, or None when infeasible."""
@@ -133,6 +137,9 @@ def kbest_iter(cost: NDArray[np.float64]) -> Iterator[tuple[Assignment, float]]:
         raise ValueError(f"kbest: cost has {n} rows and {m} columns, expected rows <= columns")
     if n == 0:
         yield np.empty(0, dtype=np.int64), 0.0
+        return
+    if n * m <= DIRECT_SIZE:
+        yield from _murty(cost)
         return
     parts = blocks(cost)
     if any(cols.size < rows.size for rows, cols in parts):

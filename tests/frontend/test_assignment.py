@@ -3,6 +3,7 @@ import itertools
 import numpy as np
 import pytest
 
+import frontend.assignment as assignment_module
 from frontend.assignment import blocks, kbest
 
 
@@ -26,8 +27,11 @@ def random_cost(rng, n, m, forbidden, block_diagonal=False):
     return cost
 
 
+@pytest.mark.parametrize("direct", [True, False], ids=["whole", "blocks"])
 @pytest.mark.parametrize("block_diagonal", [False, True])
-def test_kbest_against_brute_force(rng, block_diagonal):
+def test_kbest_against_brute_force(rng, block_diagonal, direct, monkeypatch):
+    """Both the whole-matrix Murty and the block split with merged streams."""
+    monkeypatch.setattr(assignment_module, "DIRECT_SIZE", 10_000 if direct else 0)
     checked = 0
     for _ in range(300):
         n = int(rng.integers(1, 5))
