@@ -9,6 +9,8 @@ an estimator that knows the vehicle states and the associations.
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 from numpy.typing import NDArray
 
@@ -23,9 +25,20 @@ Array = NDArray[np.float64]
 
 
 def landmark_information(measurements: Measurements, likelihood: LikelihoodModel, variant: Variant) -> Array:
-    """(L, 3, 3) Fisher information of every true landmark's position from its clusters."""
+    """(L, 3, 3) Fisher information of every true landmark's position from its clusters.
+
+    The associations are the clusters' ``source`` labels; unlabelled clusters carry no
+    information here, and a warning says how many there were.
+    """
     if measurements.truth is None:
         raise ValueError("landmark_information: the measurements carry no truth")
+    unlabelled = sum(c.source is None for s in measurements.steps for c in s.clusters)
+    if unlabelled:
+        warnings.warn(
+            f"landmark bound: {unlabelled} clusters have no source label and are left out of it",
+            RuntimeWarning,
+            stacklevel=2,
+        )
     truth = measurements.truth
     bs = measurements.base_station
     info = np.zeros((len(truth.landmarks), 3, 3))

@@ -97,7 +97,8 @@ def filter_slam(
     The prior on the state of step 1 is N(initial_state + prior_offset, diag(prior_std)²) of the
     scenario (SPEC §8), the process noise its ``process_noise_std``.  The online estimate at step k
     is the weighted mean of the particles (before resampling) and the map of the best global
-    hypothesis of the heaviest particle; the final estimate the weighted ancestral trajectories of
+    hypothesis of the heaviest particle (both taken before resampling);
+    the final estimate the weighted ancestral trajectories of
     the final particles and the final map.  ``extra["hypotheses"]`` holds each step's heaviest
     (particle, global hypothesis) pair as plain data, for the online smoother.  With truth, the
     bound is the posterior Cramér–Rao bound of the vehicle with the true map
@@ -124,17 +125,22 @@ def filter_slam(
         measurements.steps, desc=f"SLAM {params.variant}", unit="step", disable=not progress, leave=False
     ):
         t0 = time.perf_counter()
-        out = slam.step(step.k, step_clusters(measurements, step.k))
+        out = slam.update(step.k, step_clusters(measurements, step.k))
+        # the heaviest particle and the best pair are read before resampling makes the weights 1/N
         heaviest = int(np.argmax(slam.log_weights))
         entries = map_entries(slam.map.landmarks(heaviest))
-        steps.append(StepEstimate(step.k, out.mean, out.cov, entries, time.perf_counter() - t0))
+        elapsed = time.perf_counter() - t0
         weight, particle, hypothesis = best_pair(slam)
         per_step.append(from_filter(slam, particle, hypothesis, weight))
+        t1 = time.perf_counter()
+        resampled = slam.resample()
+        elapsed += time.perf_counter() - t1
+        steps.append(StepEstimate(step.k, out.mean, out.cov, entries, elapsed))
         diagnostics.append(
             {
                 "k": step.k,
                 "ess": out.ess,
-                "resampled": out.resampled,
+                "resampled": resampled,
                 "degenerate": out.degenerate,
                 "proposal_paths": out.proposal_paths,
             }

@@ -96,14 +96,17 @@ def from_filter(slam: ParticleSlam, particle: int, hypothesis: int, log_weight: 
 
 
 def best_pair(slam: ParticleSlam) -> tuple[float, int, int]:
-    """The heaviest (log posterior weight, particle, global hypothesis)."""
+    """The heaviest (log posterior weight, particle, global hypothesis).  Read it between
+    :meth:`ParticleSlam.update` and :meth:`ParticleSlam.resample`: after resampling every particle
+    weighs 1/N."""
     best = np.array([h.log_weight.max() for h in slam.map.hypotheses]) + slam.log_weights
     n = int(np.argmax(best))
     return float(best[n]), n, slam.map.hypotheses[n].best
 
 
 def best_from_filter(slam: ParticleSlam, top: int = 1) -> list[Hypothesis]:
-    """The ``top`` heaviest (particle, global hypothesis) pairs as hypotheses."""
+    """The ``top`` heaviest (particle, global hypothesis) pairs as hypotheses (read before
+    resampling, like :func:`best_pair`)."""
     return [from_filter(slam, n, h, w) for w, n, h in ranked_pairs(slam)[:top]]
 
 

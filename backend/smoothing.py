@@ -20,6 +20,7 @@ Everything is built from plain data (:class:`~backend.hypothesis.Hypothesis`, th
 from __future__ import annotations
 
 import time
+import warnings
 from dataclasses import dataclass
 from typing import Any
 
@@ -325,7 +326,16 @@ def smooth(
             for k in range(1, len(trajectory) + 1)
         ]
     total = time.perf_counter() - start
-    bound = cramer_rao(model, m) if m.truth is not None and _labelled(m) else None
+    bound = None
+    if m.truth is not None:
+        if _labelled(m):
+            bound = cramer_rao(model, m)
+        else:
+            warnings.warn(
+                "smoother: the bound needs every cluster's source label; it is omitted",
+                RuntimeWarning,
+                stacklevel=2,
+            )
     return Estimate(
         backend="smoother",
         likelihood=model.variant,

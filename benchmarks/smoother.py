@@ -16,7 +16,6 @@ import time
 import numpy as np
 
 from backend.filtering import filter_slam
-from backend.hypothesis import best_from_filter
 from backend.smoothing import GraphModel, batch, online
 from frontend.params import PmbmParams
 from frontend.particles import ParticleParams
@@ -41,7 +40,7 @@ def main() -> None:
             ParticleParams(particles=args.particles),
             seed_stream(args.seed, ESTIMATOR_STREAM[variant]),
         )
-        final = best_from_filter(est.extra["slam"])[0]
+        final = est.extra["hypotheses"][-1]
         model = GraphModel.from_scenario(scenario, variant)
         plain, with_marginals, online_steps, marginal_steps, rebuilds = [], [], [], [], 0
         for _ in range(args.repeats):

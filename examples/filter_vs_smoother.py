@@ -22,7 +22,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from backend.filtering import filter_slam
-from backend.hypothesis import best_from_filter, from_truth
+from backend.hypothesis import from_truth
 from backend.smoothing import GraphModel, smooth
 from frontend.params import PmbmParams
 from frontend.particles import ParticleParams
@@ -47,7 +47,7 @@ def trial(args: tuple[int, str, int]) -> dict:
         seed_stream(seed, ESTIMATOR_STREAM[variant]),
     )
     model = GraphModel.from_scenario(scenario, variant)
-    smoothed = smooth(model, best_from_filter(filtered.extra["slam"])[0], filtered.extra["hypotheses"], m)
+    smoothed = smooth(model, filtered.extra["hypotheses"][-1], filtered.extra["hypotheses"], m)
     true_hyp = from_truth(m, scenario.likelihood, filtered.final.trajectory)
     truth_smoothed = smooth(model, true_hyp, None, m)
     out = {"seed": seed, "variant": variant}

@@ -31,6 +31,12 @@ def prior_factor(state_key: int, mean: ArrayLike, std: ArrayLike, robust=None) -
     return custom_factor("prior factor", [state_key], [4], residual, np.asarray(std, dtype=float), robust)
 
 
+#: Zero process-noise components (a known clock bias, say) are floored here [m, rad]: 1e-6 left
+#: GTSAM's elimination indeterminate next to the 3 mm LOS noise; 1e-4 is a near-constraint it
+#: solves.
+MIN_PROCESS_STD = 1e-4
+
+
 def motion_factor(
     prev_key: int,
     next_key: int,
@@ -41,7 +47,8 @@ def motion_factor(
     height: float = 0.0,
 ) -> gtsam.CustomFactor:
     """Motion factor (eq. ``dynamicmodel``): residual x_k - v(x_{k-1}), heading wrapped, with the
-    known speed, turn rate and height; noise ``process_noise_std`` on [x, y, heading, B]."""
+    known speed, turn rate and height; noise ``process_noise_std`` on [x, y, heading, B] (zero
+    components floored at ``MIN_PROCESS_STD``)."""
 
     def residual(prev, nxt):
         state = np.array([prev[0], prev[1], height, prev[2], speed, turn_rate, prev[3]])
@@ -49,6 +56,5 @@ def motion_factor(
         r = nxt - predicted[[0, 1, 3, 6]]
         return _wrap_heading(r), [-jac, np.eye(4)]
 
-    return custom_factor(
-        "motion factor", [prev_key, next_key], [4, 4], residual, np.asarray(process_noise_std, float)
-    )
+    sigmas = np.maximum(np.asarray(process_noise_std, dtype=float), MIN_PROCESS_STD)
+    return custom_factor("motion factor", [prev_key, next_key], [4, 4], residual, sigmas)

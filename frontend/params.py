@@ -101,6 +101,10 @@ class PmbmParams:
             raise ValueError("PmbmParams: type SP needs a visibility radius")
         if self.linearisation not in ("slr", "ekf"):
             raise ValueError(f"PmbmParams: linearisation {self.linearisation!r}, expected slr or ekf")
+        if not 0.0 < self.detection_probability <= 1.0:
+            raise ValueError(
+                f"PmbmParams: detection_probability {self.detection_probability}, expected (0, 1]"
+            )
         if self.kbest < 1 or self.max_hypotheses < 1 or self.iterations < 1:
             raise ValueError("PmbmParams: kbest, max_hypotheses and iterations must be >= 1")
 

@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import math
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from numpy.typing import NDArray
@@ -173,6 +173,7 @@ class ParticleSlam:
         self.states: Array | None = None
         self.log_weights = np.full(n, -math.log(n))
         self.paths: list[Array] = []  # per step the (N, 7) states of the current particles' ancestors
+        self._estimate: tuple[Array, Array, float] = (self.prior_state, np.zeros((4, 4)), float(n))
 
     @property
     def weights(self) -> Array:
@@ -189,7 +190,16 @@ class ParticleSlam:
         return MappedLandmarks(particle[keep], kind, b.mean[rows, kind], b.cov[rows, kind])
 
     def step(self, k: int, clusters: StepClusters) -> SlamStep:
-        """Process the clusters of step k."""
+        """Process the clusters of step k: :meth:`update`, then :meth:`resample`."""
+        out = self.update(k, clusters)
+        return replace(out, resampled=self.resample())
+
+    def update(self, k: int, clusters: StepClusters) -> SlamStep:
+        """Prediction, proposal, map update and weights for step k, without resampling.
+
+        Estimates that depend on the weights (the heaviest particle, the best pair) are to be read
+        between this and :meth:`resample`: after resampling every weight is 1/N.
+        """
         n = self.params.particles
         if self.states is None:
             template = np.tile(self.prior_state, (n, 1))
@@ -236,14 +246,19 @@ class ParticleSlam:
         weights = self.weights
         mean_state, est_cov = weighted_estimate(states, weights)
         ess = float(1.0 / np.sum(weights**2))
-        resampled = False
+        self._estimate = (mean_state, est_cov, ess)
+        return SlamStep(k, mean_state, est_cov, ess, False, degenerate, float(np.mean(used)))
+
+    def resample(self) -> bool:
+        """Resample after :meth:`update` as the parameters say; returns whether it did."""
+        mean_state, est_cov, ess = self._estimate
         if self.params.resampling == "redraw":
             self._redraw(mean_state, est_cov)
-            resampled = True
-        elif ess < self.params.ess_threshold * n:
+            return True
+        if ess < self.params.ess_threshold * self.params.particles:
             self._resample(est_cov)
-            resampled = True
-        return SlamStep(k, mean_state, est_cov, ess, resampled, degenerate, float(np.mean(used)))
+            return True
+        return False
 
     def _resample(self, est_cov: Array) -> None:
         assert self.states is not None

@@ -75,7 +75,8 @@ def misdetect(existence: Array, type_weights: Array, p_d: Array) -> Misdetection
     """Case c) for existences (S,), type weights (S, M) and detection probabilities (S, M)."""
     q = np.sum(type_weights * p_d, axis=-1)
     miss = 1.0 - existence * q
-    r = existence * (1.0 - q) / miss
+    # a Bernoulli that cannot be missed (r = q = 1) has l = 0: its r' is irrelevant, 0 avoids 0/0
+    r = np.where(miss > 0, existence * (1.0 - q) / np.where(miss > 0, miss, 1.0), 0.0)
     w = type_weights * (1.0 - p_d)
     total = np.sum(w, axis=-1, keepdims=True)
     w = np.where(total > 0, w / np.where(total > 0, total, 1.0), type_weights)
@@ -155,4 +156,5 @@ def bs_detections(params: PmbmParams, k: int, clusters: StepClusters, states: Ar
     if params.variant == "all-paths":
         log_l = log_l + row.log_size(clusters.size)
     with np.errstate(divide="ignore"):
-        return log_l + math.log(p_d) if p_d > 0 else np.full_like(log_l, -math.inf), math.log1p(-p_d)
+        log_miss = math.log1p(-p_d) if p_d < 1.0 else -math.inf
+        return (log_l + math.log(p_d) if p_d > 0 else np.full_like(log_l, -math.inf)), log_miss

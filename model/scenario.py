@@ -175,7 +175,11 @@ def _parse_sensor(value: Any, place: Place, steps: int, has_scatterers: bool) ->
         ("detection_probability", "clutter_rate", "toa_range", "visibility_radius", "los_blocked"),
     )
     p_d = number(
-        entry(data, "detection_probability", place), place.at("detection_probability"), low=0, high=1
+        entry(data, "detection_probability", place),
+        place.at("detection_probability"),
+        low=0,
+        high=1,
+        low_open=True,
     )
     rate = number(entry(data, "clutter_rate", place, 0.0), place.at("clutter_rate"), low=0)
     toa_range = None

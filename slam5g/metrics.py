@@ -6,8 +6,8 @@
 - Mapping: a surface is matched at step k when the overall assignment pairs it with an estimate
   within c/2 of the right type (a point scatterer: the SP assignment).  Time to map is the first
   matched step, dropouts the later steps at which it is not matched.  Type accuracy: among the
-  true landmarks paired within c/2 by a position-only assignment over all landmarks at the last
-  step, the fraction whose estimate has the right type.
+  landmarks those assignments pair within c/2 at the last step, the fraction whose estimate has
+  the right type.
 - Vehicle: errors per step of position (3-D), heading (wrapped) and clock bias; MAE and RMSE over
   steps k >= 3; the bound's position RMSE over the same steps; NEES of [x, y, heading, B] with
   the reported covariance (null where it is singular).
@@ -48,14 +48,17 @@ def map_metrics(
     types_present = sorted({t for t, _ in truth}, key=lambda t: ("SM", "MR", "VR", "SP").index(t))
     overall, per_type = [], {t: [] for t in types_present}
     matched = np.zeros((len(truth), len(entries_per_step)), dtype=bool)
+    paired: list[list[tuple[int, str]]] = []
     for k, entries in enumerate(entries_per_step):
         est, est_types = _positions(entries, SURFACES)
         g = gospa(true_surfaces, est, c, p)
         overall.append(g.total)
+        paired.append([])
         for i, e in g.pairs:
             j = surface_idx[i]
-            if np.linalg.norm(true_surfaces[i] - est[e]) < c / 2 and est_types[e] == truth[j][0]:
-                matched[j, k] = True
+            if np.linalg.norm(true_surfaces[i] - est[e]) < c / 2:
+                paired[k].append((j, est_types[e]))
+                matched[j, k] = est_types[e] == truth[j][0]
         for t in types_present:
             idx = [j for j, (tt, _) in enumerate(truth) if tt == t]
             x = np.array([truth[j][1] for j in idx]).reshape(-1, 3)
@@ -64,19 +67,19 @@ def map_metrics(
             per_type[t].append(gt.total)
             if t == "SP":
                 for i, e in gt.pairs:
-                    matched[idx[i], k] = np.linalg.norm(x[i] - y[e]) < c / 2
-    return overall, per_type, matched
+                    if np.linalg.norm(x[i] - y[e]) < c / 2:
+                        matched[idx[i], k] = True
+                        paired[k].append((idx[i], "SP"))
+    return overall, per_type, matched, paired
 
 
-def type_accuracy(
-    entries: tuple[MapEntry, ...], truth: list[tuple[str, Array]], c: float, p: float
-) -> float | None:
-    x = np.array([pos for _, pos in truth]).reshape(-1, 3)
-    y = np.array([e.position for e in entries]).reshape(-1, 3)
-    pairs = [(i, e) for i, e in gospa(x, y, c, p).pairs if np.linalg.norm(x[i] - y[e]) < c / 2]
-    if not pairs:
+def type_accuracy(paired: list[tuple[int, str]], truth: list[tuple[str, Array]]) -> float | None:
+    """The fraction of the paired landmarks (see :func:`map_metrics`) whose estimate has the
+    right type; None when nothing is paired.  (SPEC §10's "matched" already requires the type, so
+    the pairing here is that of the assignment alone.)"""
+    if not paired:
         return None
-    return sum(truth[i][0] == entries[e].type for i, e in pairs) / len(pairs)
+    return sum(truth[j][0] == kind for j, kind in paired) / len(paired)
 
 
 def vehicle_metrics(estimate: Estimate) -> dict[str, Any]:
@@ -136,14 +139,14 @@ def evaluate(estimate: Estimate, file: str, c: float = 20.0, p: float = 2.0) -> 
         raise ValueError(f"evaluate: {file} carries no truth; metrics need simulated data or a truth block")
     truth = list(estimate.truth.landmarks)
     labels = [f"{t}:{j}" for j, (t, _) in enumerate(truth)]
-    overall, per_type, matched = map_metrics([s.map for s in estimate.steps], truth, c, p)
+    overall, per_type, matched, paired = map_metrics([s.map for s in estimate.steps], truth, c, p)
     time_to_map: dict[str, int | None] = {}
     dropouts: dict[str, int] = {}
     for j, label in enumerate(labels):
         hits = np.flatnonzero(matched[j])
         time_to_map[label] = int(hits[0]) + 1 if hits.size else None
         dropouts[label] = int(np.sum(~matched[j, hits[0] :])) if hits.size else 0
-    fin_overall, fin_per_type, _ = map_metrics([estimate.final.map], truth, c, p)
+    fin_overall, fin_per_type, _, _ = map_metrics([estimate.final.map], truth, c, p)
     true = estimate.truth.trajectory
     scored = np.arange(len(true)) >= FIRST_SCORED_STEP - 1
     final_err = np.linalg.norm(estimate.final.trajectory[:, 0:3] - true[:, 0:3], axis=1)[scored]
@@ -154,7 +157,7 @@ def evaluate(estimate: Estimate, file: str, c: float = 20.0, p: float = 2.0) -> 
         "gospa": {"overall": overall, "per_type": per_type, "overall_mean": float(np.mean(overall))},
         "time_to_map": time_to_map,
         "dropouts": dropouts,
-        "type_accuracy": type_accuracy(estimate.steps[-1].map, truth, c, p),
+        "type_accuracy": type_accuracy(paired[-1], truth),
         "vehicle": vehicle_metrics(estimate),
         "final": {
             "position_rmse": float(np.sqrt(np.mean(final_err**2))) if final_err.size else None,

@@ -18,7 +18,7 @@ import numpy as np
 
 from backend.estimate import Estimate
 from backend.filtering import filter_known_vehicle, filter_slam
-from backend.hypothesis import best_from_filter, from_truth
+from backend.hypothesis import from_truth
 from backend.smoothing import GraphModel, smooth
 from frontend.params import PmbmParams
 from frontend.particles import ParticleParams
@@ -95,11 +95,11 @@ def run_smoother(request: RunRequest, measurements: Measurements, filtered: Esti
     with ``associations = "truth"`` the source labels (initial values from the filter)."""
     model = GraphModel.from_scenario(request.scenario, filtered.likelihood)
     config = {**filtered.config, "associations": request.associations}
-    slam = filtered.extra["slam"]
     if request.associations == "truth":
         final = from_truth(measurements, request.scenario.likelihood, filtered.final.trajectory)
         return smooth(model, final, [final] * len(measurements.steps), measurements, config)
-    return smooth(model, best_from_filter(slam)[0], filtered.extra["hypotheses"], measurements, config)
+    per_step = filtered.extra["hypotheses"]  # each step's best pair, taken before resampling
+    return smooth(model, per_step[-1], per_step, measurements, config)
 
 
 def run(request: RunRequest, progress: bool = False) -> list[dict[str, Any]]:

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from backend.filtering import filter_slam
-from backend.hypothesis import Track, best_from_filter, from_truth
+from backend.hypothesis import from_truth
 from backend.smoothing import GraphModel, batch, build_graph, cramer_rao, landmark_key, online, state_key
 from frontend.params import PmbmParams
 from frontend.particles import ParticleParams
@@ -122,10 +122,11 @@ def test_hypotheses_from_the_filter_and_their_smoothing(data):
     est = filter_slam(
         data, SCENARIO, PmbmParams.from_scenario(SCENARIO), ParticleParams(particles=40), seed_stream(3, 1)
     )
-    slam = est.extra["slam"]
-    (hyp,) = best_from_filter(slam)
-    n = int(np.argmax(slam.log_weights))
-    assert sorted(t.history for t in hyp.tracks) == sorted(lm.history for lm in slam.map.landmarks(n))
+    hyp = est.extra["hypotheses"][-1]
+    # the best pair of the last step, read before resampling: its map is the reported final map
+    assert sorted(t.type for t in hyp.tracks) == sorted(e.type for e in est.final.map)
+    for t in hyp.tracks:
+        assert min(np.linalg.norm(t.mean - e.position) for e in est.final.map) < 1e-9
     assert all(data.steps[k - 1].clusters[j].source == "BS" for k, j in hyp.bs)
     assert len(est.extra["hypotheses"]) == 10 and len(est.extra["hypotheses"][4].trajectory) == 5
     assert pickle.loads(pickle.dumps(hyp)).structure() == hyp.structure()
@@ -136,6 +137,31 @@ def test_hypotheses_from_the_filter_and_their_smoothing(data):
     assert np.all(np.linalg.eigvalsh(covs) > 0)
 
 
-def test_tracks_label_landmarks():
-    t = Track("1:0", "MR", np.zeros(3), 1.0, ((1, 0), (2, 3)))
-    assert t.history[-1] == (2, 3)
+def test_the_reported_map_is_the_heaviest_particles_before_resampling(data):
+    """Replaying the filter by hand: the map is read between update and resampling."""
+    from backend.filtering import map_entries, step_clusters
+    from frontend.particles import ParticleSlam
+
+    params = PmbmParams.from_scenario(SCENARIO)
+    est = filter_slam(data, SCENARIO, params, ParticleParams(particles=40), seed_stream(3, 1))
+    v = SCENARIO.vehicle
+    prior = np.asarray(v.initial_state, dtype=float)
+    prior[ESTIMATED] += np.asarray(v.prior_offset)
+    slam = ParticleSlam(
+        params,
+        ParticleParams(particles=40),
+        prior,
+        np.asarray(v.prior_std),
+        np.asarray(v.process_noise_std),
+        SCENARIO.dt,
+        seed_stream(3, 1),
+    )
+    checked = 0
+    for step, reported in zip(data.steps, est.steps, strict=True):
+        slam.update(step.k, step_clusters(data, step.k))
+        heaviest = int(np.argmax(slam.log_weights))
+        expected = map_entries(slam.map.landmarks(heaviest))
+        if slam.resample() and heaviest != 0:
+            checked += 1
+        assert [e.position.tolist() for e in reported.map] == [e.position.tolist() for e in expected]
+    assert checked > 0  # resampling steps whose heaviest particle was not particle 0

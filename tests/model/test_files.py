@@ -143,7 +143,7 @@ def _error(fn, doc, name):
         (lambda d: d.pop("dt"), "s.toml: dt: found nothing, expected this required field"),
         (
             lambda d: d["sensor"].update(detection_probability=1.5),
-            "s.toml: sensor, detection_probability: found 1.5, expected a finite number in [0, 1]",
+            "s.toml: sensor, detection_probability: found 1.5, expected a finite number in (0, 1]",
         ),
         (
             lambda d: d["sensor"].update(clutter_rte=1.0),

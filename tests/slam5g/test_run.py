@@ -198,3 +198,38 @@ def test_run_with_both_backends_and_the_true_associations(tmp_path):
 def test_smoother_needs_an_unknown_vehicle(tmp_path, capsys):
     assert main(["run", "--known-vehicle", "--backend", "smoother", "--out", str(tmp_path)]) == 2
     assert "nothing to smooth" in capsys.readouterr().err
+
+
+def test_edge_parameters_run_or_are_rejected_clearly(tmp_path, capsys):
+    """p_D = 1 (nothing can be missed), a zero process-noise component (the smoother floors it),
+    and p_D = 0 (a sensor that sees nothing) rejected by the reader."""
+    paper = (ROOT / "slam5g" / "scenarios" / "paper.toml").read_text()
+    certain = tmp_path / "pd1.toml"
+    certain.write_text(
+        paper.replace("detection_probability = 0.9", "detection_probability = 1.0").replace(
+            "process_noise_std = [0.2, 0.2, 0.001, 0.2]", "process_noise_std = [0.2, 0.2, 0.001, 0.0]"
+        )
+    )
+    assert main(["run", str(certain), "--known-vehicle", "--steps", "4", "--out", str(tmp_path / "a")]) == 0
+    assert (
+        main(
+            [
+                "run",
+                str(certain),
+                "--particles",
+                "20",
+                "--steps",
+                "4",
+                "--likelihood",
+                "specular",
+                "--out",
+                str(tmp_path / "b"),
+            ]
+        )
+        == 0
+    )
+    assert read_result(tmp_path / "b" / "result-smoother-specular.json").final.trajectory.shape == (4, 7)
+    blind = tmp_path / "pd0.toml"
+    blind.write_text(paper.replace("detection_probability = 0.9", "detection_probability = 0.0"))
+    assert main(["run", str(blind), "--known-vehicle", "--out", str(tmp_path / "c")]) == 1
+    assert "detection_probability: found 0.0, expected a finite number in (0, 1]" in capsys.readouterr().err
