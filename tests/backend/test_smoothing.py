@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from backend.filtering import filter_slam
-from backend.hypothesis import from_truth
+from backend.hypothesis import best_from_filter, from_truth
 from backend.smoothing import GraphModel, batch, build_graph, cramer_rao, landmark_key, online, state_key
 from frontend.params import PmbmParams
 from frontend.particles import ParticleParams
@@ -161,6 +161,9 @@ def test_the_reported_map_is_the_heaviest_particles_before_resampling(data):
         slam.update(step.k, step_clusters(data, step.k))
         heaviest = int(np.argmax(slam.log_weights))
         expected = map_entries(slam.map.landmarks(heaviest))
+        top = best_from_filter(slam, top=3)  # the top K pairs, heaviest first
+        assert [h.log_weight for h in top] == sorted((h.log_weight for h in top), reverse=True)
+        assert top[0].structure() == est.extra["hypotheses"][step.k - 1].structure()
         if slam.resample() and heaviest != 0:
             checked += 1
         assert [e.position.tolist() for e in reported.map] == [e.position.tolist() for e in expected]
