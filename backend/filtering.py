@@ -25,7 +25,6 @@ from frontend.pmbm import Landmark, PmbmFilter
 from frontend.sensor import StepClusters
 from model.measurements import Measurements
 from model.scenario import Scenario
-from model.vehicle import ESTIMATED
 
 Array = NDArray[np.float64]
 
@@ -106,8 +105,7 @@ def filter_slam(
     :func:`backend.bound.landmark_information`.
     """
     vehicle = scenario.vehicle
-    prior = np.asarray(vehicle.initial_state, dtype=float)
-    prior[ESTIMATED] += np.asarray(vehicle.prior_offset)
+    prior = vehicle.prior_mean
     start = time.perf_counter()
     slam = ParticleSlam(
         params,

@@ -77,8 +77,7 @@ class GraphModel:
         cls, scenario: Scenario, variant: Variant, robust: tuple[str, float] | None = None
     ) -> GraphModel:
         v = scenario.vehicle
-        prior = np.asarray(v.initial_state, dtype=float)
-        prior[ESTIMATED] += np.asarray(v.prior_offset)
+        prior = v.prior_mean
         return cls(
             scenario.base_station,
             scenario.likelihood,

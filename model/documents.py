@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import tomllib
 from pathlib import Path
 from typing import Any
@@ -40,6 +41,19 @@ def load_json(path: str | Path) -> Any:
         raise _unreadable(name, e) from None
     except (ValueError, RecursionError) as e:  # JSONDecodeError and UnicodeDecodeError are ValueErrors
         raise FormatError(name, "", "malformed JSON", f"valid JSON with finite numbers ({e})") from None
+
+
+def write_atomic(path: str | Path, text: str) -> Path:
+    """Write ``text`` to ``path`` atomically: a hidden temporary file beside it, renamed into
+    place, so a reader (or a rerun after a crash) never sees a partial file."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    try:
+        tmp.write_text(text, encoding="utf-8")
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+    return path
 
 
 def load_document(path: str | Path) -> Any:

@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import re
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -27,7 +26,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from model.channel import CHANNEL_FIELDS
-from model.documents import load_json
+from model.documents import load_json, write_atomic
 from model.environment import LANDMARK_TYPES
 from model.fields import Place, entry, format_field, integer, number, sequence, table, text, vector
 from model.geometry import wrap
@@ -204,11 +203,4 @@ def truth_to_dict(truth: Truth) -> dict[str, Any]:
 
 def write_measurements(m: Measurements, path: str | Path) -> None:
     """Write a measurement file atomically (temporary file + rename)."""
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    try:
-        with open(tmp, "w", encoding="utf-8") as f:
-            json.dump(measurements_to_dict(m), f, allow_nan=False)
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
+    write_atomic(path, json.dumps(measurements_to_dict(m), allow_nan=False))

@@ -56,7 +56,7 @@ from model.fields import (
 from model.likelihood import TABLE_I, ClutterModel, LikelihoodModel
 from model.likelihood_file import overrides_to_tables, parse_likelihood_tables
 from model.toml_writer import dumps
-from model.vehicle import ESTIMATED_FIELDS, STATE_FIELDS
+from model.vehicle import ESTIMATED, ESTIMATED_FIELDS, STATE_FIELDS
 
 Array = NDArray[np.float64]
 
@@ -85,6 +85,14 @@ class VehicleSetup:
     prior_std: tuple[float, ...]
     truth_process_noise: bool = False
     prior_offset: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0)
+
+    @property
+    def prior_mean(self) -> Array:
+        """(7,) the filter's prior mean of the state of step 1: the initial state with
+        ``prior_offset`` added to [x, y, heading, clock_bias] (known inputs unchanged)."""
+        mean = np.asarray(self.initial_state, dtype=float).copy()
+        mean[ESTIMATED] += np.asarray(self.prior_offset, dtype=float)
+        return mean
 
 
 @dataclass(frozen=True)

@@ -8,14 +8,13 @@ from __future__ import annotations
 
 import json
 import math
-import os
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from backend.estimate import Bound, Estimate, FinalEstimate, MapEntry, Runtime, StepEstimate
-from model.documents import load_json
+from model.documents import load_json, write_atomic
 from model.environment import LANDMARK_TYPES
 from model.fields import Place, entry, format_field, integer, matrix, number, sequence, table, text, vector
 from model.likelihood import VARIANTS
@@ -75,14 +74,7 @@ def estimate_to_dict(estimate: Estimate) -> dict[str, Any]:
 
 def write_result(estimate: Estimate, path: str | Path) -> Path:
     """Write an estimate atomically; returns the path."""
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    try:
-        tmp.write_text(json.dumps(estimate_to_dict(estimate), allow_nan=False))
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
-    return path
+    return write_atomic(path, json.dumps(estimate_to_dict(estimate), allow_nan=False))
 
 
 def _parse_map(value: Any, place: Place) -> tuple[MapEntry, ...]:

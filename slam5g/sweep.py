@@ -12,7 +12,6 @@ plain data (its TOML document), so workers on other machines need only the insta
 from __future__ import annotations
 
 import contextlib
-import os
 import re
 import traceback
 from collections.abc import Callable, Iterable
@@ -20,6 +19,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from model.documents import write_atomic
 from model.fields import FormatError
 from model.scenario import Scenario, parse_scenario, scenario_to_dict
 from slam5g.pipeline import RunRequest, load_measurements, run_filter, run_smoother
@@ -143,9 +143,7 @@ def run_trial(trial: Trial, out: str) -> dict[str, Any]:
         return {"trial": trial.name, "ok": True}
     except Exception:  # a failing trial is recorded, and the others go on
         text = traceback.format_exc()
-        tmp = folder / f".{ERROR_FILE}.tmp{os.getpid()}"
-        tmp.write_text(text)
-        os.replace(tmp, error)
+        write_atomic(error, text)
         return {"trial": trial.name, "ok": False, "error": text.strip().splitlines()[-1]}
 
 

@@ -145,12 +145,10 @@ def test_the_reported_map_is_the_heaviest_particles_before_resampling(data):
     params = PmbmParams.from_scenario(SCENARIO)
     est = filter_slam(data, SCENARIO, params, ParticleParams(particles=40), seed_stream(3, 1))
     v = SCENARIO.vehicle
-    prior = np.asarray(v.initial_state, dtype=float)
-    prior[ESTIMATED] += np.asarray(v.prior_offset)
     slam = ParticleSlam(
         params,
         ParticleParams(particles=40),
-        prior,
+        v.prior_mean,
         np.asarray(v.prior_std),
         np.asarray(v.process_noise_std),
         SCENARIO.dt,
