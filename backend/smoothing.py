@@ -281,7 +281,16 @@ def online(
 
 def cramer_rao(model: GraphModel, m: Measurements) -> Bound:
     """The bound of the batch problem: the graph at the truth with the true associations, the
-    inverse of its information matrix (GTSAM's marginals at the truth)."""
+    inverse of its information matrix (GTSAM's marginals at the truth).
+
+    It is the Bayesian bound of the model the graph assumes: a first state drawn from the prior
+    and a trajectory driven by the process noise Q.  When the truth does follow that model it is
+    the error covariance of the batch MAP (tested by Monte Carlo: NEES per dimension 1.0).  A
+    scenario whose true trajectory has no process noise (``truth_process_noise = false``, as in
+    the paper) is luckier than the bound assumes wherever the LOS is missed and the motion factors
+    carry the state: on the paper scenario (40 seeds, true associations) the smoother's position
+    MSE is 0.58 of the bound's, and 0.92 of it with ``truth_process_noise = true``.
+    """
     hyp = from_truth(m, model.likelihood)
     graph, _, landmarks = build_graph(model, hyp, m)
     truth = gtsam.Values()

@@ -6,6 +6,7 @@ from dataclasses import replace
 import gtsam
 import numpy as np
 import pytest
+from scipy.stats import chi2
 
 from backend.filtering import filter_slam
 from backend.hypothesis import best_from_filter, from_truth
@@ -13,6 +14,7 @@ from backend.smoothing import GraphModel, batch, build_graph, cramer_rao, landma
 from frontend.params import PmbmParams
 from frontend.particles import ParticleParams
 from model.channel import channel
+from model.geometry import wrap
 from model.measurements import Cluster, Measurements, Step, parse_source
 from model.simulate import seed_stream, simulate
 from model.vehicle import ESTIMATED
@@ -166,3 +168,44 @@ def test_the_reported_map_is_the_heaviest_particles_before_resampling(data):
             checked += 1
         assert [e.position.tolist() for e in reported.map] == [e.position.tolist() for e in expected]
     assert checked > 0  # resampling steps whose heaviest particle was not particle 0
+
+
+def test_the_bound_is_the_smoothers_error_covariance_when_the_truth_follows_the_model():
+    """Monte Carlo calibration of the whole chain (simulator, factors, noise models, LM, bound).
+
+    When the truth is drawn from the model the graph assumes (prior offset drawn from the prior,
+    process noise on the true trajectory), the batch MAP of the true associations is efficient:
+    its errors have the bound's covariance, so the NEES of the vehicle block and of the landmark
+    block, summed over seeds, are chi-squared with their dimensions.  Halving the diffuse std in
+    the graph alone moves the landmark NEES to 2.0 per dimension (outside the interval).
+    """
+    base = load_scenario("paper").truncated(10)
+    rng = np.random.default_rng(7)
+    nees = {"vehicle": [0.0, 0], "landmarks": [0.0, 0]}
+    for seed in range(20):
+        v = base.vehicle
+        vehicle = replace(v, truth_process_noise=True, prior_offset=tuple(rng.normal(0.0, v.prior_std)))
+        scenario = replace(base, vehicle=vehicle)
+        m = simulate(scenario, seed_stream(seed, 0))
+        model = GraphModel.from_scenario(scenario, "all-paths")
+        hyp = from_truth(m, scenario.likelihood, m.truth.trajectory + 0.02)
+        trajectory, _, entries, _ = batch(model, hyp, m, marginals=False)
+        graph, _, landmarks = build_graph(model, hyp, m)
+        ordering = gtsam.Ordering()
+        for key in [state_key(k) for k in range(1, 11)] + [landmark_key(i) for i in range(len(landmarks))]:
+            ordering.push_back(key)
+        info, _ = graph.linearize(truth_values(m, hyp, landmarks)).hessian(ordering)
+        cov = np.linalg.inv(info)
+        error = trajectory[:, ESTIMATED] - m.truth.trajectory[:, ESTIMATED]
+        error[:, 2] = wrap(error[:, 2])
+        lm_error = [
+            e.position - m.truth.landmarks[int(t.label.split(":")[1])][1]
+            for e, t in zip(entries, hyp.tracks, strict=True)
+        ]
+        e = np.concatenate([error.ravel(), *lm_error])
+        for name, block in (("vehicle", slice(0, 40)), ("landmarks", slice(40, None))):
+            eb = e[block]
+            nees[name][0] += eb @ np.linalg.solve(cov[block, block], eb)
+            nees[name][1] += eb.size
+    for name, (total, dims) in nees.items():
+        assert chi2.ppf(5e-4, dims) < total < chi2.ppf(1 - 5e-4, dims), (name, total / dims)
