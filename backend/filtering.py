@@ -18,7 +18,7 @@ from tqdm import tqdm
 
 from backend.bound import landmark_information, landmark_std, vehicle_bound
 from backend.estimate import Bound, Estimate, FinalEstimate, MapEntry, Runtime, StepEstimate
-from backend.hypothesis import best_pair, from_filter
+from backend.hypothesis import BEST, Selection, best_from_filter, best_pair, from_filter
 from frontend.params import PmbmParams
 from frontend.particles import ParticleParams, ParticleSlam
 from frontend.pmbm import Landmark, PmbmFilter
@@ -90,6 +90,7 @@ def filter_slam(
     rng: np.random.Generator,
     config: dict[str, Any] | None = None,
     progress: bool = False,
+    selection: Selection = BEST,
 ) -> Estimate:
     """Run the Rao-Blackwellised particle SLAM filter on ``measurements``.
 
@@ -99,7 +100,9 @@ def filter_slam(
     hypothesis of the heaviest particle (both taken before resampling);
     the final estimate the weighted ancestral trajectories of
     the final particles and the final map.  ``extra["hypotheses"]`` holds each step's heaviest
-    (particle, global hypothesis) pair as plain data, for the online smoother.  With truth, the
+    (particle, global hypothesis) pair as plain data, for the online smoother, and
+    ``extra["selected"]`` the pairs of the last step that ``selection`` asks the smoother to refine
+    (heaviest first; the first is the last step's best pair).  With truth, the
     bound is the posterior Cramér–Rao bound of the vehicle with the true map
     (:func:`backend.bound.vehicle_bound`) and the landmark bound of
     :func:`backend.bound.landmark_information`.
@@ -130,6 +133,8 @@ def filter_slam(
         elapsed = time.perf_counter() - t0
         weight, particle, hypothesis = best_pair(slam)
         per_step.append(from_filter(slam, particle, hypothesis, weight))
+        if step.k == measurements.steps[-1].k:
+            selected = best_from_filter(slam, selection)
         t1 = time.perf_counter()
         resampled = slam.resample()
         elapsed += time.perf_counter() - t1
@@ -178,5 +183,5 @@ def filter_slam(
         runtime=Runtime(total, peak_memory_mb()),
         bound=bound,
         truth=measurements.truth,
-        extra={"diagnostics": diagnostics, "slam": slam, "hypotheses": per_step},
+        extra={"diagnostics": diagnostics, "slam": slam, "hypotheses": per_step, "selected": selected},
     )

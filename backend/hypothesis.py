@@ -61,13 +61,66 @@ class Hypothesis:
         return frozenset(out)
 
 
-def ranked_pairs(slam: ParticleSlam) -> list[tuple[float, int, int]]:
-    """Every (log posterior weight, particle, global hypothesis), heaviest first."""
+def ranked_pairs(slam: ParticleSlam, every_particle: bool = False) -> list[tuple[float, int, int]]:
+    """Every (log posterior weight, particle, global hypothesis), heaviest first; with
+    ``every_particle`` only each particle's best global hypothesis."""
     out = []
     for n, hyp in enumerate(slam.map.hypotheses):
-        for h, w in enumerate(hyp.log_weight):
-            out.append((float(slam.log_weights[n] + w), n, h))
+        rows = [hyp.best] if every_particle else range(len(hyp.log_weight))
+        for h in rows:
+            out.append((float(slam.log_weights[n] + hyp.log_weight[h]), n, int(h)))
     return sorted(out, key=lambda x: -x[0])
+
+
+@dataclass(frozen=True)
+class Selection:
+    """Which (particle, global hypothesis) pairs the smoother refines (SPEC §7).
+
+    ``top`` heaviest pairs (``None``: all of them), each particle's best only when
+    ``every_particle``.  Pairs whose associations and types are the same (:meth:`Hypothesis.
+    structure`) define the same factor graph — after resampling, copies of a particle carry the
+    same map — so only the heaviest of them is kept: the result is the ``top`` heaviest
+    *distinct* hypotheses.  The default is the single best pair.
+    """
+
+    top: int | None = 1
+    every_particle: bool = False
+
+    def __post_init__(self) -> None:
+        if self.top is not None and self.top < 1:
+            raise ValueError(f"Selection: top {self.top}, expected a positive number or None (all)")
+
+    @classmethod
+    def parse(cls, text: str) -> Selection:
+        """``K`` (the K heaviest distinct pairs) or ``particles`` (every particle's best pair)."""
+        if text == "particles":
+            return cls(None, True)
+        if text.isdigit() and int(text) > 0:
+            return cls(int(text))
+        raise ValueError(f"--hypotheses: found {text!r}, expected a positive integer or 'particles'")
+
+    def __str__(self) -> str:
+        return "particles" if self.every_particle and self.top is None else str(self.top)
+
+
+#: The default selection: the single heaviest pair.
+BEST = Selection()
+
+
+def best_from_filter(slam: ParticleSlam, selection: Selection = BEST) -> list[Hypothesis]:
+    """The selected pairs as hypotheses, heaviest first (read them between
+    :meth:`ParticleSlam.update` and :meth:`ParticleSlam.resample`, like :func:`best_pair`)."""
+    out: list[Hypothesis] = []
+    seen: set[frozenset] = set()
+    for w, n, h in ranked_pairs(slam, selection.every_particle):
+        hyp = from_filter(slam, n, h, w)
+        if hyp.structure() in seen:
+            continue
+        seen.add(hyp.structure())
+        out.append(hyp)
+        if selection.top is not None and len(out) == selection.top:
+            break
+    return out
 
 
 def from_filter(slam: ParticleSlam, particle: int, hypothesis: int, log_weight: float) -> Hypothesis:
@@ -102,12 +155,6 @@ def best_pair(slam: ParticleSlam) -> tuple[float, int, int]:
     best = np.array([h.log_weight.max() for h in slam.map.hypotheses]) + slam.log_weights
     n = int(np.argmax(best))
     return float(best[n]), n, slam.map.hypotheses[n].best
-
-
-def best_from_filter(slam: ParticleSlam, top: int = 1) -> list[Hypothesis]:
-    """The ``top`` heaviest (particle, global hypothesis) pairs as hypotheses (read before
-    resampling, like :func:`best_pair`)."""
-    return [from_filter(slam, n, h, w) for w, n, h in ranked_pairs(slam)[:top]]
 
 
 def from_truth(

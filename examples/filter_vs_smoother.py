@@ -6,13 +6,19 @@ measured against the Cramér–Rao bound of the batch problem.  Writes ``filter-
 (per-seed and mean tables) and ``filter-vs-smoother.png`` (final position error over time,
 mean over seeds) into ``--out``.
 
-    python examples/filter_vs_smoother.py [--seeds 10] [--particles 500] [--workers 2] [--out fvs-out]
+``--truth-process-noise`` draws the true trajectory with the process noise the estimators assume
+(the paper's truth has none): the control experiment in which the smoother is the efficient
+estimator of the data, to read its per-seed wins against.
+
+    python examples/filter_vs_smoother.py [--seeds 10] [--particles 500] [--workers 2]
+        [--truth-process-noise] [--out fvs-out]
 """
 
 from __future__ import annotations
 
 import argparse
 from concurrent.futures import ProcessPoolExecutor
+from dataclasses import replace
 from pathlib import Path
 
 import matplotlib
@@ -30,14 +36,16 @@ from model.simulate import SIMULATOR_STREAM, seed_stream, simulate
 from slam5g.catalog import load_scenario
 from slam5g.metrics import evaluate
 from slam5g.pipeline import ESTIMATOR_STREAM
+from slam5g.report import interval
 
 VARIANTS = ("all-paths", "specular")
 RUNS = ("filter", "smoother", "smoother, true associations")
 
 
-def trial(args: tuple[int, str, int]) -> dict:
-    seed, variant, particles = args
+def trial(args: tuple[int, str, int, bool]) -> dict:
+    seed, variant, particles, truth_noise = args
     scenario = load_scenario("paper")
+    scenario = replace(scenario, vehicle=replace(scenario.vehicle, truth_process_noise=truth_noise))
     m = simulate(scenario, seed_stream(seed, SIMULATOR_STREAM))
     filtered = filter_slam(
         m,
@@ -68,8 +76,12 @@ def trial(args: tuple[int, str, int]) -> dict:
     return out
 
 
-def report(rows: list[dict], particles: int) -> str:
-    lines = [f"# Filter vs smoother vs bound: paper scenario, {particles} particles", ""]
+def report(rows: list[dict], particles: int, truth_noise: bool) -> str:
+    truth = "with" if truth_noise else "without"
+    lines = [
+        f"# Filter vs smoother vs bound: paper scenario, {particles} particles, truth {truth} process noise",
+        "",
+    ]
     for variant in VARIANTS:
         sub = sorted((r for r in rows if r["variant"] == variant), key=lambda r: r["seed"])
         if not sub:
@@ -106,10 +118,17 @@ def report(rows: list[dict], particles: int) -> str:
             ]
         )
         ratio = np.array([r[RUNS[2]]["final_rmse"] / r["bound_rmse"] for r in sub])
+        paired = {
+            key: interval([r["smoother"][key] - r["filter"][key] for r in sub])
+            for key in ("final_rmse", "final_gospa")
+        }
         lines += [
             "",
             f"- smoother no worse than the filter in final RMSE and final GOSPA in {no_worse:.0%} "
             "of the seeds",
+            "- paired smoother − filter (mean ± 95 % t-interval): final RMSE "
+            f"{paired['final_rmse'][0]:+.4f} ± {paired['final_rmse'][1]:.4f} m, final GOSPA "
+            f"{paired['final_gospa'][0]:+.3f} ± {paired['final_gospa'][1]:.3f} m",
             f"- smoother with the true associations: final RMSE / bound RMSE mean {ratio.mean():.2f}, "
             f"max {ratio.max():.2f}",
             f"- time per run: filter {mean('filter', 'total'):.2f} s, "
@@ -145,14 +164,17 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, default=10)
     parser.add_argument("--particles", type=int, default=500)
     parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--truth-process-noise", action="store_true")
     parser.add_argument("--out", type=Path, default=Path("fvs-out"))
     args = parser.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
-    jobs = [(seed, v, args.particles) for seed in range(args.seeds) for v in VARIANTS]
+    jobs = [
+        (seed, v, args.particles, args.truth_process_noise) for seed in range(args.seeds) for v in VARIANTS
+    ]
     with ProcessPoolExecutor(args.workers) as pool:
         rows = list(pool.map(trial, jobs))
     plot(rows, args.out)
-    text = report(rows, args.particles)
+    text = report(rows, args.particles, args.truth_process_noise)
     (args.out / "filter-vs-smoother.md").write_text(text)
     print(text)
 

@@ -86,6 +86,7 @@ def _choice(value: str, choices: tuple[str, ...], flag: str) -> tuple[str, ...]:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
+    from backend.hypothesis import Selection
     from slam5g.pipeline import BACKENDS_AVAILABLE, RunRequest, run, summary
 
     request = RunRequest(
@@ -98,6 +99,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         particles=args.particles,
         known_vehicle=args.known_vehicle,
         associations=args.associations,
+        hypotheses=Selection.parse(args.hypotheses),
         steps=args.steps,
         seed=args.seed,
     )
@@ -284,6 +286,14 @@ def build_parser() -> argparse.ArgumentParser:
         default="filter",
         choices=("filter", "truth"),
         help="the smoother's associations: the filter's hypothesis or the source labels",
+    )
+    run.add_argument(
+        "--hypotheses",
+        default="1",
+        metavar="K|particles",
+        help="hypotheses the smoother refines, each reported: the K heaviest distinct (particle, "
+        "global hypothesis) pairs, or 'particles' for every particle's best (default 1); rank r >= 2 "
+        "is written to result-smoother-<likelihood>-rank<r>.json",
     )
     run.add_argument("--steps", type=_positive, help="truncate to the first K steps")
     run.add_argument("--seed", type=_non_negative, default=0, help="random seed (default 0)")

@@ -154,6 +154,7 @@ def evaluate(estimate: Estimate, file: str, c: float = 20.0, p: float = 2.0) -> 
         "file": file,
         "backend": estimate.backend,
         "likelihood": estimate.likelihood,
+        "rank": estimate.config.get("rank"),
         "gospa": {"overall": overall, "per_type": per_type, "overall_mean": float(np.mean(overall))},
         "time_to_map": time_to_map,
         "dropouts": dropouts,
@@ -172,6 +173,11 @@ def evaluate(estimate: Estimate, file: str, c: float = 20.0, p: float = 2.0) -> 
     }
 
 
+def estimator_label(backend: str, rank: int | None) -> str:
+    """The backend, with the hypothesis' rank when it is not the best (``run --hypotheses``)."""
+    return f"{backend} #{rank}" if rank is not None and rank > 1 else backend
+
+
 def summary_row(metrics: dict[str, Any]) -> dict[str, str]:
     """The columns of the summary table printed by ``run`` and ``evaluate``."""
 
@@ -182,7 +188,7 @@ def summary_row(metrics: dict[str, Any]) -> dict[str, str]:
     v = metrics["vehicle"]
     mapped = [t for t in metrics["time_to_map"].values() if t is not None]
     row = {
-        "backend": metrics["backend"],
+        "backend": estimator_label(metrics["backend"], metrics.get("rank")),
         "likelihood": metrics["likelihood"],
         "GOSPA mean [m]": fmt(g["overall_mean"]),
         "GOSPA last [m]": fmt(g["overall"][-1]),
@@ -220,7 +226,7 @@ def compare_rows(metrics: list[dict[str, Any]]) -> list[dict[str, str]]:
     rows = []
     for m in metrics:
         v = m["vehicle"]
-        row = {"backend": m["backend"], "likelihood": m["likelihood"]}
+        row = {"backend": estimator_label(m["backend"], m.get("rank")), "likelihood": m["likelihood"]}
         for t, values in m["gospa"]["per_type"].items():
             row[f"GOSPA {t} [m]"] = fmt(float(np.mean(values)))
         row["GOSPA [m]"] = fmt(m["gospa"]["overall_mean"])

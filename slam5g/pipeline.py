@@ -18,7 +18,7 @@ import numpy as np
 
 from backend.estimate import Estimate
 from backend.filtering import filter_known_vehicle, filter_slam
-from backend.hypothesis import from_truth
+from backend.hypothesis import BEST, Selection, from_truth
 from backend.smoothing import GraphModel, smooth
 from frontend.params import PmbmParams
 from frontend.particles import ParticleParams
@@ -47,6 +47,7 @@ class RunRequest:
     particles: int = 2000
     known_vehicle: bool = False
     associations: str = "filter"
+    hypotheses: Selection = BEST
     steps: int | None = None
     seed: int = 0
 
@@ -87,19 +88,33 @@ def run_filter(
         return filter_known_vehicle(measurements, params, {**config, "proposal": "none (known vehicle)"})
     rng = seed_stream(request.seed, ESTIMATOR_STREAM[likelihood])
     particles = ParticleParams(particles=request.particles)
-    return filter_slam(measurements, request.scenario, params, particles, rng, config, progress=progress)
+    return filter_slam(
+        measurements, request.scenario, params, particles, rng, config, progress, request.hypotheses
+    )
 
 
-def run_smoother(request: RunRequest, measurements: Measurements, filtered: Estimate) -> Estimate:
-    """The smoother of the filter run ``filtered``: its heaviest (particle, hypothesis) pair, or
-    with ``associations = "truth"`` the source labels (initial values from the filter)."""
+def run_smoother(request: RunRequest, measurements: Measurements, filtered: Estimate) -> list[Estimate]:
+    """The smoother of the filter run ``filtered``, one estimate per selected hypothesis, heaviest
+    first (config ``rank`` 1, 2, ... and the pair's ``log_weight``); with ``associations =
+    "truth"`` the one hypothesis of the source labels (initial values from the filter).
+
+    The online (``steps``) block of rank 1 follows each step's best pair (SPEC §7); a lower-ranked
+    pair was not the best at earlier steps, so its online block follows its own associations
+    step by step, like the true associations'.
+    """
     model = GraphModel.from_scenario(request.scenario, filtered.likelihood)
     config = {**filtered.config, "associations": request.associations}
+    steps = len(measurements.steps)
     if request.associations == "truth":
         final = from_truth(measurements, request.scenario.likelihood, filtered.final.trajectory)
-        return smooth(model, final, [final] * len(measurements.steps), measurements, config)
+        return [smooth(model, final, [final] * steps, measurements, config)]
     per_step = filtered.extra["hypotheses"]  # each step's best pair, taken before resampling
-    return smooth(model, per_step[-1], per_step, measurements, config)
+    out = []
+    for rank, hyp in enumerate(filtered.extra["selected"], start=1):
+        online = per_step if rank == 1 else [hyp] * steps
+        ranked = {**config, "hypotheses": str(request.hypotheses), "rank": rank, "log_weight": hyp.log_weight}
+        out.append(smooth(model, hyp, online, measurements, ranked))
+    return out
 
 
 def run(request: RunRequest, progress: bool = False) -> list[dict[str, Any]]:
@@ -116,6 +131,13 @@ def run(request: RunRequest, progress: bool = False) -> list[dict[str, Any]]:
         )
     if request.associations == "truth" and "smoother" not in request.backends:
         raise ValueError("--associations truth applies to the smoother: add --backend smoother or both")
+    if request.hypotheses != BEST and (
+        "smoother" not in request.backends or request.associations == "truth" or request.known_vehicle
+    ):
+        raise ValueError(
+            "--hypotheses chooses the filter's hypotheses for the smoother: it needs --backend smoother "
+            "or both, an unknown vehicle and --associations filter"
+        )
     request.out.mkdir(parents=True, exist_ok=True)
     measurements = load_measurements(request)
     estimates, metrics = [], []
@@ -125,9 +147,10 @@ def run(request: RunRequest, progress: bool = False) -> list[dict[str, Any]]:
         if "filter" in request.backends:
             runs.append(filtered)
         if "smoother" in request.backends and not request.known_vehicle:
-            runs.append(run_smoother(request, measurements, filtered))
+            runs.extend(run_smoother(request, measurements, filtered))
         for estimate in runs:
-            path = write_result(estimate, request.out / result_name(estimate.backend, likelihood))
+            name = result_name(estimate.backend, likelihood, estimate.config.get("rank", 1))
+            path = write_result(estimate, request.out / name)
             estimates.append(estimate)
             if estimate.truth is not None:
                 metrics.append(evaluate(estimate, str(path)))

@@ -15,6 +15,7 @@ from model.inverse import scatter_point
 from model.measurements import Measurements, parse_source
 from model.scenario import Scenario
 from model.simulate import true_trajectory
+from slam5g.metrics import estimator_label
 
 TYPE_COLOURS = {"BS": "black", "SM": "tab:blue", "MR": "tab:orange", "VR": "tab:red", "SP": "tab:purple"}
 CLUTTER_COLOUR = "0.6"
@@ -112,7 +113,7 @@ BACKEND_COLOUR = {"filter": "tab:blue", "smoother": "tab:green"}
 
 
 def _label(m: dict) -> str:
-    return f"{m['backend']}, {m['likelihood']}"
+    return f"{estimator_label(m['backend'], m.get('rank'))}, {m['likelihood']}"
 
 
 def plot_gospa_per_type(metrics: list[dict], path: str | Path) -> Path:
@@ -278,7 +279,7 @@ def plot_final_errors(estimates: list, path: str | Path) -> Path:
             np.maximum(err, 1e-6),
             STYLE.get(est.likelihood, "-"),
             color=BACKEND_COLOUR.get(est.backend),
-            label=f"{est.backend}, {est.likelihood}",
+            label=f"{estimator_label(est.backend, est.config.get('rank'))}, {est.likelihood}",
         )
         if est.backend == "smoother" and est.bound is not None:
             b = np.hypot(est.bound.vehicle_std[:, 0], est.bound.vehicle_std[:, 1])

@@ -24,9 +24,11 @@ RESULT_FORMAT = "slam5g-result/1"
 BACKENDS = ("filter", "smoother")
 
 
-def result_name(backend: str, likelihood: str) -> str:
-    """``result-<backend>-<likelihood>.json``."""
-    return f"result-{backend}-{likelihood}.json"
+def result_name(backend: str, likelihood: str, rank: int = 1) -> str:
+    """``result-<backend>-<likelihood>.json``; the smoothing of the rank-th heaviest hypothesis
+    (rank >= 2, ``run --hypotheses``) ``result-<backend>-<likelihood>-rank<rank>.json``."""
+    suffix = f"-rank{rank}" if rank > 1 else ""
+    return f"result-{backend}-{likelihood}{suffix}.json"
 
 
 def _map_to_list(entries: tuple[MapEntry, ...]) -> list[dict[str, Any]]:

@@ -135,10 +135,8 @@ def run_trial(trial: Trial, out: str) -> dict[str, Any]:
         if "filter" in trial.backends or trial.known_vehicle:
             write_result(filtered, folder / result_name("filter", trial.likelihood))
         if "smoother" in trial.backends and not trial.known_vehicle:
-            write_result(
-                run_smoother(request, measurements, filtered),
-                folder / result_name("smoother", trial.likelihood),
-            )
+            (smoothed,) = run_smoother(request, measurements, filtered)  # the best pair only
+            write_result(smoothed, folder / result_name("smoother", trial.likelihood))
         error.unlink(missing_ok=True)
         return {"trial": trial.name, "ok": True}
     except Exception:  # a failing trial is recorded, and the others go on

@@ -9,7 +9,7 @@ import pytest
 from scipy.stats import chi2
 
 from backend.filtering import filter_slam
-from backend.hypothesis import best_from_filter, from_truth
+from backend.hypothesis import Selection, best_from_filter, from_filter, from_truth
 from backend.smoothing import GraphModel, batch, build_graph, cramer_rao, landmark_key, online, state_key
 from frontend.params import PmbmParams
 from frontend.particles import ParticleParams
@@ -161,7 +161,7 @@ def test_the_reported_map_is_the_heaviest_particles_before_resampling(data):
         slam.update(step.k, step_clusters(data, step.k))
         heaviest = int(np.argmax(slam.log_weights))
         expected = map_entries(slam.map.landmarks(heaviest))
-        top = best_from_filter(slam, top=3)  # the top K pairs, heaviest first
+        top = best_from_filter(slam, Selection(3))  # the top K distinct pairs, heaviest first
         assert [h.log_weight for h in top] == sorted((h.log_weight for h in top), reverse=True)
         assert top[0].structure() == est.extra["hypotheses"][step.k - 1].structure()
         if slam.resample() and heaviest != 0:
@@ -209,3 +209,41 @@ def test_the_bound_is_the_smoothers_error_covariance_when_the_truth_follows_the_
             nees[name][1] += eb.size
     for name, (total, dims) in nees.items():
         assert chi2.ppf(5e-4, dims) < total < chi2.ppf(1 - 5e-4, dims), (name, total / dims)
+
+
+def test_the_selected_hypotheses_are_the_heaviest_distinct_pairs(data):
+    from backend.hypothesis import best_pair, ranked_pairs
+
+    params = PmbmParams.from_scenario(SCENARIO)
+    est = filter_slam(data, SCENARIO, params, ParticleParams(particles=40), seed_stream(3, 1))
+    slam = est.extra["slam"]  # after the last resampling: every particle's weight is equal
+    pairs = ranked_pairs(slam)
+    assert [w for w, _, _ in pairs] == sorted((w for w, _, _ in pairs), reverse=True)
+    assert len(pairs) == sum(len(h.log_weight) for h in slam.map.hypotheses)
+    per_particle = ranked_pairs(slam, every_particle=True)
+    assert sorted(n for _, n, _ in per_particle) == list(range(40))
+    assert per_particle[0] == pairs[0] == best_pair(slam)
+    everyone = best_from_filter(slam, Selection(None, every_particle=True))
+    structures = [h.structure() for h in everyone]
+    assert len(set(structures)) == len(structures)  # copies of a particle's map are smoothed once
+    expected = {from_filter(slam, n, h, w).structure() for w, n, h in per_particle}
+    assert set(structures) == expected
+    top = best_from_filter(slam, Selection(4))
+    assert len(top) == min(4, len({from_filter(slam, n, h, w).structure() for w, n, h in pairs}))
+    assert [h.structure() for h in top][:1] == structures[:1]
+    assert [h.log_weight for h in top] == sorted((h.log_weight for h in top), reverse=True)
+    # the filter kept the last step's selection, read before its resampling
+    assert est.extra["selected"][0].structure() == est.extra["hypotheses"][-1].structure()
+
+
+@pytest.mark.parametrize(
+    ("text", "selection"), [("1", Selection()), ("5", Selection(5)), ("particles", Selection(None, True))]
+)
+def test_selections_parse(text, selection):
+    assert Selection.parse(text) == selection and str(selection) == text
+
+
+@pytest.mark.parametrize("text", ["0", "-2", "all", "1.5", ""])
+def test_bad_selections_are_rejected(text):
+    with pytest.raises(ValueError, match="expected a positive integer or 'particles'"):
+        Selection.parse(text)

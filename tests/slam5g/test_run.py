@@ -233,3 +233,64 @@ def test_edge_parameters_run_or_are_rejected_clearly(tmp_path, capsys):
     blind.write_text(paper.replace("detection_probability = 0.9", "detection_probability = 0.0"))
     assert main(["run", str(blind), "--known-vehicle", "--out", str(tmp_path / "c")]) == 1
     assert "detection_probability: found 0.0, expected a finite number in (0, 1]" in capsys.readouterr().err
+
+
+def test_run_smooths_the_top_hypotheses_each_reported(tmp_path, capsys):
+    # ambiguous data (p_D 0.6, 20 clutter clusters per step): several distinct hypotheses survive
+    text = (ROOT / "slam5g" / "scenarios" / "paper.toml").read_text()
+    text = text.replace("detection_probability = 0.9", "detection_probability = 0.6")
+    ambiguous = tmp_path / "ambiguous.toml"
+    ambiguous.write_text(text.replace("clutter_rate = 1.0", "clutter_rate = 20.0"))
+    out = tmp_path / "top"
+    args = [
+        "run",
+        str(ambiguous),
+        "--particles",
+        "40",
+        "--steps",
+        "8",
+        "--likelihood",
+        "specular",
+        "--seed",
+        "2",
+    ]
+    assert main([*args, "--backend", "smoother", "--hypotheses", "5", "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    n = len(list(out.glob("result-smoother-specular*.json")))
+    assert 2 <= n <= 5  # at most the five asked for: fewer when fewer distinct ones exist
+    names = ["result-smoother-specular.json"] + [
+        f"result-smoother-specular-rank{r}.json" for r in range(2, n + 1)
+    ]
+    results = [read_result(out / name) for name in names]
+    assert [r.config["rank"] for r in results] == list(range(1, n + 1))
+    weights = [r.config["log_weight"] for r in results]
+    assert weights == sorted(weights, reverse=True)
+    # distinct hypotheses give distinct maps or trajectories
+    finals = [
+        np.concatenate([r.final.trajectory.ravel(), *(e.position for e in r.final.map)]) for r in results
+    ]
+    assert all(
+        a.shape != b.shape or not np.allclose(a, b) for i, a in enumerate(finals) for b in finals[i + 1 :]
+    )
+    metrics = json.loads((out / "metrics.json").read_text())["results"]
+    assert [m["rank"] for m in metrics] == list(range(1, n + 1))
+    assert all(f"smoother #{r}" in printed for r in range(2, n + 1))
+    # the default run smooths the same best pair
+    best = tmp_path / "best"
+    assert main([*args, "--backend", "smoother", "--out", str(best)]) == 0
+    default = read_result(best / "result-smoother-specular.json")
+    np.testing.assert_array_equal(default.final.trajectory, results[0].final.trajectory)
+
+
+@pytest.mark.parametrize(
+    ("extra", "message"),
+    [
+        (["--hypotheses", "0"], "expected a positive integer or 'particles'"),
+        (["--hypotheses", "two"], "found 'two'"),
+        (["--hypotheses", "2", "--backend", "filter"], "needs --backend smoother"),
+        (["--hypotheses", "2", "--backend", "smoother", "--associations", "truth"], "--associations filter"),
+    ],
+)
+def test_bad_hypothesis_selections_are_rejected(extra, message, tmp_path, capsys):
+    assert main(["run", "--steps", "2", "--particles", "10", *extra, "--out", str(tmp_path)]) == 2
+    assert message in capsys.readouterr().err
