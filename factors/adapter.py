@@ -4,8 +4,13 @@ A residual function takes the variables' float vectors and returns the (unwhiten
 (m,) and one Jacobian (m, d_i) per variable.  The adapter checks every shape and value before
 GTSAM sees them (an unassigned or mis-shaped Jacobian would crash the solver or corrupt it
 silently) and raises a Python exception instead.  Its callback closes over the keys, the
-dimensions and the residual function only — plain data, never a graph or a bound method of an
-object holding one — so factors are freed with their graph.
+dimensions, the residual function and a one-entry cache only — plain data, never a graph or a
+bound method of an object holding one — so factors are freed with their graph.
+
+The residual functions return the Jacobians with the residual at no extra cost, so the
+callback keeps the last evaluation: Levenberg–Marquardt asks for the error and then the
+linearisation at the same values (and the error twice at the end), so half of its calls are
+answered from the cache.
 """
 
 from __future__ import annotations
@@ -70,6 +75,25 @@ def custom_factor(
     if len(keys) != len(dims):
         raise ValueError(f"{name}: {len(keys)} keys and {len(dims)} dimensions")
 
+    def evaluate(vectors: list[Array]) -> tuple[Array, list[Array]]:
+        r, jac = residual(*vectors)
+        r = np.asarray(r, dtype=float)
+        if r.shape != (m,) or not np.all(np.isfinite(r)):
+            raise FactorShapeError(f"{name}: residual of shape {r.shape} {r}, expected ({m},) finite values")
+        if len(jac) != len(keys):
+            raise FactorShapeError(f"{name}: {len(jac)} Jacobians for {len(keys)} variables")
+        checked = []
+        for i, (j, dim) in enumerate(zip(jac, dims, strict=True)):
+            j = np.asarray(j, dtype=float)
+            if j.shape != (m, dim) or not np.all(np.isfinite(j)):
+                raise FactorShapeError(
+                    f"{name}: Jacobian {i} of shape {j.shape}, expected ({m}, {dim}) finite"
+                )
+            checked.append(j)
+        return r, checked
+
+    cache: list = [None, None]  # the last variable vectors and their (residual, Jacobians)
+
     def error(this: gtsam.CustomFactor, values: gtsam.Values, jacobians: list | None) -> Array:
         vectors = []
         for key, dim in zip(keys, dims, strict=True):
@@ -77,20 +101,13 @@ def custom_factor(
             if v.shape != (dim,):
                 raise FactorShapeError(f"{name}: variable {key} has shape {v.shape}, expected ({dim},)")
             vectors.append(v)
-        r, jac = residual(*vectors)
-        r = np.asarray(r, dtype=float)
-        if r.shape != (m,) or not np.all(np.isfinite(r)):
-            raise FactorShapeError(f"{name}: residual of shape {r.shape} {r}, expected ({m},) finite values")
+        last = cache[0]
+        if last is None or not all(np.array_equal(a, b) for a, b in zip(last, vectors, strict=True)):
+            cache[0], cache[1] = vectors, evaluate(vectors)
+        r, jac = cache[1]
         if jacobians is not None:
-            if len(jac) != len(keys):
-                raise FactorShapeError(f"{name}: {len(jac)} Jacobians for {len(keys)} variables")
-            for i, (j, dim) in enumerate(zip(jac, dims, strict=True)):
-                j = np.asarray(j, dtype=float)
-                if j.shape != (m, dim) or not np.all(np.isfinite(j)):
-                    raise FactorShapeError(
-                        f"{name}: Jacobian {i} of shape {j.shape}, expected ({m}, {dim}) finite"
-                    )
-                jacobians[i] = j
-        return r
+            for i, j in enumerate(jac):
+                jacobians[i] = j.copy()
+        return r.copy()
 
     return gtsam.CustomFactor(noise_model(sigmas, robust), keys, error)

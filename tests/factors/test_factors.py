@@ -222,3 +222,24 @@ def test_a_shape_error_raises_instead_of_crashing():
         prior_factor(0, np.zeros(4), [1, 0, 1, 1])
     with pytest.raises(ValueError, match="no diffuse paths"):
         diffuse_factor(0, 1, np.zeros(5), "SM", BS)
+
+
+def test_the_last_evaluation_is_reused_only_at_the_same_values():
+    calls = []
+
+    def residual(x):
+        calls.append(x.copy())
+        return np.array([x[0] ** 2, x[0] * x[1]]), [np.array([[2 * x[0], 0.0], [x[1], x[0]]])]
+
+    f = custom_factor("counted", [0], [2], residual, np.ones(2))
+    v1, v2 = values(x0=[1.0, 2.0]), values(x0=[3.0, -1.0])
+    e = f.unwhitenedError(v1)
+    a, b = f.linearize(v1).jacobian()  # LM's order: the error, then the linearisation
+    assert len(calls) == 1
+    np.testing.assert_allclose(a, [[2.0, 0.0], [2.0, 1.0]])
+    np.testing.assert_allclose(b, -e)
+    e[:] = 99.0  # the caller's copy: the cache is not touched
+    np.testing.assert_allclose(f.unwhitenedError(v1), [1.0, 2.0])
+    np.testing.assert_allclose(f.unwhitenedError(v2), [9.0, -3.0])
+    np.testing.assert_allclose(f.unwhitenedError(v1), [1.0, 2.0])
+    assert len(calls) == 3
