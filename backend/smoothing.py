@@ -169,7 +169,10 @@ def build_graph(
     """The factor graph of ``hyp`` over steps 1..``steps`` (default all), its initial values (the
     hypothesis' trajectory and landmark means) and the landmark indices by label."""
     steps = len(hyp.trajectory) if steps is None else steps
-    landmarks = {t.label: i for i, t in enumerate(hyp.tracks) if any(k <= steps for k, _ in t.history)}
+    landmarks: dict[str, int] = {}  # numbered 0, 1, ... so that online updates can append
+    for t in hyp.tracks:
+        if any(k <= steps for k, _ in t.history):
+            landmarks[t.label] = len(landmarks)
     graph = gtsam.NonlinearFactorGraph()
     values = gtsam.Values()
     for k in range(1, steps + 1):

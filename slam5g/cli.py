@@ -343,6 +343,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         message = e.strerror + f": {e.filename}" if isinstance(e, OSError) and e.strerror else str(e)
         print(f"slam5g {args.command}: error: {message}", file=sys.stderr)
         return EXIT_FILE_ERROR if isinstance(e, FormatError | OSError) else EXIT_USAGE
+    except RuntimeError as e:  # GTSAM's failures (e.g. an indeterminant system) arrive as these
+        if os.environ.get("SLAM5G_DEBUG"):
+            raise
+        print(f"slam5g {args.command}: error: {e} (SLAM5G_DEBUG=1 shows the traceback)", file=sys.stderr)
+        return EXIT_FILE_ERROR
 
 
 if __name__ == "__main__":

@@ -110,6 +110,21 @@ def test_online_isam2_ends_where_the_batch_ends(data):
     assert np.linalg.norm(steps[0].vehicle[:2] - data.truth.trajectory[0, :2]) < 0.1
 
 
+def test_online_isam2_numbers_landmarks_in_the_order_they_appear(data):
+    """Tracks listed out of first-detection order (a late landmark first) once collided on a key."""
+    model = GraphModel.from_scenario(SCENARIO, "specular")
+    hyp = from_truth(data, SCENARIO.likelihood, data.truth.trajectory + 0.05)
+    first, *others = hyp.tracks
+    late = replace(first, history=tuple(h for h in first.history if h[0] >= 3))  # first seen at 3
+    late_first = replace(hyp, tracks=(late, *others))
+    assert late.history[0][0] >= 3 and all(t.history[0][0] == 1 for t in others)
+    steps, info = online(model, [late_first] * 10, data)
+    trajectory, _, entries, _ = batch(model, late_first, data)
+    assert info["rebuilds"] == 1
+    np.testing.assert_allclose(steps[-1].vehicle[ESTIMATED], trajectory[-1, ESTIMATED], atol=1e-3)
+    assert sorted(e.type for e in steps[-1].map) == sorted(e.type for e in entries)
+
+
 def test_online_rebuilds_when_the_followed_associations_change(data):
     model = GraphModel.from_scenario(SCENARIO, "specular")
     hyp = from_truth(data, SCENARIO.likelihood)
