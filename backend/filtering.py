@@ -18,7 +18,7 @@ from tqdm import tqdm
 
 from backend.bound import landmark_information, landmark_std, vehicle_bound
 from backend.estimate import Bound, Estimate, FinalEstimate, MapEntry, Runtime, StepEstimate
-from backend.hypothesis import BEST, Selection, best_from_filter, best_pair, from_filter
+from backend.hypothesis import BEST, Hypothesis, Selection, best_from_filter, best_pair, from_filter
 from frontend.params import PmbmParams
 from frontend.particles import ParticleParams, ParticleSlam
 from frontend.pmbm import Landmark, PmbmFilter
@@ -108,20 +108,14 @@ def filter_slam(
     :func:`backend.bound.landmark_information`.
     """
     vehicle = scenario.vehicle
-    prior = vehicle.prior_mean
+    if not np.isclose(measurements.dt, scenario.dt, rtol=0, atol=1e-12):
+        raise ValueError(f"measurements: dt {measurements.dt} s, expected the scenario's {scenario.dt} s")
     start = time.perf_counter()
-    slam = ParticleSlam(
-        params,
-        particles,
-        prior,
-        np.asarray(vehicle.prior_std),
-        np.asarray(vehicle.process_noise_std),
-        measurements.dt,
-        rng,
-    )
+    slam = ParticleSlam.from_scenario(scenario, params, particles, rng)
     steps = []
     diagnostics = []
     per_step = []
+    selected: list[Hypothesis] = []
     for step in tqdm(
         measurements.steps, desc=f"SLAM {params.variant}", unit="step", disable=not progress, leave=False
     ):

@@ -9,10 +9,11 @@ from it in worker processes.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.special import logsumexp
 
 from frontend.particles import ParticleSlam
 from model.inverse import scatter_point, virtual_anchor_from_path
@@ -45,20 +46,32 @@ class Hypothesis:
     trajectory : (K, 7) vehicle states (the particle's ancestral trajectory).
     tracks : the landmarks.
     bs : (step, cluster index) of every LOS path.
+    copies : how many of the filter's pairs carry these associations (:func:`best_from_filter`).
+    log_mass : log of their summed posterior weight (``log_weight`` is the heaviest one's).
     """
 
     log_weight: float
     trajectory: Array
     tracks: tuple[Track, ...]
     bs: tuple[tuple[int, int], ...]
+    copies: int = 1
+    log_mass: float | None = None
 
     def structure(self, up_to: int | None = None) -> frozenset:
         """The associations (label, type, step, cluster) up to step ``up_to``, for comparing
         hypotheses of consecutive steps."""
-        out = {("BS", "BS", k, j) for k, j in self.bs if up_to is None or k <= up_to}
-        for t in self.tracks:
-            out |= {(t.label, t.type, k, j) for k, j in t.history if up_to is None or k <= up_to}
-        return frozenset(out)
+        return structure(self.tracks, self.bs, up_to)
+
+
+def structure(
+    tracks: tuple[Track, ...], bs: tuple[tuple[int, int], ...], up_to: int | None = None
+) -> frozenset:
+    """The associations (label, type, step, cluster) of tracks and BS detections up to ``up_to``:
+    equal structures give the same factor graph."""
+    out = {("BS", "BS", k, j) for k, j in bs if up_to is None or k <= up_to}
+    for t in tracks:
+        out |= {(t.label, t.type, k, j) for k, j in t.history if up_to is None or k <= up_to}
+    return frozenset(out)
 
 
 def ranked_pairs(slam: ParticleSlam, every_particle: bool = False) -> list[tuple[float, int, int]]:
@@ -95,12 +108,16 @@ class Selection:
         """``K`` (the K heaviest distinct pairs) or ``particles`` (every particle's best pair)."""
         if text == "particles":
             return cls(None, True)
-        if text.isdigit() and int(text) > 0:
+        if text.isascii() and text.isdigit() and int(text) > 0:
             return cls(int(text))
         raise ValueError(f"--hypotheses: found {text!r}, expected a positive integer or 'particles'")
 
     def __str__(self) -> str:
-        return "particles" if self.every_particle and self.top is None else str(self.top)
+        """The ``--hypotheses`` text of the selection (what :meth:`parse` reads back), or a
+        description of a selection that the flag cannot express."""
+        if self.every_particle:
+            return "particles" if self.top is None else f"the {self.top} heaviest particles' best pairs"
+        return "every pair" if self.top is None else str(self.top)
 
 
 #: The default selection: the single heaviest pair.
@@ -109,30 +126,39 @@ BEST = Selection()
 
 def best_from_filter(slam: ParticleSlam, selection: Selection = BEST) -> list[Hypothesis]:
     """The selected pairs as hypotheses, heaviest first (read them between
-    :meth:`ParticleSlam.update` and :meth:`ParticleSlam.resample`, like :func:`best_pair`)."""
-    out: list[Hypothesis] = []
-    seen: set[frozenset] = set()
+    :meth:`ParticleSlam.update` and :meth:`ParticleSlam.resample`, like :func:`best_pair`).
+
+    Every candidate pair is scanned: pairs with the same associations are one hypothesis,
+    represented by its heaviest pair (its trajectory and means), with ``copies`` and ``log_mass``
+    counting them all.  The ranking is by the heaviest pair's weight (SPEC §7).
+    """
+    groups: dict[frozenset, tuple[float, int, int, list[float]]] = {}
     for w, n, h in ranked_pairs(slam, selection.every_particle):
+        tracks, bs = _map_of(slam, n, h)
+        key = structure(tracks, bs)
+        if key in groups:
+            groups[key][3].append(w)
+        else:
+            groups[key] = (w, n, h, [w])
+    chosen = list(groups.values())[: selection.top]  # dicts keep the heaviest-first order
+    out = []
+    for w, n, h, weights in chosen:
         hyp = from_filter(slam, n, h, w)
-        if hyp.structure() in seen:
-            continue
-        seen.add(hyp.structure())
-        out.append(hyp)
-        if selection.top is not None and len(out) == selection.top:
-            break
+        out.append(replace(hyp, copies=len(weights), log_mass=float(logsumexp(weights))))
     return out
 
 
-def from_filter(slam: ParticleSlam, particle: int, hypothesis: int, log_weight: float) -> Hypothesis:
-    """The hypothesis of one (particle, global hypothesis) pair: the particle's ancestral
-    trajectory, and the Bernoullis of the global hypothesis that form its map (existence >=
-    ``estimate_existence``)."""
+def _map_of(
+    slam: ParticleSlam, particle: int, hypothesis: int
+) -> tuple[tuple[Track, ...], tuple[tuple[int, int], ...]]:
+    """The tracks (Bernoullis with existence >= ``estimate_existence``) and BS detections of a
+    (particle, global hypothesis) pair."""
     pmbm = slam.map
+    b = pmbm.bernoullis
     tracks = []
     for row in pmbm.hypotheses[particle].table[hypothesis]:
-        if row < 0 or pmbm.bernoullis.existence[row] < pmbm.params.estimate_existence:
+        if row < 0 or b.existence[row] < pmbm.params.estimate_existence:
             continue
-        b = pmbm.bernoullis
         t = int(np.argmax(b.type_weights[row]))
         history = tuple(pmbm.log.history(int(b.history[row])))
         tracks.append(
@@ -144,8 +170,16 @@ def from_filter(slam: ParticleSlam, particle: int, hypothesis: int, log_weight: 
                 history,
             )
         )
+    return tuple(tracks), tuple(pmbm.bs_detections(particle, hypothesis))
+
+
+def from_filter(slam: ParticleSlam, particle: int, hypothesis: int, log_weight: float) -> Hypothesis:
+    """The hypothesis of one (particle, global hypothesis) pair: the particle's ancestral
+    trajectory, and the Bernoullis of the global hypothesis that form its map (existence >=
+    ``estimate_existence``)."""
+    tracks, bs = _map_of(slam, particle, hypothesis)
     trajectory = np.array([states[particle] for states in slam.paths])
-    return Hypothesis(log_weight, trajectory, tuple(tracks), tuple(pmbm.bs_detections(particle, hypothesis)))
+    return Hypothesis(log_weight, trajectory, tracks, bs)
 
 
 def best_pair(slam: ParticleSlam) -> tuple[float, int, int]:

@@ -322,10 +322,12 @@ def smooth(
     m: Measurements,
     config: dict[str, Any] | None = None,
     marginals: bool = True,
+    bound: Bound | None = None,
 ) -> Estimate:
     """The smoother's estimate of one hypothesis: online iSAM2 (``steps``; skipped without
     ``per_step``, then the batch states stand in) and batch LM (``final``), and the bound when
-    the measurements carry the truth."""
+    the measurements carry the truth (``bound``, when given, is that bound already computed: it
+    does not depend on the hypothesis)."""
     start = time.perf_counter()
     trajectory, covs, entries, info = batch(model, final, m, marginals)
     if per_step is not None:
@@ -337,8 +339,7 @@ def smooth(
             for k in range(1, len(trajectory) + 1)
         ]
     total = time.perf_counter() - start
-    bound = None
-    if m.truth is not None:
+    if bound is None and m.truth is not None:
         if _labelled(m):
             bound = cramer_rao(model, m)
         else:

@@ -16,6 +16,7 @@ answered from the cache.
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
+from typing import Any
 
 import gtsam
 import numpy as np
@@ -75,24 +76,28 @@ def custom_factor(
     if len(keys) != len(dims):
         raise ValueError(f"{name}: {len(keys)} keys and {len(dims)} dimensions")
 
-    def evaluate(vectors: list[Array]) -> tuple[Array, list[Array]]:
+    def evaluate(vectors: list[Array]) -> tuple[Array, Sequence[Array]]:
         r, jac = residual(*vectors)
         r = np.asarray(r, dtype=float)
         if r.shape != (m,) or not np.all(np.isfinite(r)):
             raise FactorShapeError(f"{name}: residual of shape {r.shape} {r}, expected ({m},) finite values")
+        return r, jac
+
+    def checked(jac: Sequence[Array]) -> list[Array]:
         if len(jac) != len(keys):
             raise FactorShapeError(f"{name}: {len(jac)} Jacobians for {len(keys)} variables")
-        checked = []
+        out = []
         for i, (j, dim) in enumerate(zip(jac, dims, strict=True)):
             j = np.asarray(j, dtype=float)
             if j.shape != (m, dim) or not np.all(np.isfinite(j)):
                 raise FactorShapeError(
                     f"{name}: Jacobian {i} of shape {j.shape}, expected ({m}, {dim}) finite"
                 )
-            checked.append(j)
-        return r, checked
+            out.append(j)
+        return out
 
-    cache: list = [None, None]  # the last variable vectors and their (residual, Jacobians)
+    # the last variable vectors, their residual, their Jacobians as returned and once checked
+    cache: dict[str, Any] = {"vectors": None}
 
     def error(this: gtsam.CustomFactor, values: gtsam.Values, jacobians: list | None) -> Array:
         vectors = []
@@ -101,13 +106,15 @@ def custom_factor(
             if v.shape != (dim,):
                 raise FactorShapeError(f"{name}: variable {key} has shape {v.shape}, expected ({dim},)")
             vectors.append(v)
-        last = cache[0]
+        last = cache["vectors"]
         if last is None or not all(np.array_equal(a, b) for a, b in zip(last, vectors, strict=True)):
-            cache[0], cache[1] = vectors, evaluate(vectors)
-        r, jac = cache[1]
+            r, jac = evaluate(vectors)  # raises before the cache changes
+            cache.update(vectors=vectors, residual=r, jacobians=jac, checked=None)
         if jacobians is not None:
-            for i, j in enumerate(jac):
+            if cache["checked"] is None:  # checked when asked for, as before the cache
+                cache["checked"] = checked(cache["jacobians"])
+            for i, j in enumerate(cache["checked"]):
                 jacobians[i] = j.copy()
-        return r.copy()
+        return cache["residual"].copy()
 
     return gtsam.CustomFactor(noise_model(sigmas, robust), keys, error)

@@ -32,6 +32,7 @@ from frontend.pmbm import PmbmFilter
 from frontend.proposal import MappedLandmarks, informed_proposal, log_gaussian, sample_gaussian
 from frontend.sensor import StepClusters
 from model.geometry import wrap
+from model.scenario import Scenario
 from model.vehicle import ESTIMATED, estimated_part, transition, with_estimated
 
 Array = NDArray[np.float64]
@@ -174,6 +175,23 @@ class ParticleSlam:
         self.log_weights = np.full(n, -math.log(n))
         self.paths: list[Array] = []  # per step the (N, 7) states of the current particles' ancestors
         self._estimate: tuple[Array, Array, float] = (self.prior_state, np.zeros((4, 4)), float(n))
+
+    @classmethod
+    def from_scenario(
+        cls, scenario: Scenario, pmbm: PmbmParams, particles: ParticleParams, rng: np.random.Generator
+    ) -> ParticleSlam:
+        """The filter a scenario asks for: its prior (initial state + offset, prior std), its
+        process noise and its time step (SPEC §8)."""
+        v = scenario.vehicle
+        return cls(
+            pmbm,
+            particles,
+            v.prior_mean,
+            np.asarray(v.prior_std),
+            np.asarray(v.process_noise_std),
+            scenario.dt,
+            rng,
+        )
 
     @property
     def weights(self) -> Array:

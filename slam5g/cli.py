@@ -9,9 +9,11 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+import warnings
 from collections import Counter
 from collections.abc import Sequence
 from pathlib import Path
+from typing import TextIO
 
 from model.documents import load_document
 from model.fields import FormatError, Place, text
@@ -290,10 +292,11 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument(
         "--hypotheses",
         default="1",
-        metavar="K|particles",
-        help="hypotheses the smoother refines, each reported: the K heaviest distinct (particle, "
+        metavar="N|particles",
+        help="hypotheses the smoother refines, each reported: the N heaviest distinct (particle, "
         "global hypothesis) pairs, or 'particles' for every particle's best (default 1); rank r >= 2 "
-        "is written to result-smoother-<likelihood>-rank<r>.json",
+        "is written to result-smoother-<likelihood>-rank<r>.json, its online block following its "
+        "own associations (chosen with all the data)",
     )
     run.add_argument("--steps", type=_positive, help="truncate to the first K steps")
     run.add_argument("--seed", type=_non_negative, default=0, help="random seed (default 0)")
@@ -335,8 +338,21 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+
+    def show(
+        message: Warning | str,
+        category: type[Warning],
+        filename: str,
+        lineno: int,
+        file: TextIO | None = None,
+        line: str | None = None,
+    ) -> None:
+        print(f"slam5g {args.command}: warning: {message}", file=sys.stderr)
+
     try:
-        return int(args.run(args))
+        with warnings.catch_warnings():
+            warnings.showwarning = show  # one line per warning; restored on exit
+            return int(args.run(args))
     except (FormatError, ValueError, OSError) as e:
         if os.environ.get("SLAM5G_DEBUG"):
             raise

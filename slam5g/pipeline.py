@@ -10,6 +10,7 @@ Runs execute one after another, so their per-step times are comparable.
 from __future__ import annotations
 
 import json
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -89,18 +90,28 @@ def run_filter(
     rng = seed_stream(request.seed, ESTIMATOR_STREAM[likelihood])
     particles = ParticleParams(particles=request.particles)
     return filter_slam(
-        measurements, request.scenario, params, particles, rng, config, progress, request.hypotheses
+        measurements,
+        request.scenario,
+        params,
+        particles,
+        rng,
+        config,
+        progress=progress,
+        selection=request.hypotheses,
     )
 
 
 def run_smoother(request: RunRequest, measurements: Measurements, filtered: Estimate) -> list[Estimate]:
     """The smoother of the filter run ``filtered``, one estimate per selected hypothesis, heaviest
-    first (config ``rank`` 1, 2, ... and the pair's ``log_weight``); with ``associations =
-    "truth"`` the one hypothesis of the source labels (initial values from the filter).
+    first; with ``associations = "truth"`` the one hypothesis of the source labels (initial
+    values from the filter).
 
-    The online (``steps``) block of rank 1 follows each step's best pair (SPEC §7); a lower-ranked
-    pair was not the best at earlier steps, so its online block follows its own associations
-    step by step, like the true associations'.
+    Each ranked result's config carries ``rank`` (1, 2, ...), its pair's ``log_weight``, and
+    ``copies`` and ``log_mass`` (the filter's pairs with the same associations, and the log of
+    their summed weight).  The online (``steps``) block of rank 1 follows each step's best pair
+    (SPEC §7).  A lower-ranked pair was not the best at earlier steps, so its online block
+    follows its own associations up to each step — data up to k, but associations chosen with
+    all the data (config ``online``): its per-step metrics flatter it against rank 1.
     """
     model = GraphModel.from_scenario(request.scenario, filtered.likelihood)
     config = {**filtered.config, "associations": request.associations}
@@ -109,11 +120,28 @@ def run_smoother(request: RunRequest, measurements: Measurements, filtered: Esti
         final = from_truth(measurements, request.scenario.likelihood, filtered.final.trajectory)
         return [smooth(model, final, [final] * steps, measurements, config)]
     per_step = filtered.extra["hypotheses"]  # each step's best pair, taken before resampling
-    out = []
-    for rank, hyp in enumerate(filtered.extra["selected"], start=1):
+    selected = filtered.extra["selected"]
+    if request.hypotheses.top is not None and len(selected) < request.hypotheses.top:
+        warnings.warn(
+            f"--hypotheses {request.hypotheses}: the filter ({filtered.likelihood}) has "
+            f"{len(selected)} distinct hypotheses; smoothing {len(selected)}",
+            RuntimeWarning,
+            stacklevel=2,
+        )
+    out: list[Estimate] = []
+    for rank, hyp in enumerate(selected, start=1):
+        ranked = {
+            **config,
+            "hypotheses": str(request.hypotheses),
+            "rank": rank,
+            "log_weight": hyp.log_weight,
+            "copies": hyp.copies,
+            "log_mass": hyp.log_mass,
+            "online": "each step's best pair" if rank == 1 else "this pair's associations up to each step",
+        }
         online = per_step if rank == 1 else [hyp] * steps
-        ranked = {**config, "hypotheses": str(request.hypotheses), "rank": rank, "log_weight": hyp.log_weight}
-        out.append(smooth(model, hyp, online, measurements, ranked))
+        bound = out[0].bound if out else None  # the same graph at the truth for every rank
+        out.append(smooth(model, hyp, online, measurements, ranked, bound=bound))
     return out
 
 
@@ -131,13 +159,16 @@ def run(request: RunRequest, progress: bool = False) -> list[dict[str, Any]]:
         )
     if request.associations == "truth" and "smoother" not in request.backends:
         raise ValueError("--associations truth applies to the smoother: add --backend smoother or both")
-    if request.hypotheses != BEST and (
-        "smoother" not in request.backends or request.associations == "truth" or request.known_vehicle
-    ):
-        raise ValueError(
-            "--hypotheses chooses the filter's hypotheses for the smoother: it needs --backend smoother "
-            "or both, an unknown vehicle and --associations filter"
-        )
+    if request.hypotheses != BEST:
+        flag = f"--hypotheses {request.hypotheses}"
+        if "smoother" not in request.backends:
+            raise ValueError(f"{flag} chooses what the smoother refines: add --backend smoother or both")
+        if request.known_vehicle:
+            raise ValueError(
+                f"{flag} needs an unknown vehicle: with --known-vehicle there is nothing to smooth"
+            )
+        if request.associations == "truth":
+            raise ValueError(f"{flag} chooses among the filter's hypotheses: it needs --associations filter")
     request.out.mkdir(parents=True, exist_ok=True)
     measurements = load_measurements(request)
     estimates, metrics = [], []
@@ -147,6 +178,8 @@ def run(request: RunRequest, progress: bool = False) -> list[dict[str, Any]]:
         if "filter" in request.backends:
             runs.append(filtered)
         if "smoother" in request.backends and not request.known_vehicle:
+            for stale in request.out.glob(f"result-smoother-{likelihood}-rank*.json"):
+                stale.unlink()  # ranks of an earlier run with more hypotheses
             runs.extend(run_smoother(request, measurements, filtered))
         for estimate in runs:
             name = result_name(estimate.backend, likelihood, estimate.config.get("rank", 1))

@@ -112,8 +112,24 @@ STYLE = {"all-paths": "-", "specular": "--"}
 BACKEND_COLOUR = {"filter": "tab:blue", "smoother": "tab:green"}
 
 
+#: The most panels of ``map.png``: lower-ranked smoother hypotheses beyond it are left out.
+MAX_MAP_PANELS = 8
+
+
 def _label(m: dict) -> str:
     return f"{estimator_label(m['backend'], m.get('rank'))}, {m['likelihood']}"
+
+
+def _estimate_label(est) -> str:
+    return f"{estimator_label(est.backend, est.config.get('rank'))}, {est.likelihood}"
+
+
+def _colour(backend: str, rank: int | None = None) -> tuple[float, ...]:
+    """The backend's colour; the smoothing of a lower-ranked hypothesis (rank r >= 2) a paler
+    shade of it, so the ranks of ``run --hypotheses`` can be told apart."""
+    base = np.asarray(matplotlib.colors.to_rgb(BACKEND_COLOUR.get(backend, "tab:gray")))
+    pale = 0.0 if rank is None or rank < 2 else min(0.12 * (rank - 1), 0.75)
+    return tuple(base + (1.0 - base) * pale)
 
 
 def plot_gospa_per_type(metrics: list[dict], path: str | Path) -> Path:
@@ -130,7 +146,7 @@ def plot_gospa_per_type(metrics: list[dict], path: str | Path) -> Path:
                 steps,
                 values,
                 STYLE.get(m["likelihood"], "-"),
-                color=BACKEND_COLOUR.get(m["backend"]),
+                color=_colour(m["backend"], m.get("rank")),
                 label=_label(m),
             )
         ax.set_title(f"{t}")
@@ -153,7 +169,7 @@ def plot_gospa_overall(metrics: list[dict], path: str | Path) -> Path:
             np.arange(1, len(values) + 1),
             values,
             STYLE.get(m["likelihood"], "-"),
-            color=BACKEND_COLOUR.get(m["backend"]),
+            color=_colour(m["backend"], m.get("rank")),
             label=_label(m),
         )
     ax.set_xlabel("time step")
@@ -168,7 +184,11 @@ def plot_gospa_overall(metrics: list[dict], path: str | Path) -> Path:
 
 
 def plot_maps(estimates: list, path: str | Path) -> Path:
-    """The final estimated map of each result over the true landmarks, with the trajectory."""
+    """The final estimated map of each result over the true landmarks, with the trajectory: the
+    best hypotheses first, at most ``MAX_MAP_PANELS`` panels."""
+    best = [e for e in estimates if (e.config.get("rank") or 1) == 1]
+    ranked = sorted((e for e in estimates if (e.config.get("rank") or 1) > 1), key=lambda e: e.config["rank"])
+    estimates = (best + ranked)[: max(MAX_MAP_PANELS, len(best))]
     fig, axes = plt.subplots(1, len(estimates), figsize=(5 * len(estimates), 5), squeeze=False)
     for ax, est in zip(axes[0], estimates, strict=True):
         truth = est.truth
@@ -181,7 +201,7 @@ def plot_maps(estimates: list, path: str | Path) -> Path:
         for e in est.final.map:
             ax.scatter(*e.position[:2], marker="x", s=60, color=TYPE_COLOURS.get(e.type, "k"))
             ax.annotate(e.type, e.position[:2], textcoords="offset points", xytext=(5, -10), fontsize=8)
-        ax.set_title(f"{est.backend}, {est.likelihood}: final map")
+        ax.set_title(f"{_estimate_label(est)}: final map")
         ax.set_aspect("equal")
         ax.grid(alpha=0.3)
         ax.set_xlabel("x [m]")
@@ -215,7 +235,7 @@ def plot_vehicle_errors(metrics: list[dict], estimates: list, path: str | Path) 
                 np.arange(1, len(values) + 1),
                 np.maximum(values, 1e-6),
                 STYLE.get(m["likelihood"], "-"),
-                color=BACKEND_COLOUR.get(m["backend"]),
+                color=_colour(m["backend"], m.get("rank")),
                 label=_label(m),
             )
         if est.bound is not None and not drawn_bound:
@@ -250,7 +270,7 @@ def plot_vehicle_mae(metrics: list[dict], path: str | Path) -> Path:
         ax.bar(
             range(len(values)),
             values,
-            color=[BACKEND_COLOUR.get(m["backend"]) for m in metrics],
+            color=[_colour(m["backend"], m.get("rank")) for m in metrics],
             hatch=None,
             alpha=0.85,
         )
@@ -270,6 +290,7 @@ def plot_final_errors(estimates: list, path: str | Path) -> Path:
     """Position error over time of each result's *final* trajectory (the filter's weighted
     ancestral trajectory, the smoother's batch solution), with the batch bound."""
     fig, ax = plt.subplots(figsize=(6.5, 3.8))
+    bounds_drawn = set()
     for est in estimates:
         if est.truth is None:
             continue
@@ -278,10 +299,11 @@ def plot_final_errors(estimates: list, path: str | Path) -> Path:
             np.arange(1, len(err) + 1),
             np.maximum(err, 1e-6),
             STYLE.get(est.likelihood, "-"),
-            color=BACKEND_COLOUR.get(est.backend),
-            label=f"{estimator_label(est.backend, est.config.get('rank'))}, {est.likelihood}",
+            color=_colour(est.backend, est.config.get("rank")),
+            label=_estimate_label(est),
         )
-        if est.backend == "smoother" and est.bound is not None:
+        if est.backend == "smoother" and est.bound is not None and est.likelihood not in bounds_drawn:
+            bounds_drawn.add(est.likelihood)  # the same graph at the truth for every rank
             b = np.hypot(est.bound.vehicle_std[:, 0], est.bound.vehicle_std[:, 1])
             ax.semilogy(np.arange(1, len(b) + 1), b, ":", color="k", label=f"batch bound ({est.likelihood})")
     ax.set_xlabel("time step")

@@ -161,16 +161,7 @@ def test_the_reported_map_is_the_heaviest_particles_before_resampling(data):
 
     params = PmbmParams.from_scenario(SCENARIO)
     est = filter_slam(data, SCENARIO, params, ParticleParams(particles=40), seed_stream(3, 1))
-    v = SCENARIO.vehicle
-    slam = ParticleSlam(
-        params,
-        ParticleParams(particles=40),
-        v.prior_mean,
-        np.asarray(v.prior_std),
-        np.asarray(v.process_noise_std),
-        SCENARIO.dt,
-        seed_stream(3, 1),
-    )
+    slam = ParticleSlam.from_scenario(SCENARIO, params, ParticleParams(particles=40), seed_stream(3, 1))
     checked = 0
     for step, reported in zip(data.steps, est.steps, strict=True):
         slam.update(step.k, step_clusters(data, step.k))
@@ -226,29 +217,49 @@ def test_the_bound_is_the_smoothers_error_covariance_when_the_truth_follows_the_
         assert chi2.ppf(5e-4, dims) < total < chi2.ppf(1 - 5e-4, dims), (name, total / dims)
 
 
-def test_the_selected_hypotheses_are_the_heaviest_distinct_pairs(data):
-    from backend.hypothesis import best_pair, ranked_pairs
+def test_the_selected_hypotheses_are_the_heaviest_distinct_pairs():
+    """Replayed to the last step before its resampling, on ambiguous data (p_D 0.6, 20 clutter
+    clusters a step), against a brute-force grouping of every pair by its associations."""
+    from scipy.special import logsumexp
 
-    params = PmbmParams.from_scenario(SCENARIO)
-    est = filter_slam(data, SCENARIO, params, ParticleParams(particles=40), seed_stream(3, 1))
-    slam = est.extra["slam"]  # after the last resampling: every particle's weight is equal
+    from backend.filtering import step_clusters
+    from backend.hypothesis import best_pair, ranked_pairs
+    from frontend.particles import ParticleSlam
+
+    scenario = load_scenario("paper").truncated(8)
+    sensor = replace(
+        scenario.sensor, detection_probability=0.6, clutter=replace(scenario.sensor.clutter, rate=20.0)
+    )
+    scenario = replace(scenario, sensor=sensor)
+    m = simulate(scenario, seed_stream(2, 0))
+    params = PmbmParams.from_scenario(scenario, "specular")
+    slam = ParticleSlam.from_scenario(scenario, params, ParticleParams(particles=40), seed_stream(2, 2))
+    for step in m.steps[:-1]:
+        slam.update(step.k, step_clusters(m, step.k))
+        slam.resample()
+    slam.update(8, step_clusters(m, 8))
     pairs = ranked_pairs(slam)
     assert [w for w, _, _ in pairs] == sorted((w for w, _, _ in pairs), reverse=True)
     assert len(pairs) == sum(len(h.log_weight) for h in slam.map.hypotheses)
+    assert pairs[0] == best_pair(slam)
+    for every_particle in (False, True):
+        candidates = ranked_pairs(slam, every_particle)
+        groups: dict[frozenset, list] = {}
+        for w, n, h in candidates:
+            groups.setdefault(from_filter(slam, n, h, w).structure(), []).append((w, n))
+        expected = sorted(groups.values(), key=lambda g: -max(w for w, _ in g))
+        assert len(expected) >= 2  # the data are ambiguous enough to rank
+        chosen = best_from_filter(slam, Selection(None, every_particle))
+        assert len(chosen) == len(expected)
+        for hyp, group in zip(chosen, expected, strict=True):
+            w, n = max(group)
+            assert hyp.log_weight == w and hyp.copies == len(group)
+            assert hyp.log_mass == pytest.approx(logsumexp([w for w, _ in group]))
+            np.testing.assert_array_equal(hyp.trajectory, [states[n] for states in slam.paths])
+        top = best_from_filter(slam, Selection(2, every_particle))
+        assert [h.structure() for h in top] == [h.structure() for h in chosen[:2]]
     per_particle = ranked_pairs(slam, every_particle=True)
     assert sorted(n for _, n, _ in per_particle) == list(range(40))
-    assert per_particle[0] == pairs[0] == best_pair(slam)
-    everyone = best_from_filter(slam, Selection(None, every_particle=True))
-    structures = [h.structure() for h in everyone]
-    assert len(set(structures)) == len(structures)  # copies of a particle's map are smoothed once
-    expected = {from_filter(slam, n, h, w).structure() for w, n, h in per_particle}
-    assert set(structures) == expected
-    top = best_from_filter(slam, Selection(4))
-    assert len(top) == min(4, len({from_filter(slam, n, h, w).structure() for w, n, h in pairs}))
-    assert [h.structure() for h in top][:1] == structures[:1]
-    assert [h.log_weight for h in top] == sorted((h.log_weight for h in top), reverse=True)
-    # the filter kept the last step's selection, read before its resampling
-    assert est.extra["selected"][0].structure() == est.extra["hypotheses"][-1].structure()
 
 
 @pytest.mark.parametrize(
@@ -262,3 +273,14 @@ def test_selections_parse(text, selection):
 def test_bad_selections_are_rejected(text):
     with pytest.raises(ValueError, match="expected a positive integer or 'particles'"):
         Selection.parse(text)
+
+
+def test_the_filter_refuses_measurements_of_another_time_step(data):
+    with pytest.raises(ValueError, match=r"dt 0\.25 s, expected the scenario's 0\.5 s"):
+        filter_slam(
+            replace(data, dt=0.25),
+            SCENARIO,
+            PmbmParams.from_scenario(SCENARIO),
+            ParticleParams(10),
+            seed_stream(0, 1),
+        )

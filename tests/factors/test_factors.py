@@ -243,3 +243,18 @@ def test_the_last_evaluation_is_reused_only_at_the_same_values():
     np.testing.assert_allclose(f.unwhitenedError(v2), [9.0, -3.0])
     np.testing.assert_allclose(f.unwhitenedError(v1), [1.0, 2.0])
     assert len(calls) == 3
+    # a failing evaluation leaves the cache as it was
+    bad = values(x0=[np.inf, 1.0])
+    with pytest.raises(FactorShapeError, match="finite"):
+        f.unwhitenedError(bad)
+    np.testing.assert_allclose(f.unwhitenedError(v1), [1.0, 2.0])
+    assert len(calls) == 4
+
+
+def test_jacobians_are_checked_only_when_asked_for():
+    """A finite residual with a non-finite Jacobian (an LM trial point at a degenerate geometry)
+    still has an error; only its linearisation fails."""
+    f = custom_factor("kinked", [0], [1], lambda x: (np.abs(x), [np.array([[np.nan]])]), np.ones(1))
+    assert f.error(values(x0=[2.0])) == pytest.approx(2.0)
+    with pytest.raises(FactorShapeError, match="Jacobian 0"):
+        f.linearize(values(x0=[2.0]))

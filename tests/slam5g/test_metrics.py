@@ -1,5 +1,7 @@
 """Mapping metrics by hand (SPEC §10)."""
 
+import itertools
+
 import numpy as np
 import pytest
 
@@ -29,3 +31,18 @@ def test_time_to_map_dropouts_and_type_accuracy():
     assert type_accuracy(paired[2], TRUTH) == pytest.approx(0.5)  # SM paired as MR, SP right
     assert type_accuracy(paired[3], TRUTH) == 1.0
     assert type_accuracy(paired[0], TRUTH) is None
+
+
+def test_ranked_smoother_results_are_labelled_and_shaded_apart():
+    import matplotlib.colors
+
+    from slam5g.metrics import estimator_label
+    from slam5g.plots import BACKEND_COLOUR, _colour
+
+    assert estimator_label("smoother", None) == estimator_label("smoother", 1) == "smoother"
+    assert estimator_label("smoother", 3) == "smoother #3"
+    base = matplotlib.colors.to_rgb(BACKEND_COLOUR["smoother"])
+    shades = [_colour("smoother", r) for r in (1, 2, 3, 4)]
+    assert shades[0] == pytest.approx(base) and _colour("filter") != shades[0]
+    assert len(set(shades)) == 4
+    assert all(np.all(np.array(b) >= np.array(a) - 1e-12) for a, b in itertools.pairwise(shades))  # paler

@@ -255,9 +255,12 @@ def test_run_smooths_the_top_hypotheses_each_reported(tmp_path, capsys):
         "2",
     ]
     assert main([*args, "--backend", "smoother", "--hypotheses", "5", "--out", str(out)]) == 0
-    printed = capsys.readouterr().out
+    captured = capsys.readouterr()
+    printed = captured.out
     n = len(list(out.glob("result-smoother-specular*.json")))
     assert 2 <= n <= 5  # at most the five asked for: fewer when fewer distinct ones exist
+    if n < 5:
+        assert f"warning: --hypotheses 5: the filter (specular) has {n} distinct hypotheses" in captured.err
     names = ["result-smoother-specular.json"] + [
         f"result-smoother-specular-rank{r}.json" for r in range(2, n + 1)
     ]
@@ -265,6 +268,11 @@ def test_run_smooths_the_top_hypotheses_each_reported(tmp_path, capsys):
     assert [r.config["rank"] for r in results] == list(range(1, n + 1))
     weights = [r.config["log_weight"] for r in results]
     assert weights == sorted(weights, reverse=True)
+    assert all(r.config["copies"] >= 1 and r.config["log_mass"] >= r.config["log_weight"] for r in results)
+    assert [r.config["online"] for r in results[:2]] == [
+        "each step's best pair",
+        "this pair's associations up to each step",
+    ]
     # distinct hypotheses give distinct maps or trajectories
     finals = [
         np.concatenate([r.final.trajectory.ravel(), *(e.position for e in r.final.map)]) for r in results
@@ -280,6 +288,9 @@ def test_run_smooths_the_top_hypotheses_each_reported(tmp_path, capsys):
     assert main([*args, "--backend", "smoother", "--out", str(best)]) == 0
     default = read_result(best / "result-smoother-specular.json")
     np.testing.assert_array_equal(default.final.trajectory, results[0].final.trajectory)
+    # a rerun with fewer hypotheses into the same folder leaves no stale ranks behind
+    assert main([*args, "--backend", "smoother", "--out", str(out)]) == 0
+    assert [f.name for f in out.glob("result-smoother-specular*.json")] == ["result-smoother-specular.json"]
 
 
 @pytest.mark.parametrize(
@@ -287,8 +298,10 @@ def test_run_smooths_the_top_hypotheses_each_reported(tmp_path, capsys):
     [
         (["--hypotheses", "0"], "expected a positive integer or 'particles'"),
         (["--hypotheses", "two"], "found 'two'"),
-        (["--hypotheses", "2", "--backend", "filter"], "needs --backend smoother"),
+        (["--hypotheses", "2", "--backend", "filter"], "add --backend smoother or both"),
         (["--hypotheses", "2", "--backend", "smoother", "--associations", "truth"], "--associations filter"),
+        (["--hypotheses", "2", "--known-vehicle"], "needs an unknown vehicle"),
+        (["--hypotheses", "\u00b2"], "expected a positive integer or 'particles'"),
     ],
 )
 def test_bad_hypothesis_selections_are_rejected(extra, message, tmp_path, capsys):
