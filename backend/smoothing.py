@@ -3,7 +3,8 @@
 Variables: one float 4-vector [x, y, heading, B] per step (key ``x k``) and one 3-vector per
 landmark (key ``l i``).  Factors: the filter's prior on the first state, a motion factor between
 consecutive states, a LOS factor per BS detection, a channel factor per landmark detection (its
-first path) and, all-paths only, a diffuse-distance factor per diffuse path; optionally robust.
+first path) and, all-paths only, the diffuse-distance residual of every diffuse path (one factor
+per cluster with a row per path, or one per path when robust); optionally robust.
 
 - **batch**: Levenberg–Marquardt on the final hypothesis, marginal covariances of every state
   and landmark (the result's ``final`` block);
@@ -146,8 +147,11 @@ def step_factors(
                     robust=model.robust,
                 )
             )
-            if model.variant == "all-paths" and row.multipath:
-                for z in paths[1:]:
+            if model.variant == "all-paths" and row.multipath and len(paths) > 1:
+                # one factor for the cluster's diffuse paths; one per path when robust (the
+                # kernel then weighs each path on its own)
+                groups = [paths[1:]] if model.robust is None else [z[None] for z in paths[1:]]
+                for z in groups:
                     out.append(
                         diffuse_factor(
                             state_key(k),

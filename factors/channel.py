@@ -80,24 +80,32 @@ def diffuse_factor(
     likelihood: LikelihoodModel | None = None,
     robust: tuple[str, float] | None = None,
 ) -> gtsam.CustomFactor:
-    """A diffuse path of a rough surface: residual d̂(z, s, x_LM) - μ_d, noise σ_d (paper eq.
-    ``likelihoodfunction_final``; d̂ with the sign of SPEC §3)."""
+    """Diffuse paths of a rough surface: residual d̂(z, s, x_LM) - μ_d per path, noise σ_d (paper
+    eq. ``likelihoodfunction_final``; d̂ with the sign of SPEC §3).
+
+    ``z`` is one path (5,) or the n diffuse paths of a cluster (n, 5): one factor with n
+    independent rows is the product of the n one-path factors (the same cost and the same linear
+    system) for a fraction of the Python callbacks.  A robust kernel acts on a factor's whole
+    whitened error, so robust smoothing gives each path its own factor.
+    """
     row = (likelihood or TABLE_I)[surface_type]
     if not row.multipath or row.diffuse_mean is None or row.diffuse_std is None:
         raise ValueError(f"diffuse_factor: type {surface_type} has no diffuse paths in the likelihood table")
-    z = np.asarray(z, dtype=float)
+    z = np.atleast_2d(np.asarray(z, dtype=float))
+    if z.ndim != 2 or z.shape[1] != 5 or len(z) == 0:
+        raise ValueError(f"diffuse_factor: paths of shape {z.shape}, expected (5,) or (n, 5) with n >= 1")
     bs = np.asarray(base_station, dtype=float)
     mean = row.diffuse_mean
 
     def residual(x, lm):
         d, _, d_s, d_lm = diffuse_distance(z, _state(x, vehicle_height), lm, bs)
-        return np.array([d - mean]), [d_s[None, :], d_lm[None, :]]
+        return d - mean, [d_s, d_lm]
 
     return custom_factor(
         f"{surface_type} diffuse factor",
         [state_key, landmark_key],
         [4, 3],
         residual,
-        np.array([row.diffuse_std]),
+        np.full(len(z), row.diffuse_std),
         robust,
     )

@@ -284,3 +284,18 @@ def test_the_filter_refuses_measurements_of_another_time_step(data):
             ParticleParams(10),
             seed_stream(0, 1),
         )
+
+
+def test_diffuse_paths_share_a_factor_unless_robust(data):
+    """One factor per cluster's diffuse paths, one per path with a robust kernel; a Huber kernel
+    whose threshold nothing reaches leaves the cost unchanged."""
+    hyp = from_truth(data, SCENARIO.likelihood, data.truth.trajectory + 0.05)
+    plain = GraphModel.from_scenario(SCENARIO, "all-paths")
+    robust = GraphModel.from_scenario(SCENARIO, "all-paths", robust=("huber", 1e9))
+    g_plain, values, _ = build_graph(plain, hyp, data)
+    g_robust, _, _ = build_graph(robust, hyp, data)
+    clusters = [data.steps[k - 1].clusters[j] for t in hyp.tracks for k, j in t.history]
+    rows = SCENARIO.likelihood
+    diffuse = [len(c.paths) - 1 for c in clusters if rows[parse_source(c.source)[0]].multipath]
+    assert g_robust.size() - g_plain.size() == sum(n - 1 for n in diffuse if n > 0)
+    assert g_plain.error(values) == pytest.approx(g_robust.error(values), rel=1e-9)

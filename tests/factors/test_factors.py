@@ -83,6 +83,14 @@ def factor_cases(rng, near_degenerate=False):
         out.append(
             (diffuse_factor(1, 2, zq, "VR", bs, vehicle_height=s[2]), values(x1=x, x2=v_lm), np.array([0.3]))
         )
+        cluster = np.array([scatter_channel(v_lm * 0.5 + rng.normal(0, 3, 3), s, bs)[0] for _ in range(3)])
+        out.append(
+            (
+                diffuse_factor(1, 2, cluster, "MR", bs, vehicle_height=s[2]),
+                values(x1=x, x2=v_lm + rng.normal(0, 0.5, 3)),
+                np.full(3, 0.3),
+            )
+        )
         q = np.array([0.2, 0.2, 1e-3, 0.2])
         turn = 1e-9 if near_degenerate else float(rng.uniform(-0.5, 0.5))
         out.append((motion_factor(1, 2, 0.5, 22.22, turn, q), values(x1=x, x2=x + rng.normal(0, 1, 4)), q))
@@ -258,3 +266,19 @@ def test_jacobians_are_checked_only_when_asked_for():
     assert f.error(values(x0=[2.0])) == pytest.approx(2.0)
     with pytest.raises(FactorShapeError, match="Jacobian 0"):
         f.linearize(values(x0=[2.0]))
+
+
+def test_a_clusters_diffuse_factor_is_the_product_of_its_paths_factors(rng):
+    bs, va, states = random_geometry(rng, 1)
+    s, v_lm = states[0], va[0]
+    paths = np.array([scatter_channel(v_lm * 0.5 + rng.normal(0, 3, 3), s, bs)[0] for _ in range(4)])
+    v = values(x1=s[[0, 1, 3, 6]] + rng.normal(0, 0.1, 4), x2=v_lm + rng.normal(0, 1.0, 3))
+    grouped = diffuse_factor(1, 2, paths, "VR", bs, vehicle_height=s[2])
+    single = [diffuse_factor(1, 2, z, "VR", bs, vehicle_height=s[2]) for z in paths]
+    assert grouped.error(v) == pytest.approx(sum(f.error(v) for f in single), rel=1e-12)
+    a, b = grouped.linearize(v).jacobian()
+    rows = [f.linearize(v).jacobian() for f in single]
+    np.testing.assert_allclose(a, np.vstack([r[0] for r in rows]), rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(b, np.concatenate([r[1] for r in rows]), rtol=1e-12, atol=1e-12)
+    with pytest.raises(ValueError, match=r"paths of shape \(2, 4\)"):
+        diffuse_factor(1, 2, np.zeros((2, 4)), "VR", bs)
