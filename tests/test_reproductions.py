@@ -1,0 +1,86 @@
+"""Long reproductions of the issues' measured claims on the paper scenario (``pytest -m slow``).
+
+Fixed seeds, so every number here is the one the closing notes report; a change that moves them
+across the bars fails.  The examples print the full tables: ``examples/mapping_known_vehicle.py``
+and ``examples/filter_vs_smoother.py``.
+"""
+
+import numpy as np
+import pytest
+
+from backend.filtering import filter_known_vehicle, filter_slam
+from backend.hypothesis import from_truth
+from backend.smoothing import GraphModel, smooth
+from frontend.params import PmbmParams
+from frontend.particles import ParticleParams
+from model.simulate import SIMULATOR_STREAM, seed_stream, simulate
+from slam5g.catalog import load_scenario
+from slam5g.metrics import evaluate
+from slam5g.pipeline import ESTIMATOR_STREAM
+
+pytestmark = pytest.mark.slow
+
+PAPER = load_scenario("paper")
+
+
+def _mapped(metrics: dict, label: str, step: int) -> bool:
+    t = metrics["time_to_map"][label]
+    return t is not None and t <= step
+
+
+def test_mapping_with_the_true_vehicle_reaches_the_papers_claims():
+    """Issue 3, 20 seeds: VR and an MR surface by step 2, every surface by step 4 (bars 80 %),
+    overall GOSPA of steps 10-40 at most 2 m, and the diffuse paths help the rough surfaces."""
+    runs: dict[str, list[dict]] = {"all-paths": [], "specular": []}
+    for seed in range(20):
+        m = simulate(PAPER, seed_stream(seed, SIMULATOR_STREAM))
+        for variant, out in runs.items():
+            out.append(evaluate(filter_known_vehicle(m, PmbmParams.from_scenario(PAPER, variant)), str(seed)))
+    labels = list(runs["all-paths"][0]["time_to_map"])
+    mr = [lb for lb in labels if lb.startswith("MR")]
+    early = [_mapped(r, "VR:2", 2) and any(_mapped(r, lb, 2) for lb in mr) for r in runs["all-paths"]]
+    four = [all(_mapped(r, lb, 4) for lb in labels) for r in runs["all-paths"]]
+    assert np.mean(early) >= 0.8 and np.mean(four) >= 0.8
+    assert np.mean([np.mean(r["gospa"]["overall"][9:]) for r in runs["all-paths"]]) <= 2.0
+
+    def mean_gospa(variant: str, t: str) -> float:
+        return float(np.mean([np.mean(r["gospa"]["per_type"][t]) for r in runs[variant]]))
+
+    for t in ("MR", "VR"):
+        assert mean_gospa("all-paths", t) < mean_gospa("specular", t)
+    assert mean_gospa("all-paths", "SM") <= mean_gospa("specular", "SM") + 0.2
+
+
+def test_the_smoother_refines_the_filter_and_reaches_the_bound():
+    """Issue 5, 10 seeds, all-paths, 500 particles: the smoother's final position RMSE and final
+    map GOSPA are better than the filter's on average; with the true associations its final RMSE
+    is at most 1.5 times the bound's in every seed."""
+    model = GraphModel.from_scenario(PAPER, "all-paths")
+    rows = []
+    for seed in range(10):
+        m = simulate(PAPER, seed_stream(seed, SIMULATOR_STREAM))
+        filtered = filter_slam(
+            m,
+            PAPER,
+            PmbmParams.from_scenario(PAPER),
+            ParticleParams(particles=500),
+            seed_stream(seed, ESTIMATOR_STREAM["all-paths"]),
+        )
+        hyps = filtered.extra["hypotheses"]
+        smoothed = smooth(model, hyps[-1], None, m, marginals=False)
+        true = smooth(
+            model, from_truth(m, PAPER.likelihood, filtered.final.trajectory), None, m, marginals=False
+        )
+        std = true.bound.vehicle_std[2:, :2]
+        bound_rmse = float(np.sqrt(np.mean(np.sum(std**2, axis=1))))
+        rows.append(
+            [
+                evaluate(e, str(seed))["final"][key]
+                for e in (filtered, smoothed)
+                for key in ("position_rmse", "gospa_overall")
+            ]
+            + [evaluate(true, str(seed))["final"]["position_rmse"] / bound_rmse]
+        )
+    f_rmse, f_gospa, s_rmse, s_gospa, ratio = np.array(rows).T
+    assert s_rmse.mean() < f_rmse.mean() and s_gospa.mean() < f_gospa.mean()
+    assert ratio.max() <= 1.5
