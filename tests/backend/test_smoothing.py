@@ -198,7 +198,10 @@ def test_the_bound_is_the_smoothers_error_covariance_when_the_truth_follows_the_
         trajectory, _, entries, _ = batch(model, hyp, m, marginals=False)
         graph, _, landmarks = build_graph(model, hyp, m)
         ordering = gtsam.Ordering()
-        for key in [state_key(k) for k in range(1, 11)] + [landmark_key(i) for i in range(len(landmarks))]:
+        steps = len(m.steps)
+        for key in [state_key(k) for k in range(1, steps + 1)] + [
+            landmark_key(i) for i in range(len(landmarks))
+        ]:
             ordering.push_back(key)
         info, _ = graph.linearize(truth_values(m, hyp, landmarks)).hessian(ordering)
         cov = np.linalg.inv(info)
@@ -209,7 +212,7 @@ def test_the_bound_is_the_smoothers_error_covariance_when_the_truth_follows_the_
             for e, t in zip(entries, hyp.tracks, strict=True)
         ]
         e = np.concatenate([error.ravel(), *lm_error])
-        for name, block in (("vehicle", slice(0, 40)), ("landmarks", slice(40, None))):
+        for name, block in (("vehicle", slice(0, 4 * steps)), ("landmarks", slice(4 * steps, None))):
             eb = e[block]
             nees[name][0] += eb @ np.linalg.solve(cov[block, block], eb)
             nees[name][1] += eb.size
