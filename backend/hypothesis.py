@@ -132,20 +132,16 @@ def best_from_filter(slam: ParticleSlam, selection: Selection = BEST) -> list[Hy
     represented by its heaviest pair (its trajectory and means), with ``copies`` and ``log_mass``
     counting them all.  The ranking is by the heaviest pair's weight (SPEC §7).
     """
-    groups: dict[frozenset, tuple[float, int, int, list[float]]] = {}
+    groups: dict[frozenset, tuple[Hypothesis, int, list[float]]] = {}
     for w, n, h in ranked_pairs(slam, selection.every_particle):
         tracks, bs = _map_of(slam, n, h)
         key = structure(tracks, bs)
         if key in groups:
-            groups[key][3].append(w)
-        else:
-            groups[key] = (w, n, h, [w])
+            groups[key][2].append(w)
+        else:  # the heaviest pair of its group: its trajectory is only built here
+            groups[key] = (Hypothesis(w, _trajectory(slam, n), tracks, bs), n, [w])
     chosen = list(groups.values())[: selection.top]  # dicts keep the heaviest-first order
-    out = []
-    for w, n, h, weights in chosen:
-        hyp = from_filter(slam, n, h, w)
-        out.append(replace(hyp, copies=len(weights), log_mass=float(logsumexp(weights))))
-    return out
+    return [replace(hyp, copies=len(ws), log_mass=float(logsumexp(ws))) for hyp, _, ws in chosen]
 
 
 def _map_of(
@@ -178,8 +174,12 @@ def from_filter(slam: ParticleSlam, particle: int, hypothesis: int, log_weight: 
     trajectory, and the Bernoullis of the global hypothesis that form its map (existence >=
     ``estimate_existence``)."""
     tracks, bs = _map_of(slam, particle, hypothesis)
-    trajectory = np.array([states[particle] for states in slam.paths])
-    return Hypothesis(log_weight, trajectory, tracks, bs)
+    return Hypothesis(log_weight, _trajectory(slam, particle), tracks, bs)
+
+
+def _trajectory(slam: ParticleSlam, particle: int) -> Array:
+    """The (K, 7) ancestral trajectory of a particle."""
+    return np.array([states[particle] for states in slam.paths])
 
 
 def best_pair(slam: ParticleSlam) -> tuple[float, int, int]:

@@ -150,7 +150,7 @@ def step_factors(
             if model.variant == "all-paths" and row.multipath and len(paths) > 1:
                 # one factor for the cluster's diffuse paths; one per path when robust (the
                 # kernel then weighs each path on its own)
-                groups = [paths[1:]] if model.robust is None else [z[None] for z in paths[1:]]
+                groups = [paths[1:]] if model.robust is None else list(paths[1:])
                 for z in groups:
                     out.append(
                         diffuse_factor(
