@@ -13,13 +13,12 @@ import warnings
 
 import numpy as np
 from numpy.typing import NDArray
-
-from model.channel import channel, scatter_channel
-from model.environment import incidence_point, scatterer_visible, surface_plane, surface_visible
-from model.inverse import diffuse_distance
-from model.likelihood import LikelihoodModel, Variant
-from model.measurements import Measurements, parse_source
-from model.vehicle import transition
+from slam5g.model.channel import channel, scatter_channel
+from slam5g.model.environment import incidence_point, scatterer_visible, surface_plane, surface_visible
+from slam5g.model.inverse import diffuse_distance
+from slam5g.model.likelihood import LikelihoodModel, Variant
+from slam5g.model.measurements import Measurements, parse_source
+from slam5g.model.vehicle import transition
 
 Array = NDArray[np.float64]
 

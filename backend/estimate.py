@@ -7,8 +7,7 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-
-from model.measurements import Truth
+from slam5g.model.measurements import Truth
 
 Array = NDArray[np.float64]
 

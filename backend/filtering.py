@@ -14,17 +14,16 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
+from slam5g.backend.bound import landmark_information, landmark_std, vehicle_bound
+from slam5g.backend.estimate import Bound, Estimate, FinalEstimate, MapEntry, Runtime, StepEstimate
+from slam5g.backend.hypothesis import BEST, Hypothesis, Selection, best_from_filter, best_pair, from_filter
+from slam5g.frontend.params import PmbmParams
+from slam5g.frontend.particles import ParticleParams, ParticleSlam
+from slam5g.frontend.pmbm import Landmark, PmbmFilter
+from slam5g.frontend.sensor import StepClusters
+from slam5g.model.measurements import Measurements
+from slam5g.model.scenario import Scenario
 from tqdm import tqdm
-
-from backend.bound import landmark_information, landmark_std, vehicle_bound
-from backend.estimate import Bound, Estimate, FinalEstimate, MapEntry, Runtime, StepEstimate
-from backend.hypothesis import BEST, Hypothesis, Selection, best_from_filter, best_pair, from_filter
-from frontend.params import PmbmParams
-from frontend.particles import ParticleParams, ParticleSlam
-from frontend.pmbm import Landmark, PmbmFilter
-from frontend.sensor import StepClusters
-from model.measurements import Measurements
-from model.scenario import Scenario
 
 Array = NDArray[np.float64]
 
@@ -51,7 +50,7 @@ def filter_known_vehicle(
     """Run the PMBM map filter along the true trajectory of ``measurements`` (``--known-vehicle``).
 
     The result carries the true vehicle states with zero covariance and, as its bound, the
-    landmark bound of :mod:`backend.bound` (the vehicle bound is zero).
+    landmark bound of :mod:`slam5g.backend.bound` (the vehicle bound is zero).
     """
     if measurements.truth is None:
         raise ValueError("--known-vehicle needs the true trajectory, and the measurements carry no truth")
@@ -104,8 +103,8 @@ def filter_slam(
     ``extra["selected"]`` the pairs of the last step that ``selection`` asks the smoother to refine
     (heaviest first; the first is the last step's best pair).  With truth, the
     bound is the posterior Cramér–Rao bound of the vehicle with the true map
-    (:func:`backend.bound.vehicle_bound`) and the landmark bound of
-    :func:`backend.bound.landmark_information`.
+    (:func:`slam5g.backend.bound.vehicle_bound`) and the landmark bound of
+    :func:`slam5g.backend.bound.landmark_information`.
     """
     vehicle = scenario.vehicle
     if not np.isclose(measurements.dt, scenario.dt, rtol=0, atol=1e-12):

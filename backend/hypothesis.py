@@ -14,11 +14,10 @@ from dataclasses import dataclass, replace
 import numpy as np
 from numpy.typing import NDArray
 from scipy.special import logsumexp
-
-from frontend.particles import ParticleSlam
-from model.inverse import scatter_point, virtual_anchor_from_path
-from model.likelihood import LikelihoodModel
-from model.measurements import Measurements, parse_source
+from slam5g.frontend.particles import ParticleSlam
+from slam5g.model.inverse import scatter_point, virtual_anchor_from_path
+from slam5g.model.likelihood import LikelihoodModel
+from slam5g.model.measurements import Measurements, parse_source
 
 Array = NDArray[np.float64]
 

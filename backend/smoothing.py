@@ -14,7 +14,7 @@ per cluster with a row per path, or one per path when robust); optionally robust
 - **bound**: the same graph at the ground truth with the true associations; the inverse of its
   information matrix, per step and per landmark.
 
-Everything is built from plain data (:class:`~backend.hypothesis.Hypothesis`, the measurements,
+Everything is built from plain data (:class:`~slam5g.backend.hypothesis.Hypothesis`, the measurements,
 :class:`GraphModel`), so graphs can be built inside worker processes.
 """
 
@@ -28,15 +28,14 @@ from typing import Any
 import gtsam
 import numpy as np
 from numpy.typing import NDArray
-
-from backend.estimate import Bound, Estimate, FinalEstimate, MapEntry, Runtime, StepEstimate
-from backend.filtering import peak_memory_mb
-from backend.hypothesis import Hypothesis, from_truth
-from factors import channel_factor, diffuse_factor, los_factor, motion_factor, prior_factor
-from model.likelihood import LikelihoodModel, Variant
-from model.measurements import Measurements
-from model.scenario import Scenario
-from model.vehicle import ESTIMATED, SPEED, TURN_RATE, Z, with_estimated
+from slam5g.backend.estimate import Bound, Estimate, FinalEstimate, MapEntry, Runtime, StepEstimate
+from slam5g.backend.filtering import peak_memory_mb
+from slam5g.backend.hypothesis import Hypothesis, from_truth
+from slam5g.factors import channel_factor, diffuse_factor, los_factor, motion_factor, prior_factor
+from slam5g.model.likelihood import LikelihoodModel, Variant
+from slam5g.model.measurements import Measurements
+from slam5g.model.scenario import Scenario
+from slam5g.model.vehicle import ESTIMATED, SPEED, TURN_RATE, Z, with_estimated
 
 Array = NDArray[np.float64]
 

@@ -17,10 +17,10 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+from slam5g.backend.filtering import filter_known_vehicle
+from slam5g.frontend.params import PmbmParams
+from slam5g.model.simulate import SIMULATOR_STREAM, seed_stream, simulate
 
-from backend.filtering import filter_known_vehicle
-from frontend.params import PmbmParams
-from model.simulate import SIMULATOR_STREAM, seed_stream, simulate
 from slam5g.catalog import load_scenario
 from slam5g.metrics import evaluate
 

@@ -24,10 +24,11 @@ import numpy as np
 
 def run_config(args: tuple[int, str, int, int, float]) -> dict:
     particles, variant, seed, steps, min_type_weight = args
-    from backend.filtering import filter_slam
-    from frontend.params import PmbmParams
-    from frontend.particles import ParticleParams
-    from model.simulate import SIMULATOR_STREAM, seed_stream, simulate
+    from slam5g.backend.filtering import filter_slam
+    from slam5g.frontend.params import PmbmParams
+    from slam5g.frontend.particles import ParticleParams
+    from slam5g.model.simulate import SIMULATOR_STREAM, seed_stream, simulate
+
     from slam5g.catalog import load_scenario
     from slam5g.metrics import evaluate
     from slam5g.pipeline import ESTIMATOR_STREAM

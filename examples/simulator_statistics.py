@@ -15,12 +15,12 @@ import argparse
 from pathlib import Path
 
 import numpy as np
+from slam5g.model.channel import channel
+from slam5g.model.geometry import wrap_channel
+from slam5g.model.inverse import diffuse_distance
+from slam5g.model.measurements import parse_source
+from slam5g.model.simulate import seed_stream, simulate
 
-from model.channel import channel
-from model.geometry import wrap_channel
-from model.inverse import diffuse_distance
-from model.measurements import parse_source
-from model.simulate import seed_stream, simulate
 from slam5g.catalog import load_scenario
 
 

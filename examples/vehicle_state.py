@@ -22,11 +22,11 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 from scipy import stats
+from slam5g.backend.filtering import filter_slam
+from slam5g.frontend.params import PmbmParams
+from slam5g.frontend.particles import ParticleParams
+from slam5g.model.simulate import SIMULATOR_STREAM, seed_stream, simulate
 
-from backend.filtering import filter_slam
-from frontend.params import PmbmParams
-from frontend.particles import ParticleParams
-from model.simulate import SIMULATOR_STREAM, seed_stream, simulate
 from slam5g.catalog import load_scenario
 from slam5g.metrics import evaluate
 from slam5g.pipeline import ESTIMATOR_STREAM

@@ -1,8 +1,8 @@
 """GTSAM custom factors over the model's residual functions (SPEC §7)."""
 
-from factors.adapter import FactorShapeError, custom_factor, noise_model
-from factors.channel import channel_factor, diffuse_factor, los_factor
-from factors.vehicle import motion_factor, prior_factor
+from slam5g.factors.adapter import FactorShapeError, custom_factor, noise_model
+from slam5g.factors.channel import channel_factor, diffuse_factor, los_factor
+from slam5g.factors.vehicle import motion_factor, prior_factor
 
 __all__ = [
     "FactorShapeError",

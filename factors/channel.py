@@ -9,12 +9,11 @@ from __future__ import annotations
 import gtsam
 import numpy as np
 from numpy.typing import ArrayLike
-
-from factors.adapter import custom_factor
-from model.channel import channel, los_channel
-from model.geometry import wrap_channel
-from model.inverse import diffuse_distance
-from model.likelihood import TABLE_I, LikelihoodModel
+from slam5g.factors.adapter import custom_factor
+from slam5g.model.channel import channel, los_channel
+from slam5g.model.geometry import wrap_channel
+from slam5g.model.inverse import diffuse_distance
+from slam5g.model.likelihood import TABLE_I, LikelihoodModel
 
 
 def _state(x: np.ndarray, height: float) -> np.ndarray:

@@ -9,10 +9,9 @@ from __future__ import annotations
 import gtsam
 import numpy as np
 from numpy.typing import ArrayLike
-
-from factors.adapter import custom_factor
-from model.geometry import wrap
-from model.vehicle import transition
+from slam5g.factors.adapter import custom_factor
+from slam5g.model.geometry import wrap
+from slam5g.model.vehicle import transition
 
 
 def _wrap_heading(r: np.ndarray) -> np.ndarray:

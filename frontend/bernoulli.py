@@ -3,7 +3,7 @@ histories.
 
 All Bernoullis of all particles live in flat arrays with a leading axis S, so that prediction and
 the update cases run as one batch; ``particle`` says whose each row is.  Global hypotheses refer
-to rows by index (:mod:`frontend.pmbm`).
+to rows by index (:mod:`slam5g.frontend.pmbm`).
 """
 
 from __future__ import annotations

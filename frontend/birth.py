@@ -1,7 +1,7 @@
 """Measurement-driven birth (SPEC §6): every cluster offers a new-landmark hypothesis.
 
 For cluster Z and vehicle state s, type m gets the Gaussian N(μ_b,m, P_b,m): μ_b,m is the VA seen
-by the first path with the type's TOA bias (:func:`model.inverse.virtual_anchor_from_path`; the
+by the first path with the type's TOA bias (:func:`slam5g.model.inverse.virtual_anchor_from_path`; the
 scatter point x̂ for SP), P_b,m the unscented propagation of the type's first-path noise through
 that inverse (the TOA and AOA for a VA, all five parameters for x̂).  The inverse ignores the AOD
 and the diffuse paths, so the Gaussian is then conditioned on them (the AOD rows and, all-paths,
@@ -25,10 +25,9 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 from scipy.special import logsumexp
-
-from frontend.params import PmbmParams
-from frontend.sensor import AOD_ROWS, StepClusters, cluster_sums, condition, detection_probability
-from model.inverse import scatter_point, virtual_anchor_from_path
+from slam5g.frontend.params import PmbmParams
+from slam5g.frontend.sensor import AOD_ROWS, StepClusters, cluster_sums, condition, detection_probability
+from slam5g.model.inverse import scatter_point, virtual_anchor_from_path
 
 Array = NDArray[np.float64]
 Index = NDArray[np.int64]

@@ -8,9 +8,8 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-
-from model.likelihood import ClutterModel, LikelihoodModel, Variant
-from model.scenario import Scenario
+from slam5g.model.likelihood import ClutterModel, LikelihoodModel, Variant
+from slam5g.model.scenario import Scenario
 
 
 @dataclass(frozen=True)

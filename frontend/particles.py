@@ -2,10 +2,10 @@
 
 Particles carry the estimated part [x, y, heading, B] of the vehicle state (height, speed and
 turn rate are known inputs); each particle carries its own PMBM map, all held by one
-:class:`~frontend.pmbm.PmbmFilter` whose updates are batched over the particles.  A step:
+:class:`~slam5g.frontend.pmbm.PmbmFilter` whose updates are batched over the particles.  A step:
 
 1. prediction N(m, C): the prior at step 1, v(s) with Q afterwards (eq. ``dynamicmodel``);
-2. a draw from the proposal q (informed by default, :mod:`frontend.proposal`; or the bootstrap
+2. a draw from the proposal q (informed by default, :mod:`slam5g.frontend.proposal`; or the bootstrap
    q = N(m, C)), with the importance correction log N(s; m, C) - log q(s);
 3. the map prediction and update at the drawn states, giving log Σ_h l^{n,h} per particle;
 4. log-domain weights ω ∝ ω Σ_h l^{n,h} N(s; m, C) / q(s), normalised;
@@ -26,14 +26,13 @@ from dataclasses import dataclass, replace
 import numpy as np
 from numpy.typing import NDArray
 from scipy.special import logsumexp
-
-from frontend.params import PmbmParams
-from frontend.pmbm import PmbmFilter
-from frontend.proposal import MappedLandmarks, informed_proposal, log_gaussian, sample_gaussian
-from frontend.sensor import StepClusters
-from model.geometry import wrap
-from model.scenario import Scenario
-from model.vehicle import ESTIMATED, estimated_part, transition, with_estimated
+from slam5g.frontend.params import PmbmParams
+from slam5g.frontend.pmbm import PmbmFilter
+from slam5g.frontend.proposal import MappedLandmarks, informed_proposal, log_gaussian, sample_gaussian
+from slam5g.frontend.sensor import StepClusters
+from slam5g.model.geometry import wrap
+from slam5g.model.scenario import Scenario
+from slam5g.model.vehicle import ESTIMATED, estimated_part, transition, with_estimated
 
 Array = NDArray[np.float64]
 Index = NDArray[np.int64]

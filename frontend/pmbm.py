@@ -1,10 +1,10 @@
 """The PMBM map filter of paper §III.B for a batch of particles (vehicle states).
 
 Per particle the map is a Poisson multi-Bernoulli mixture.  The Poisson part (undetected
-landmarks) is represented by the measurement-driven birth of :mod:`frontend.birth`; the MBM is
+landmarks) is represented by the measurement-driven birth of :mod:`slam5g.frontend.birth`; the MBM is
 track-oriented: every cluster that is not explained otherwise starts a track, each track has one
 Bernoulli (or none, -1) in each global hypothesis, and a particle's global hypotheses are a table
-(H, T) of rows of the shared :class:`~frontend.bernoulli.Bernoullis` store with log weights (H,).
+(H, T) of rows of the shared :class:`~slam5g.frontend.bernoulli.Bernoullis` store with log weights (H,).
 
 An update (paper §III.B "Map update") computes, as batches over all Bernoullis and clusters, the
 misdetection and detection cases, the newborns and the BS terms; then, per particle and prior
@@ -27,13 +27,12 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
-
-from frontend.assignment import kbest_iter
-from frontend.bernoulli import AssociationLog, Bernoullis
-from frontend.birth import newborn_gaussians, newborns
-from frontend.params import PmbmParams
-from frontend.sensor import StepClusters
-from frontend.update import bs_detections, detect, detection_probabilities, misdetect
+from slam5g.frontend.assignment import kbest_iter
+from slam5g.frontend.bernoulli import AssociationLog, Bernoullis
+from slam5g.frontend.birth import newborn_gaussians, newborns
+from slam5g.frontend.params import PmbmParams
+from slam5g.frontend.sensor import StepClusters
+from slam5g.frontend.update import bs_detections, detect, detection_probabilities, misdetect
 
 Array = NDArray[np.float64]
 Index = NDArray[np.int64]

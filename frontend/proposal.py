@@ -17,12 +17,11 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
-
-from frontend.params import PmbmParams
-from frontend.sensor import StepClusters
-from model.channel import channel
-from model.geometry import wrap_channel
-from model.vehicle import with_estimated
+from slam5g.frontend.params import PmbmParams
+from slam5g.frontend.sensor import StepClusters
+from slam5g.model.channel import channel
+from slam5g.model.geometry import wrap_channel
+from slam5g.model.vehicle import with_estimated
 
 Array = NDArray[np.float64]
 Index = NDArray[np.int64]

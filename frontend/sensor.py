@@ -15,13 +15,12 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-
-from frontend.gaussian import RowSums, inverse, row_sums, update
-from model.channel import channel
-from model.environment import scatterer_visible, surface_visible
-from model.geometry import wrap_channel
-from model.inverse import diffuse_distance
-from model.likelihood import TypeLikelihood, Variant
+from slam5g.frontend.gaussian import RowSums, inverse, row_sums, update
+from slam5g.model.channel import channel
+from slam5g.model.environment import scatterer_visible, surface_visible
+from slam5g.model.geometry import wrap_channel
+from slam5g.model.inverse import diffuse_distance
+from slam5g.model.likelihood import TypeLikelihood, Variant
 
 Array = NDArray[np.float64]
 Index = NDArray[np.int64]

@@ -13,7 +13,7 @@ cluster under type m,
 ℓ_m(Z) = p(|Z| | m) N(z0 and d̂ rows) in the all-paths variant and N(z0 rows) in the specular
 one.  The landmark update (SPEC §6) linearises the first path analytically and the d̂ rows either
 analytically (``linearisation = "ekf"``) or by statistical linear regression over the prior
-(``"slr"``, the default: see :func:`frontend.sensor.cluster_sums`); with ``iterations`` > 1 both
+(``"slr"``, the default: see :func:`slam5g.frontend.sensor.cluster_sums`); with ``iterations`` > 1 both
 are redone about the latest posterior (iterated EKF, or iterated posterior linearisation).
 Pairs whose first-path Mahalanobis distance exceeds the gate get ρ = 0 and are not updated.
 """
@@ -26,10 +26,9 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 from scipy.special import logsumexp
-
-from frontend.params import PmbmParams
-from frontend.sensor import StepClusters, condition, detection_probability, first_path_gate
-from model.channel import los_channel
+from slam5g.frontend.params import PmbmParams
+from slam5g.frontend.sensor import StepClusters, condition, detection_probability, first_path_gate
+from slam5g.model.channel import los_channel
 
 Array = NDArray[np.float64]
 

@@ -8,7 +8,7 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
-from model.fields import FormatError
+from slam5g.model.fields import FormatError
 
 
 def _unreadable(name: str, error: OSError) -> FormatError:

@@ -12,10 +12,9 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-
-from model.environment import surface_plane
-from model.geometry import unit_vector
-from model.vehicle import CLOCK_BIAS, HEADING
+from slam5g.model.environment import surface_plane
+from slam5g.model.geometry import unit_vector
+from slam5g.model.vehicle import CLOCK_BIAS, HEADING
 
 Array = NDArray[np.float64]
 
@@ -85,7 +84,7 @@ def virtual_anchor_from_path(
     """The VA seen by a first path: v = p + (tau - B - bias) u_A (SPEC §4).
 
     u_A = u(aoa_az + heading, aoa_el) is the world-frame arrival direction.  Exact for a
-    noise-free specular path of :func:`model.channel.surface_channel` when ``toa_bias`` is that
+    noise-free specular path of :func:`slam5g.model.channel.surface_channel` when ``toa_bias`` is that
     path's TOA bias (the first-path bias of its type, SPEC §5).
 
     Parameters

@@ -19,10 +19,9 @@ from typing import Literal
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-
-from model.channel import channel
-from model.geometry import wrap_channel
-from model.inverse import diffuse_distance
+from slam5g.model.channel import channel
+from slam5g.model.geometry import wrap_channel
+from slam5g.model.inverse import diffuse_distance
 
 Array = NDArray[np.float64]
 

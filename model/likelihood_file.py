@@ -19,11 +19,11 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from model.channel import CHANNEL_FIELDS
-from model.documents import load_toml
-from model.environment import LANDMARK_TYPES
-from model.fields import Place, format_field, integer, number, table, vector
-from model.likelihood import TABLE_I, LikelihoodModel, TypeLikelihood
+from slam5g.model.channel import CHANNEL_FIELDS
+from slam5g.model.documents import load_toml
+from slam5g.model.environment import LANDMARK_TYPES
+from slam5g.model.fields import Place, format_field, integer, number, table, vector
+from slam5g.model.likelihood import TABLE_I, LikelihoodModel, TypeLikelihood
 
 LIKELIHOOD_FORMAT = "slam5g-likelihood/1"
 ROW_FIELDS = ("min_paths", "geometric_p", "first_path_bias", "first_path_std", "diffuse_mean", "diffuse_std")

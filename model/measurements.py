@@ -24,13 +24,12 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-
-from model.channel import CHANNEL_FIELDS
-from model.documents import load_json, write_atomic
-from model.environment import LANDMARK_TYPES
-from model.fields import Place, entry, format_field, integer, number, sequence, table, text, vector
-from model.geometry import wrap
-from model.vehicle import STATE_FIELDS
+from slam5g.model.channel import CHANNEL_FIELDS
+from slam5g.model.documents import load_json, write_atomic
+from slam5g.model.environment import LANDMARK_TYPES
+from slam5g.model.fields import Place, entry, format_field, integer, number, sequence, table, text, vector
+from slam5g.model.geometry import wrap
+from slam5g.model.vehicle import STATE_FIELDS
 
 Array = NDArray[np.float64]
 

@@ -38,10 +38,9 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-
-from model.documents import load_toml
-from model.environment import SURFACE_TYPES, Scatterer, Surface
-from model.fields import (
+from slam5g.model.documents import load_toml
+from slam5g.model.environment import SURFACE_TYPES, Scatterer, Surface
+from slam5g.model.fields import (
     Place,
     boolean,
     entry,
@@ -53,10 +52,10 @@ from model.fields import (
     text,
     vector,
 )
-from model.likelihood import TABLE_I, ClutterModel, LikelihoodModel
-from model.likelihood_file import overrides_to_tables, parse_likelihood_tables
-from model.toml_writer import dumps
-from model.vehicle import ESTIMATED, ESTIMATED_FIELDS, STATE_FIELDS
+from slam5g.model.likelihood import TABLE_I, ClutterModel, LikelihoodModel
+from slam5g.model.likelihood_file import overrides_to_tables, parse_likelihood_tables
+from slam5g.model.toml_writer import dumps
+from slam5g.model.vehicle import ESTIMATED, ESTIMATED_FIELDS, STATE_FIELDS
 
 Array = NDArray[np.float64]
 

@@ -26,14 +26,13 @@ from types import MappingProxyType
 
 import numpy as np
 from numpy.typing import NDArray
-
-from model.channel import channel, scatter_channel
-from model.environment import incidence_point, scatterer_visible, surface_plane, surface_visible
-from model.geometry import wrap
-from model.likelihood import TypeLikelihood
-from model.measurements import Cluster, Measurements, Step, Truth
-from model.scenario import Scenario
-from model.vehicle import trajectory
+from slam5g.model.channel import channel, scatter_channel
+from slam5g.model.environment import incidence_point, scatterer_visible, surface_plane, surface_visible
+from slam5g.model.geometry import wrap
+from slam5g.model.likelihood import TypeLikelihood
+from slam5g.model.measurements import Cluster, Measurements, Step, Truth
+from slam5g.model.scenario import Scenario
+from slam5g.model.vehicle import trajectory
 
 Array = NDArray[np.float64]
 

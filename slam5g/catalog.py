@@ -5,9 +5,9 @@ from __future__ import annotations
 from importlib import resources
 from pathlib import Path
 
-from model.documents import load_toml
-from model.fields import FormatError
-from model.scenario import Scenario, parse_scenario
+from slam5g.model.documents import load_toml
+from slam5g.model.fields import FormatError
+from slam5g.model.scenario import Scenario, parse_scenario
 
 
 def shipped_names() -> tuple[str, ...]:

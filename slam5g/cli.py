@@ -15,20 +15,20 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import TextIO
 
-from model.documents import load_document
-from model.fields import FormatError, Place, text
-from model.likelihood_file import LIKELIHOOD_FORMAT, parse_likelihood
-from model.measurements import (
+from slam5g import __version__
+from slam5g.catalog import load_scenario, shipped_names
+from slam5g.model.documents import load_document
+from slam5g.model.fields import FormatError, Place, text
+from slam5g.model.likelihood_file import LIKELIHOOD_FORMAT, parse_likelihood
+from slam5g.model.measurements import (
     MEASUREMENTS_FORMAT,
     Measurements,
     parse_measurements,
     parse_source,
     write_measurements,
 )
-from model.scenario import SCENARIO_FORMAT, parse_scenario
-from model.simulate import SIMULATOR_STREAM, seed_stream, simulate
-from slam5g import __version__
-from slam5g.catalog import load_scenario, shipped_names
+from slam5g.model.scenario import SCENARIO_FORMAT, parse_scenario
+from slam5g.model.simulate import SIMULATOR_STREAM, seed_stream, simulate
 
 EXIT_FILE_ERROR = 1
 EXIT_USAGE = 2
@@ -88,7 +88,7 @@ def _choice(value: str, choices: tuple[str, ...], flag: str) -> tuple[str, ...]:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from backend.hypothesis import Selection
+    from slam5g.backend.hypothesis import Selection
     from slam5g.pipeline import BACKENDS_AVAILABLE, RunRequest, run, summary
 
     request = RunRequest(

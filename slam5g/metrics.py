@@ -21,9 +21,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from backend.estimate import Estimate, MapEntry
-from model.geometry import wrap
+from slam5g.backend.estimate import Estimate, MapEntry
 from slam5g.gospa import gospa
+from slam5g.model.geometry import wrap
 
 Array = NDArray[np.float64]
 SURFACES = ("SM", "MR", "VR")

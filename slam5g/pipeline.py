@@ -17,17 +17,17 @@ from typing import Any
 
 import numpy as np
 
-from backend.estimate import Estimate
-from backend.filtering import filter_known_vehicle, filter_slam
-from backend.hypothesis import BEST, Selection, from_truth
-from backend.smoothing import GraphModel, smooth
-from frontend.params import PmbmParams
-from frontend.particles import ParticleParams
-from model.measurements import Measurements, read_measurements
-from model.scenario import Scenario
-from model.simulate import SIMULATOR_STREAM, seed_stream, simulate
 from slam5g import __version__
+from slam5g.backend.estimate import Estimate
+from slam5g.backend.filtering import filter_known_vehicle, filter_slam
+from slam5g.backend.hypothesis import BEST, Selection, from_truth
+from slam5g.backend.smoothing import GraphModel, smooth
+from slam5g.frontend.params import PmbmParams
+from slam5g.frontend.particles import ParticleParams
 from slam5g.metrics import evaluate, summary_row, table_text
+from slam5g.model.measurements import Measurements, read_measurements
+from slam5g.model.scenario import Scenario
+from slam5g.model.simulate import SIMULATOR_STREAM, seed_stream, simulate
 from slam5g.results import result_name, write_result
 
 ESTIMATOR_STREAM = {"all-paths": 1, "specular": 2}

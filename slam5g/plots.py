@@ -10,12 +10,12 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
-from model.environment import surface_plane
-from model.inverse import scatter_point
-from model.measurements import Measurements, parse_source
-from model.scenario import Scenario
-from model.simulate import true_trajectory
 from slam5g.metrics import estimator_label
+from slam5g.model.environment import surface_plane
+from slam5g.model.inverse import scatter_point
+from slam5g.model.measurements import Measurements, parse_source
+from slam5g.model.scenario import Scenario
+from slam5g.model.simulate import true_trajectory
 
 TYPE_COLOURS = {"BS": "black", "SM": "tab:blue", "MR": "tab:orange", "VR": "tab:red", "SP": "tab:purple"}
 CLUTTER_COLOUR = "0.6"

@@ -13,12 +13,23 @@ from typing import Any
 
 import numpy as np
 
-from backend.estimate import Bound, Estimate, FinalEstimate, MapEntry, Runtime, StepEstimate
-from model.documents import load_json, write_atomic
-from model.environment import LANDMARK_TYPES
-from model.fields import Place, entry, format_field, integer, matrix, number, sequence, table, text, vector
-from model.likelihood import VARIANTS
-from model.measurements import parse_truth, truth_to_dict
+from slam5g.backend.estimate import Bound, Estimate, FinalEstimate, MapEntry, Runtime, StepEstimate
+from slam5g.model.documents import load_json, write_atomic
+from slam5g.model.environment import LANDMARK_TYPES
+from slam5g.model.fields import (
+    Place,
+    entry,
+    format_field,
+    integer,
+    matrix,
+    number,
+    sequence,
+    table,
+    text,
+    vector,
+)
+from slam5g.model.likelihood import VARIANTS
+from slam5g.model.measurements import parse_truth, truth_to_dict
 
 RESULT_FORMAT = "slam5g-result/1"
 BACKENDS = ("filter", "smoother")

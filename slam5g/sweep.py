@@ -19,9 +19,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from model.documents import write_atomic
-from model.fields import FormatError
-from model.scenario import Scenario, parse_scenario, scenario_to_dict
+from slam5g.model.documents import write_atomic
+from slam5g.model.fields import FormatError
+from slam5g.model.scenario import Scenario, parse_scenario, scenario_to_dict
 from slam5g.pipeline import RunRequest, load_measurements, run_filter, run_smoother
 from slam5g.results import read_result, result_name, write_result
 

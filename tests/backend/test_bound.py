@@ -1,11 +1,10 @@
 import numpy as np
+from slam5g.backend.bound import landmark_information, landmark_std, vehicle_bound
+from slam5g.model.channel import los_channel, surface_channel
+from slam5g.model.likelihood import TABLE_I
+from slam5g.model.measurements import Cluster, Measurements, Step, Truth
+from slam5g.model.vehicle import trajectory, transition
 from support import BS, STATE
-
-from backend.bound import landmark_information, landmark_std, vehicle_bound
-from model.channel import los_channel, surface_channel
-from model.likelihood import TABLE_I
-from model.measurements import Cluster, Measurements, Step, Truth
-from model.vehicle import trajectory, transition
 
 Q = np.array([0.2, 0.2, 1e-3, 0.2])
 PRIOR = np.array([0.3, 0.3, 0.03, 0.3])

@@ -7,17 +7,25 @@ import gtsam
 import numpy as np
 import pytest
 from scipy.stats import chi2
+from slam5g.backend.filtering import filter_slam
+from slam5g.backend.hypothesis import Selection, best_from_filter, from_filter, from_truth
+from slam5g.backend.smoothing import (
+    GraphModel,
+    batch,
+    build_graph,
+    cramer_rao,
+    landmark_key,
+    online,
+    state_key,
+)
+from slam5g.frontend.params import PmbmParams
+from slam5g.frontend.particles import ParticleParams
+from slam5g.model.channel import channel
+from slam5g.model.geometry import wrap
+from slam5g.model.measurements import Cluster, Measurements, Step, parse_source
+from slam5g.model.simulate import seed_stream, simulate
+from slam5g.model.vehicle import ESTIMATED
 
-from backend.filtering import filter_slam
-from backend.hypothesis import Selection, best_from_filter, from_filter, from_truth
-from backend.smoothing import GraphModel, batch, build_graph, cramer_rao, landmark_key, online, state_key
-from frontend.params import PmbmParams
-from frontend.particles import ParticleParams
-from model.channel import channel
-from model.geometry import wrap
-from model.measurements import Cluster, Measurements, Step, parse_source
-from model.simulate import seed_stream, simulate
-from model.vehicle import ESTIMATED
 from slam5g.catalog import load_scenario
 
 SCENARIO = load_scenario("paper").truncated(10)
@@ -156,8 +164,8 @@ def test_hypotheses_from_the_filter_and_their_smoothing(data):
 
 def test_the_reported_map_is_the_heaviest_particles_before_resampling(data):
     """Replaying the filter by hand: the map is read between update and resampling."""
-    from backend.filtering import map_entries, step_clusters
-    from frontend.particles import ParticleSlam
+    from slam5g.backend.filtering import map_entries, step_clusters
+    from slam5g.frontend.particles import ParticleSlam
 
     params = PmbmParams.from_scenario(SCENARIO)
     est = filter_slam(data, SCENARIO, params, ParticleParams(particles=40), seed_stream(3, 1))
@@ -224,10 +232,9 @@ def test_the_selected_hypotheses_are_the_heaviest_distinct_pairs():
     """Replayed to the last step before its resampling, on ambiguous data (p_D 0.6, 20 clutter
     clusters a step), against a brute-force grouping of every pair by its associations."""
     from scipy.special import logsumexp
-
-    from backend.filtering import step_clusters
-    from backend.hypothesis import best_pair, ranked_pairs
-    from frontend.particles import ParticleSlam
+    from slam5g.backend.filtering import step_clusters
+    from slam5g.backend.hypothesis import best_pair, ranked_pairs
+    from slam5g.frontend.particles import ParticleSlam
 
     scenario = load_scenario("paper").truncated(8)
     sensor = replace(

@@ -3,9 +3,7 @@
 import gtsam
 import numpy as np
 import pytest
-from support import BS, STATE, random_geometry
-
-from factors import (
+from slam5g.factors import (
     FactorShapeError,
     channel_factor,
     custom_factor,
@@ -14,10 +12,11 @@ from factors import (
     motion_factor,
     prior_factor,
 )
-from model.channel import channel, los_channel, scatter_channel
-from model.environment import incidence_point, surface_plane
-from model.likelihood import TABLE_I
-from model.vehicle import transition
+from slam5g.model.channel import channel, los_channel, scatter_channel
+from slam5g.model.environment import incidence_point, surface_plane
+from slam5g.model.likelihood import TABLE_I
+from slam5g.model.vehicle import transition
+from support import BS, STATE, random_geometry
 
 X = STATE[[0, 1, 3, 6]]
 VA = np.array([0.0, 200.0, 40.0])

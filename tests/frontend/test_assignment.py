@@ -2,9 +2,8 @@ import itertools
 
 import numpy as np
 import pytest
-
-import frontend.assignment as assignment_module
-from frontend.assignment import blocks, kbest
+import slam5g.frontend.assignment as assignment_module
+from slam5g.frontend.assignment import blocks, kbest
 
 
 def brute_force(cost):

@@ -1,7 +1,6 @@
 import numpy as np
 from scipy import stats
-
-from frontend.gaussian import mahalanobis, row_sums, update
+from slam5g.frontend.gaussian import mahalanobis, row_sums, update
 
 
 def test_information_update_equals_the_kalman_update(rng):

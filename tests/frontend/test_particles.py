@@ -8,22 +8,22 @@ from dataclasses import replace
 import numpy as np
 import pytest
 from scipy import stats
-from support import BS, STATE
-
-from frontend.params import PmbmParams
-from frontend.particles import (
+from slam5g.frontend.params import PmbmParams
+from slam5g.frontend.particles import (
     ParticleParams,
     ParticleSlam,
     normalise_log_weights,
     systematic_resample,
     weighted_estimate,
 )
-from frontend.pmbm import PmbmFilter
-from frontend.proposal import gaussian_posterior, log_gaussian, sample_gaussian
-from frontend.sensor import StepClusters
-from model.channel import los_channel, surface_channel
-from model.likelihood import TABLE_I, ClutterModel
-from model.simulate import seed_stream, simulate
+from slam5g.frontend.pmbm import PmbmFilter
+from slam5g.frontend.proposal import gaussian_posterior, log_gaussian, sample_gaussian
+from slam5g.frontend.sensor import StepClusters
+from slam5g.model.channel import los_channel, surface_channel
+from slam5g.model.likelihood import TABLE_I, ClutterModel
+from slam5g.model.simulate import seed_stream, simulate
+from support import BS, STATE
+
 from slam5g.catalog import load_scenario
 
 

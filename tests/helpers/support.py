@@ -6,8 +6,7 @@ import math
 from collections.abc import Callable
 
 import numpy as np
-
-from model.environment import virtual_anchor_from_plane
+from slam5g.model.environment import virtual_anchor_from_plane
 
 # The paper scenario's geometry, used by many tests.
 BS = np.array([0.0, 0.0, 40.0])

@@ -6,15 +6,19 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-from model.environment import Scatterer
-from model.fields import FormatError
-from model.likelihood import TABLE_I
-from model.likelihood_file import parse_likelihood, read_likelihood
-from model.measurements import measurements_to_dict, parse_measurements, read_measurements, write_measurements
-from model.scenario import parse_scenario, read_scenario, scenario_to_dict, write_scenario
-from model.simulate import seed_stream, simulate
-from model.toml_writer import dumps
+from slam5g.model.environment import Scatterer
+from slam5g.model.fields import FormatError
+from slam5g.model.likelihood import TABLE_I
+from slam5g.model.likelihood_file import parse_likelihood, read_likelihood
+from slam5g.model.measurements import (
+    measurements_to_dict,
+    parse_measurements,
+    read_measurements,
+    write_measurements,
+)
+from slam5g.model.scenario import parse_scenario, read_scenario, scenario_to_dict, write_scenario
+from slam5g.model.simulate import seed_stream, simulate
+from slam5g.model.toml_writer import dumps
 
 ROOT = Path(__file__).resolve().parents[2]
 PAPER = ROOT / "slam5g" / "scenarios" / "paper.toml"

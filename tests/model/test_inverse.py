@@ -1,10 +1,9 @@
 import numpy as np
 import pytest
+from slam5g.model.channel import scatter_channel, surface_channel
+from slam5g.model.environment import incidence_point, surface_plane
+from slam5g.model.inverse import diffuse_distance, scatter_point, virtual_anchor_from_path
 from support import ESTIMATED, in_state, numerical_jacobian, random_geometry, reference_diffuse_distance
-
-from model.channel import scatter_channel, surface_channel
-from model.environment import incidence_point, surface_plane
-from model.inverse import diffuse_distance, scatter_point, virtual_anchor_from_path
 
 
 def test_scatter_point_inverts_channel(rng):
@@ -116,7 +115,7 @@ def test_virtual_anchor_jacobians(rng):
 def test_los_path_scatter_point_is_finite():
     bs = np.array([0.0, 0, 40])
     state = np.array([70.0, 0, 0, 1.0, 22.22, 0.3, 300.0])
-    from model.channel import los_channel
+    from slam5g.model.channel import los_channel
 
     z, _, _ = los_channel(state, bs)
     x, dz, ds = scatter_point(z, state, bs)

@@ -3,17 +3,16 @@ import math
 import numpy as np
 import pytest
 from scipy import stats
-from support import BS, STATE, reference_diffuse_distance, reference_surface
-
-from model.channel import scatter_channel, surface_channel
-from model.environment import incidence_point
-from model.likelihood import (
+from slam5g.model.channel import scatter_channel, surface_channel
+from slam5g.model.environment import incidence_point
+from slam5g.model.likelihood import (
     TABLE_I,
     ClutterModel,
     TypeLikelihood,
     clutter_log_likelihood,
     landmark_log_likelihood,
 )
+from support import BS, STATE, reference_diffuse_distance, reference_surface
 
 VA = np.array([0.0, 200.0, 40.0])
 

@@ -4,8 +4,8 @@ import sys
 from pathlib import Path
 
 import pytest
+from slam5g.model.measurements import read_measurements
 
-from model.measurements import read_measurements
 from slam5g.catalog import load_scenario, shipped_names
 from slam5g.cli import main
 
