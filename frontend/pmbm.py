@@ -186,6 +186,13 @@ class PmbmFilter:
             np.concatenate([t.ravel() for t, d in zip(tables, dead, strict=True) if not d] + [[-1]])
         )
         keys = keys[keys >= 0]
+        # a newborn below min_existence is pruned below anyway; it is not stored at all, so that no
+        # Gaussian is conditioned for it (a LOS path's newborn has r = 0 and its VA at the BS)
+        births = keys >= n_rows + n_rows * n_clusters
+        b_n, b_j = np.divmod(keys[births] - n_rows - n_rows * n_clusters, max(n_clusters, 1))
+        weak = np.zeros(len(keys), bool)
+        weak[births] = born.existence[b_n, b_j] < p.min_existence
+        keys = keys[~weak]
         is_miss = keys < n_rows
         is_det = (keys >= n_rows) & (keys < n_rows + n_rows * n_clusters)
         is_birth = keys >= n_rows + n_rows * n_clusters
@@ -225,7 +232,9 @@ class PmbmFilter:
             if dead[n]:
                 hypotheses.append(self.hypotheses[n])
                 continue
-            rows = np.where(table >= 0, np.searchsorted(keys, np.maximum(table, 0)), -1)
+            found = np.searchsorted(keys, np.maximum(table, 0)).clip(max=max(len(keys) - 1, 0))
+            stored = (table >= 0) & (keys[found] == table) if len(keys) else np.zeros(table.shape, bool)
+            rows = np.where(stored, found, -1)
             alive = rows >= 0
             alive[alive] = new_store.existence[rows[alive]] >= p.min_existence
             hypotheses.append(_tidy(np.where(alive, rows, -1), log_w, next(bs_nodes)))
