@@ -1,4 +1,5 @@
-"""Parameters of the PMBM front end (SPEC §6, §9), with the scenario's sensor and likelihood."""
+"""Parameters of the PMBM front end (docs/pmbm.md, docs/parameters.md), with the sensor and
+likelihood of the estimator configuration (docs/estimator.md)."""
 
 from __future__ import annotations
 
@@ -8,8 +9,8 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
+from slam5g.model.estimator import EstimatorConfig
 from slam5g.model.likelihood import ClutterModel, LikelihoodModel, Variant
-from slam5g.model.scenario import Scenario
 
 
 @dataclass(frozen=True)
@@ -19,7 +20,7 @@ class BirthModel:
     The birth weight w_B is a density in the first path's measurement space, set from the
     existence a lone one-path cluster gets in the specular variant:
     w_B = o c / p_D with o = r_new / (1 - r_new) and c the clutter intensity.  Without clutter
-    (rate 0) c is replaced by the intensity of one clutter cluster per step in the scenario's TOA
+    (rate 0) c is replaced by the intensity of one clutter cluster per step in the configuration's TOA
     box (or [0, 1000] m without a box); ``weight`` overrides w_B altogether.
     """
 
@@ -47,13 +48,14 @@ class PmbmParams:
     Attributes
     ----------
     base_station : (3,) known BS position [m].
-    likelihood : the likelihood table (Table I with the scenario's overrides).
+    likelihood : the likelihood table of the estimator configuration.
     clutter : clutter rate and box; c(z) = rate / V.
     detection_probability : p_D of a visible landmark (and of the BS).
     visibility_radius : [m] for point scatterers.
-    los_blocked : inclusive step ranges without line of sight (p_D of the BS is 0 there).
-    types : the landmark types a Bernoulli mixes over (SM, MR, VR, and SP in scenarios with
-        scatterers); the type prior π is uniform over them.
+    known_los_blocked : inclusive step ranges known to have no line of sight (p_D of the BS is 0
+        there): an oracle option of the estimator configuration, empty by default.
+    types : the landmark types a Bernoulli mixes over (SM, MR, VR, and SP where configured);
+        the type prior π is uniform over them.
     variant : "all-paths" (the paper's likelihood) or "specular" (first paths only).
     survival_probability : p_S, applied at every prediction.
     birth : the birth model.
@@ -76,7 +78,7 @@ class PmbmParams:
     clutter: ClutterModel
     detection_probability: float
     visibility_radius: float | None = None
-    los_blocked: tuple[tuple[int, int], ...] = ()
+    known_los_blocked: tuple[tuple[int, int], ...] = ()
     types: tuple[str, ...] = ("SM", "MR", "VR")
     variant: Variant = "all-paths"
     survival_probability: float = 0.99
@@ -108,19 +110,19 @@ class PmbmParams:
             raise ValueError("PmbmParams: kbest, max_hypotheses and iterations must be >= 1")
 
     @classmethod
-    def from_scenario(
-        cls, scenario: Scenario, variant: Variant = "all-paths", **overrides: Any
+    def from_config(
+        cls, config: EstimatorConfig, variant: Variant = "all-paths", **overrides: Any
     ) -> PmbmParams:
-        """The scenario's sensor and likelihood with the default filter parameters."""
-        types = scenario.likelihood.surface_types + (("SP",) if scenario.scatterers else ())
+        """The estimator configuration's sensor, types and likelihood with the default filter
+        parameters."""
         params = cls(
-            base_station=scenario.base_station,
-            likelihood=scenario.likelihood,
-            clutter=scenario.sensor.clutter,
-            detection_probability=scenario.sensor.detection_probability,
-            visibility_radius=scenario.sensor.visibility_radius,
-            los_blocked=scenario.sensor.los_blocked,
-            types=types,
+            base_station=config.base_station,
+            likelihood=config.likelihood,
+            clutter=config.clutter,
+            detection_probability=config.detection_probability,
+            visibility_radius=config.visibility_radius,
+            known_los_blocked=config.known_los_blocked,
+            types=config.types,
             variant=variant,
         )
         return replace(params, **overrides)
@@ -130,8 +132,8 @@ class PmbmParams:
         return np.asarray(self.base_station, dtype=float)
 
     def bs_detection_probability(self, k: int) -> float:
-        """p_D of the BS at step k: 0 while the line of sight is blocked."""
-        blocked = any(a <= k <= b for a, b in self.los_blocked)
+        """p_D of the BS at step k: 0 where the line of sight is known to be blocked."""
+        blocked = any(a <= k <= b for a, b in self.known_los_blocked)
         return 0.0 if blocked else self.detection_probability
 
     def log_type_prior(self) -> NDArray[np.float64]:

@@ -27,6 +27,13 @@ A scenario is a ``slam5g-scenario/1`` TOML file::
     position = [65.0, 65.0, 12.0]
     [likelihood.SM]                    # optional overrides of Table I
     first_path_std = [0.01, 0.002, 0.002, 0.002, 0.002]
+    [estimator]                        # optional: what the estimators assume (docs/estimator.md)
+    detection_probability = 0.8        # every field defaults from the world above
+
+``[vehicle]``'s prior and process noise and ``[sensor]``'s detection probability, clutter and
+visibility radius are the defaults of the estimator configuration; ``los_blocked`` is part of
+the simulated world only (the estimators are told of it only through the estimator table's
+``known_los_blocked``).
 """
 
 from __future__ import annotations
@@ -40,6 +47,7 @@ import numpy as np
 from numpy.typing import NDArray
 from slam5g.model.documents import load_toml
 from slam5g.model.environment import SURFACE_TYPES, Scatterer, Surface
+from slam5g.model.estimator import TABLE_FIELDS, EstimatorConfig, estimator_to_dict, parse_fields
 from slam5g.model.fields import (
     Place,
     boolean,
@@ -55,7 +63,7 @@ from slam5g.model.fields import (
 from slam5g.model.likelihood import TABLE_I, ClutterModel, LikelihoodModel
 from slam5g.model.likelihood_file import overrides_to_tables, parse_likelihood_tables
 from slam5g.model.toml_writer import dumps
-from slam5g.model.vehicle import ESTIMATED, ESTIMATED_FIELDS, STATE_FIELDS
+from slam5g.model.vehicle import ESTIMATED, ESTIMATED_FIELDS, SPEED, STATE_FIELDS, TURN_RATE, Z
 
 Array = NDArray[np.float64]
 
@@ -129,10 +137,41 @@ class Scenario:
     surfaces: tuple[Surface, ...] = ()
     scatterers: tuple[Scatterer, ...] = ()
     likelihood: LikelihoodModel = TABLE_I
+    estimator_table: dict[str, Any] = field(default_factory=dict, hash=False)
 
     @property
     def bs(self) -> Array:
         return np.asarray(self.base_station, dtype=float)
+
+    @property
+    def world_estimator(self) -> EstimatorConfig:
+        """The estimator configuration the world implies: the scenario's prior and process noise,
+        its sensor's detection probability, clutter and visibility, its likelihood table, the
+        types SM, MR, VR (and SP when it has scatterers), and no known LOS blockage."""
+        v, s = self.vehicle, self.sensor
+        types = self.likelihood.surface_types + (("SP",) if self.scatterers else ())
+        return EstimatorConfig(
+            dt=self.dt,
+            base_station=self.base_station,
+            height=float(v.initial_state[Z]),
+            speed=float(v.initial_state[SPEED]),
+            turn_rate=float(v.initial_state[TURN_RATE]),
+            prior_mean=tuple(float(x) for x in v.prior_mean[ESTIMATED]),
+            prior_std=v.prior_std,
+            process_noise_std=v.process_noise_std,
+            detection_probability=s.detection_probability,
+            clutter=s.clutter,
+            visibility_radius=s.visibility_radius,
+            types=types,
+            likelihood=self.likelihood,
+        )
+
+    @property
+    def estimator(self) -> EstimatorConfig:
+        """The estimator configuration: the ``[estimator]`` table over :attr:`world_estimator`."""
+        return parse_fields(
+            self.estimator_table, Place(self.name).at("estimator"), self.world_estimator, TABLE_FIELDS
+        )
 
     def landmarks(self) -> list[tuple[str, Array]]:
         """The true landmarks in truth order: surfaces (type, VA), then scatterers ("SP", point)."""
@@ -247,6 +286,7 @@ _TOP_FIELDS = (
     "surfaces",
     "scatterers",
     "likelihood",
+    "estimator",
 )
 
 
@@ -261,7 +301,7 @@ def parse_scenario(data: Any, file: str) -> Scenario:
     bs_table = table(entry(data, "base_station", top), top.at("base_station"), ("position",))
     bs = _vector3(entry(bs_table, "position", top.at("base_station")), top.at("base_station").at("position"))
     scatterers = _parse_scatterers(data.get("scatterers", []), top.at("scatterers"))
-    return Scenario(
+    scenario = Scenario(
         name=name,
         steps=steps,
         dt=dt,
@@ -271,7 +311,10 @@ def parse_scenario(data: Any, file: str) -> Scenario:
         surfaces=_parse_surfaces(data.get("surfaces", []), top.at("surfaces"), np.asarray(bs)),
         scatterers=scatterers,
         likelihood=parse_likelihood_tables(data.get("likelihood", {}), top.at("likelihood")),
+        estimator_table=dict(table(data.get("estimator", {}), top.at("estimator"), TABLE_FIELDS)),
     )
+    parse_fields(scenario.estimator_table, top.at("estimator"), scenario.world_estimator, TABLE_FIELDS)
+    return scenario
 
 
 def read_scenario(path: str | Path) -> Scenario:
@@ -315,6 +358,9 @@ def scenario_to_dict(scenario: Scenario) -> dict[str, Any]:
     overrides = overrides_to_tables(scenario.likelihood)
     if overrides:
         doc["likelihood"] = overrides
+    estimator = estimator_to_dict(scenario.estimator, scenario.world_estimator)
+    if estimator:
+        doc["estimator"] = estimator
     return doc
 
 
