@@ -13,8 +13,10 @@ import warnings
 
 import numpy as np
 from numpy.typing import NDArray
+from slam5g.backend.estimate import Bound
 from slam5g.model.channel import channel, scatter_channel
 from slam5g.model.environment import incidence_point, scatterer_visible, surface_plane, surface_visible
+from slam5g.model.estimator import EstimatorConfig
 from slam5g.model.inverse import diffuse_distance
 from slam5g.model.likelihood import LikelihoodModel, Variant
 from slam5g.model.measurements import Measurements, parse_source
@@ -120,3 +122,36 @@ def vehicle_bound(
                 )
         out[k] = np.sqrt(np.diag(np.linalg.inv(info)))
     return out
+
+
+def filter_bound(
+    measurements: Measurements, estimator: EstimatorConfig, variant: Variant, los_visible: list[bool]
+) -> Bound:
+    """The bound of a particle-filter run: the posterior CRB of the vehicle with the true map
+    (:func:`vehicle_bound`, with the estimator's p_D, Q and prior) where the BS is seen at the
+    steps of ``los_visible`` (the world's blockage schedule), and the landmark bound of
+    :func:`landmark_information`."""
+    if measurements.truth is None:
+        raise ValueError("filter_bound: the measurements carry no truth")
+    truth = measurements.truth
+    vehicle_std = vehicle_bound(
+        truth.trajectory,
+        list(truth.landmarks),
+        measurements.base_station,
+        estimator.likelihood,
+        variant,
+        estimator.detection_probability,
+        los_visible,
+        estimator.visibility_radius,
+        measurements.dt,
+        np.asarray(estimator.process_noise_std),
+        np.asarray(estimator.prior_std),
+    )
+    return Bound(vehicle_std, landmark_std(landmark_information(measurements, estimator.likelihood, variant)))
+
+
+def known_vehicle_bound(measurements: Measurements, likelihood: LikelihoodModel, variant: Variant) -> Bound:
+    """The bound of a map-only run along the true trajectory: zero for the vehicle, the landmark
+    bound of :func:`landmark_information`."""
+    vehicle = np.zeros((len(measurements.steps), 4))
+    return Bound(vehicle, landmark_std(landmark_information(measurements, likelihood, variant)))

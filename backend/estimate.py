@@ -1,12 +1,18 @@
-"""The estimate both backends return and ``slam5g evaluate`` scores (SPEC §8 "Result")."""
+"""The estimate every backend returns and ``slam5g evaluate`` scores (docs/files.md §Result).
+
+An estimator fills in its estimate and a typed record of its run; the truth and the bound are
+attached by the pipeline (:func:`attach_truth`), never by the estimator (docs/conventions.md
+§Estimators never read truth).
+"""
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
+from slam5g.frontend.hypotheses import Hypothesis
 from slam5g.model.measurements import Truth
 
 Array = NDArray[np.float64]
@@ -65,9 +71,65 @@ class Runtime:
     peak_memory_mb: float
 
 
+@dataclass(frozen=True)
+class StepDiagnostics:
+    """The particle filter at one step: effective sample size (before resampling), whether it
+    resampled, whether every particle's likelihood vanished, and the mean number of paths its
+    proposal used."""
+
+    k: int
+    ess: float
+    resampled: bool
+    degenerate: bool
+    proposal_paths: float
+
+
+@dataclass(frozen=True, eq=False)
+class FilterRun:
+    """What a particle-filter run hands to the smoother, as plain data.
+
+    Attributes
+    ----------
+    best : each step's heaviest (particle, global hypothesis) pair, read before its resampling
+        (the online smoother follows them).
+    selected : the last step's pairs that the run's selection asked for, heaviest first (the
+        first is the last step's best pair).
+    diagnostics : per step.
+    """
+
+    best: tuple[Hypothesis, ...]
+    selected: tuple[Hypothesis, ...]
+    diagnostics: tuple[StepDiagnostics, ...]
+
+
+@dataclass(frozen=True)
+class SmootherRun:
+    """What a smoother run did: Levenberg–Marquardt iterations, final graph error and factor
+    count of the batch solve; iSAM2 rebuilds and the per-step time of the marginals [s]."""
+
+    iterations: int
+    error: float
+    factors: int
+    rebuilds: int = 0
+    marginal_s: tuple[float, ...] = ()
+
+
 @dataclass(frozen=True, eq=False)
 class Estimate:
-    """One backend's answer for one likelihood variant."""
+    """One backend's answer for one likelihood variant.
+
+    Attributes
+    ----------
+    backend : "filter" or "smoother".
+    likelihood : "all-paths" or "specular".
+    config : what produced it (scenario, seed, options, version), written to the result file.
+    steps, final, runtime : the online and final estimates and the cost.
+    known_vehicle : a map-only run along a known trajectory (zero vehicle covariance).
+    rank : of the smoothed hypothesis among the filter's (1 the heaviest); None for a filter.
+    bound, truth : attached by the pipeline when the truth is known.
+    filter_run, smoother_run : the typed record of the run that produced it (not written to
+        the result file).
+    """
 
     backend: str
     likelihood: str
@@ -75,6 +137,14 @@ class Estimate:
     steps: tuple[StepEstimate, ...]
     final: FinalEstimate
     runtime: Runtime
+    known_vehicle: bool = False
+    rank: int | None = None
     bound: Bound | None = None
     truth: Truth | None = None
-    extra: dict[str, Any] = field(default_factory=dict)
+    filter_run: FilterRun | None = None
+    smoother_run: SmootherRun | None = None
+
+
+def attach_truth(estimate: Estimate, truth: Truth | None, bound: Bound | None) -> Estimate:
+    """The estimate with the truth and the bound that the pipeline computed for it."""
+    return replace(estimate, truth=truth, bound=bound)

@@ -21,20 +21,28 @@ Everything is built from plain data (:class:`~slam5g.backend.hypothesis.Hypothes
 from __future__ import annotations
 
 import time
-import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import gtsam
 import numpy as np
 from numpy.typing import NDArray
-from slam5g.backend.estimate import Bound, Estimate, FinalEstimate, MapEntry, Runtime, StepEstimate
+from slam5g.backend.estimate import (
+    Bound,
+    Estimate,
+    FinalEstimate,
+    MapEntry,
+    Runtime,
+    SmootherRun,
+    StepEstimate,
+)
 from slam5g.backend.filtering import peak_memory_mb
-from slam5g.backend.hypothesis import Hypothesis, from_truth
+from slam5g.backend.hypothesis import from_truth
 from slam5g.factors import channel_factor, diffuse_factor, los_factor, motion_factor, prior_factor
+from slam5g.frontend.hypotheses import Hypothesis
+from slam5g.model.estimator import EstimatorConfig
 from slam5g.model.likelihood import LikelihoodModel, Variant
 from slam5g.model.measurements import Measurements
-from slam5g.model.scenario import Scenario
 from slam5g.model.vehicle import ESTIMATED, SPEED, TURN_RATE, Z, with_estimated
 
 Array = NDArray[np.float64]
@@ -73,20 +81,19 @@ class GraphModel:
     robust: tuple[str, float] | None = None
 
     @classmethod
-    def from_scenario(
-        cls, scenario: Scenario, variant: Variant, robust: tuple[str, float] | None = None
+    def from_config(
+        cls, estimator: EstimatorConfig, variant: Variant, robust: tuple[str, float] | None = None
     ) -> GraphModel:
-        v = scenario.vehicle
-        prior = v.prior_mean
+        """The graph an estimator configuration implies for one likelihood variant."""
         return cls(
-            scenario.base_station,
-            scenario.likelihood,
+            estimator.base_station,
+            estimator.likelihood,
             variant,
-            scenario.dt,
-            v.initial_state,
-            tuple(prior[ESTIMATED]),
-            v.prior_std,
-            v.process_noise_std,
+            estimator.dt,
+            tuple(float(x) for x in estimator.prior_state),
+            estimator.prior_mean,
+            estimator.prior_std,
+            estimator.process_noise_std,
             robust,
         )
 
@@ -195,7 +202,7 @@ def _states(values: gtsam.Values, model: GraphModel, steps: int) -> Array:
 
 def batch(
     model: GraphModel, hyp: Hypothesis, m: Measurements, marginals: bool = True
-) -> tuple[Array, Array, tuple[MapEntry, ...], dict[str, Any]]:
+) -> tuple[Array, Array, tuple[MapEntry, ...], SmootherRun]:
     """Levenberg–Marquardt on the whole hypothesis: trajectory (K, 7), covariances (K, 4, 4) and
     the map (with marginal covariances)."""
     graph, values, landmarks = build_graph(model, hyp, m)
@@ -220,13 +227,13 @@ def batch(
         )
         for label, i in landmarks.items()
     )
-    info = {"iterations": optimizer.iterations(), "error": graph.error(result), "factors": graph.size()}
+    info = SmootherRun(optimizer.iterations(), graph.error(result), graph.size())
     return _states(result, model, steps), covs, entries, info
 
 
 def online(
     model: GraphModel, per_step: list[Hypothesis], m: Measurements, marginals: bool = True
-) -> tuple[list[StepEstimate], dict[str, Any]]:
+) -> tuple[list[StepEstimate], int, tuple[float, ...]]:
     """iSAM2 following each step's best hypothesis; ``time_s`` is the incremental update (and,
     with ``marginals``, the marginal covariances are computed after it and timed apart).
 
@@ -282,7 +289,7 @@ def online(
         marginal_times.append(time.perf_counter() - t1)
         vehicle = with_estimated(np.asarray(model.known_inputs), estimate.atVector(state_key(k)))
         out.append(StepEstimate(k, vehicle, vehicle_cov, entries, elapsed))
-    return out, {"rebuilds": rebuilds, "marginal_s": marginal_times}
+    return out, rebuilds, tuple(marginal_times)
 
 
 def cramer_rao(model: GraphModel, m: Measurements) -> Bound:
@@ -297,10 +304,11 @@ def cramer_rao(model: GraphModel, m: Measurements) -> Bound:
     carry the state: on the paper scenario (40 seeds, true associations) the smoother's position
     MSE is 0.58 of the bound's, and 0.92 of it with ``truth_process_noise = true``.
     """
+    if m.truth is None or not labelled(m):
+        raise ValueError("cramer_rao: the bound needs the measurements' truth and every source label")
     hyp = from_truth(m, model.likelihood)
     graph, _, landmarks = build_graph(model, hyp, m)
     truth = gtsam.Values()
-    assert m.truth is not None
     for k, state in enumerate(m.truth.trajectory, start=1):
         truth.insert(state_key(k), np.asarray(state[ESTIMATED], dtype=float))
     for t in hyp.tracks:
@@ -321,36 +329,29 @@ def cramer_rao(model: GraphModel, m: Measurements) -> Bound:
 def smooth(
     model: GraphModel,
     final: Hypothesis,
-    per_step: list[Hypothesis] | None,
+    per_step: list[Hypothesis] | tuple[Hypothesis, ...] | None,
     m: Measurements,
     config: dict[str, Any] | None = None,
     marginals: bool = True,
-    bound: Bound | None = None,
+    rank: int = 1,
 ) -> Estimate:
-    """The smoother's estimate of one hypothesis: online iSAM2 (``steps``; skipped without
-    ``per_step``, then the batch states stand in) and batch LM (``final``), and the bound when
-    the measurements carry the truth (``bound``, when given, is that bound already computed: it
-    does not depend on the hypothesis)."""
+    """The smoother's estimate of one hypothesis: online iSAM2 (``steps``, following
+    ``per_step``; skipped without it, then the batch states stand in) and batch LM (``final``).
+
+    It reads the measurements' paths only: the bound (:func:`cramer_rao`) and the truth are
+    attached by the pipeline.
+    """
     start = time.perf_counter()
     trajectory, covs, entries, info = batch(model, final, m, marginals)
     if per_step is not None:
-        steps, online_info = online(model, per_step, m, marginals)
-        info.update(online_info)
+        steps, rebuilds, marginal_s = online(model, list(per_step), m, marginals)
+        info = replace(info, rebuilds=rebuilds, marginal_s=marginal_s)
     else:
         steps = [
             StepEstimate(k, trajectory[k - 1], covs[k - 1], entries, 0.0)
             for k in range(1, len(trajectory) + 1)
         ]
     total = time.perf_counter() - start
-    if bound is None and m.truth is not None:
-        if _labelled(m):
-            bound = cramer_rao(model, m)
-        else:
-            warnings.warn(
-                "smoother: the bound needs every cluster's source label; it is omitted",
-                RuntimeWarning,
-                stacklevel=2,
-            )
     return Estimate(
         backend="smoother",
         likelihood=model.variant,
@@ -358,11 +359,11 @@ def smooth(
         steps=tuple(steps),
         final=FinalEstimate(trajectory, covs, entries),
         runtime=Runtime(total, peak_memory_mb()),
-        bound=bound,
-        truth=m.truth,
-        extra={"smoother": info},
+        rank=rank,
+        smoother_run=info,
     )
 
 
-def _labelled(m: Measurements) -> bool:
+def labelled(m: Measurements) -> bool:
+    """Whether every cluster carries a source label (the bound needs them all)."""
     return all(c.source is not None for s in m.steps for c in s.clusters)

@@ -1,23 +1,24 @@
-"""A global hypothesis as plain data: what the smoother needs from the front end (SPEC §7).
+"""A global hypothesis as plain data: what the smoother needs from the front end
+(docs/smoother.md §Which hypothesis).
 
 A :class:`Hypothesis` holds a vehicle trajectory (initial values), the landmarks with their types,
-means and association histories, and the BS detections.  It is built from the filter's winning
-(particle, global hypothesis) pair, or from the measurements' ``source`` labels
-(``--associations truth`` and the Cramér–Rao bound), and it pickles, so graphs can be built
-from it in worker processes.
+means and association histories, and the BS detections.  It is read from the filter's
+(particle, global hypothesis) pairs here, or built from the measurements' ``source`` labels
+by the pipeline (:func:`slam5g.backend.hypothesis.from_truth`: ``--associations truth`` and the
+Cramér–Rao bound); it pickles, so graphs can be built from it in worker processes.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
 from scipy.special import logsumexp
-from slam5g.frontend.particles import ParticleSlam
-from slam5g.model.inverse import scatter_point, virtual_anchor_from_path
-from slam5g.model.likelihood import LikelihoodModel
-from slam5g.model.measurements import Measurements, parse_source
+
+if TYPE_CHECKING:
+    from slam5g.frontend.particles import ParticleSlam
 
 Array = NDArray[np.float64]
 
@@ -45,7 +46,7 @@ class Hypothesis:
     trajectory : (K, 7) vehicle states (the particle's ancestral trajectory).
     tracks : the landmarks.
     bs : (step, cluster index) of every LOS path.
-    copies : how many of the filter's pairs carry these associations (:func:`best_from_filter`).
+    copies : how many of the filter's pairs carry these associations (:func:`select`).
     log_mass : log of their summed posterior weight (``log_weight`` is the heaviest one's).
     """
 
@@ -123,9 +124,9 @@ class Selection:
 BEST = Selection()
 
 
-def best_from_filter(slam: ParticleSlam, selection: Selection = BEST) -> list[Hypothesis]:
-    """The selected pairs as hypotheses, heaviest first (read them between
-    :meth:`ParticleSlam.update` and :meth:`ParticleSlam.resample`, like :func:`best_pair`).
+def select(slam: ParticleSlam, selection: Selection = BEST) -> list[Hypothesis]:
+    """The selected pairs as hypotheses, heaviest first (read them after
+    :meth:`ParticleSlam.step` and before the next one, like :func:`best_pair`).
 
     Every candidate pair is scanned: pairs with the same associations are one hypothesis,
     represented by its heaviest pair (its trajectory and means), with ``copies`` and ``log_mass``
@@ -182,42 +183,8 @@ def _trajectory(slam: ParticleSlam, particle: int) -> Array:
 
 
 def best_pair(slam: ParticleSlam) -> tuple[float, int, int]:
-    """The heaviest (log posterior weight, particle, global hypothesis).  Read it between
-    :meth:`ParticleSlam.update` and :meth:`ParticleSlam.resample`: after resampling every particle
-    weighs 1/N."""
+    """The heaviest (log posterior weight, particle, global hypothesis) of the last step, before
+    its resampling (after which every particle weighs 1/N)."""
     best = np.array([h.log_weight.max() for h in slam.map.hypotheses]) + slam.log_weights
     n = int(np.argmax(best))
     return float(best[n]), n, slam.map.hypotheses[n].best
-
-
-def from_truth(
-    measurements: Measurements, likelihood: LikelihoodModel, trajectory: Array | None = None
-) -> Hypothesis:
-    """The hypothesis of the ``source`` labels: every true landmark that is detected, with the
-    true trajectory (or ``trajectory``, e.g. the filter's, as initial values) and landmark means
-    from the first detection's inverse (VA of the first path, x̂ for SP) at that trajectory."""
-    if measurements.truth is None:
-        raise ValueError("the true associations need the measurements' truth and source labels")
-    traj = measurements.truth.trajectory if trajectory is None else trajectory
-    histories: dict[int, list[tuple[int, int]]] = {}
-    bs = []
-    for step in measurements.steps:
-        for j, cluster in enumerate(step.clusters):
-            if cluster.source is None:
-                raise ValueError(f"step {step.k}, cluster {j}: no source label for the true associations")
-            kind, index = parse_source(cluster.source)
-            if kind == "BS":
-                bs.append((step.k, j))
-            elif index is not None:
-                histories.setdefault(index, []).append((step.k, j))
-    tracks = []
-    for index in sorted(histories):
-        kind, _ = measurements.truth.landmarks[index]
-        k, j = histories[index][0]
-        z = measurements.steps[k - 1].clusters[j].paths[0] - likelihood[kind].bias
-        if kind == "SP":
-            mean = scatter_point(z, traj[k - 1], measurements.base_station)[0]
-        else:
-            mean = virtual_anchor_from_path(z, traj[k - 1])[0]
-        tracks.append(Track(f"{kind}:{index}", kind, mean, 1.0, tuple(histories[index])))
-    return Hypothesis(0.0, np.asarray(traj, dtype=float), tuple(tracks), tuple(bs))

@@ -15,23 +15,30 @@ turn rate are known inputs); each particle carries its own PMBM map, all held by
    mean each step (``resampling = "redraw"``; each particle keeps its map).
 
 Each particle's ancestral trajectory is kept through resampling (the smoother needs it).
+
+:meth:`ParticleSlam.step` runs 1–5 and returns the step's estimate; the resampling it decides
+(6) is applied at the start of the next step, or when :meth:`ParticleSlam.trajectory` is read,
+so that until then the step's weights, its best pair and its hypotheses
+(:meth:`ParticleSlam.hypotheses`) can be read.  The random draws happen in the same order as
+with an immediate resampling.  docs/particles.md has the maths.
 """
 
 from __future__ import annotations
 
 import math
 import warnings
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
 from scipy.special import logsumexp
+from slam5g.frontend.hypotheses import BEST, Hypothesis, Selection, best_pair, from_filter, select
 from slam5g.frontend.params import PmbmParams
-from slam5g.frontend.pmbm import PmbmFilter
+from slam5g.frontend.pmbm import Landmark, PmbmFilter
 from slam5g.frontend.proposal import MappedLandmarks, informed_proposal, log_gaussian, sample_gaussian
 from slam5g.frontend.sensor import StepClusters
+from slam5g.model.estimator import EstimatorConfig
 from slam5g.model.geometry import wrap
-from slam5g.model.scenario import Scenario
 from slam5g.model.vehicle import ESTIMATED, estimated_part, transition, with_estimated
 
 Array = NDArray[np.float64]
@@ -86,14 +93,23 @@ class ParticleParams:
 
 @dataclass(frozen=True, eq=False)
 class SlamStep:
-    """What a step produced: the estimate (7,), its covariance (4, 4) over [x, y, heading, B],
-    the effective sample size before resampling, whether it resampled, whether every particle's
-    likelihood vanished (the weights were then reset), and the mean number of paths the proposal
-    used."""
+    """What step k produced, read before its resampling.
+
+    Attributes
+    ----------
+    mean : (7,) weighted-mean state; cov : (4, 4) weighted covariance of [x, y, heading, B].
+    map : the map of the best global hypothesis of the heaviest particle.
+    best : the heaviest (particle, global hypothesis) pair as plain data.
+    ess : effective sample size; resampled : whether the step resamples (applied at the start
+        of the next step); degenerate : whether every particle's likelihood vanished (the
+        weights were then reset); proposal_paths : mean number of paths the proposal used.
+    """
 
     k: int
     mean: Array
     cov: Array
+    map: tuple[Landmark, ...]
+    best: Hypothesis
     ess: float
     resampled: bool
     degenerate: bool
@@ -173,22 +189,21 @@ class ParticleSlam:
         self.states: Array | None = None
         self.log_weights = np.full(n, -math.log(n))
         self.paths: list[Array] = []  # per step the (N, 7) states of the current particles' ancestors
-        self._estimate: tuple[Array, Array, float] = (self.prior_state, np.zeros((4, 4)), float(n))
+        self._pending: Array | None = None  # the covariance to resample with, decided by the last step
+        self._mean = self.prior_state  # the last step's weighted mean (the redraw's centre)
 
     @classmethod
-    def from_scenario(
-        cls, scenario: Scenario, pmbm: PmbmParams, particles: ParticleParams, rng: np.random.Generator
+    def from_config(
+        cls, config: EstimatorConfig, pmbm: PmbmParams, particles: ParticleParams, rng: np.random.Generator
     ) -> ParticleSlam:
-        """The filter a scenario asks for: its prior (initial state + offset, prior std), its
-        process noise and its time step (SPEC §8)."""
-        v = scenario.vehicle
+        """The filter of an estimator configuration: its prior, process noise and time step."""
         return cls(
             pmbm,
             particles,
-            v.prior_mean,
-            np.asarray(v.prior_std),
-            np.asarray(v.process_noise_std),
-            scenario.dt,
+            config.prior_state,
+            np.asarray(config.prior_std),
+            np.asarray(config.process_noise_std),
+            config.dt,
             rng,
         )
 
@@ -207,16 +222,14 @@ class ParticleSlam:
         return MappedLandmarks(particle[keep], kind, b.mean[rows, kind], b.cov[rows, kind])
 
     def step(self, k: int, clusters: StepClusters) -> SlamStep:
-        """Process the clusters of step k: :meth:`update`, then :meth:`resample`."""
-        out = self.update(k, clusters)
-        return replace(out, resampled=self.resample())
+        """Process the clusters of step k and return its estimate.
 
-    def update(self, k: int, clusters: StepClusters) -> SlamStep:
-        """Prediction, proposal, map update and weights for step k, without resampling.
-
-        Estimates that depend on the weights (the heaviest particle, the best pair) are to be read
-        between this and :meth:`resample`: after resampling every weight is 1/N.
+        The previous step's resampling is applied first; then the prediction, the proposal, the
+        map update and the weights.  The estimate and everything that depends on the weights
+        (the heaviest particle's map, the best pair, :meth:`hypotheses`) are of this step's
+        posterior, before its own resampling, which waits for the next step.
         """
+        self._apply_resampling()
         n = self.params.particles
         if self.states is None:
             template = np.tile(self.prior_state, (n, 1))
@@ -263,22 +276,44 @@ class ParticleSlam:
         weights = self.weights
         mean_state, est_cov = weighted_estimate(states, weights)
         ess = float(1.0 / np.sum(weights**2))
-        self._estimate = (mean_state, est_cov, ess)
-        return SlamStep(k, mean_state, est_cov, ess, False, degenerate, float(np.mean(used)))
+        heaviest = int(np.argmax(self.log_weights))
+        weight, particle, hypothesis = best_pair(self)
+        resample = self.params.resampling == "redraw" or ess < self.params.ess_threshold * n
+        self._pending = est_cov if resample else None
+        self._mean = mean_state
+        return SlamStep(
+            k,
+            mean_state,
+            est_cov,
+            tuple(self.map.landmarks(heaviest)),
+            from_filter(self, particle, hypothesis, weight),
+            ess,
+            resample,
+            degenerate,
+            float(np.mean(used)),
+        )
 
-    def resample(self) -> bool:
-        """Resample after :meth:`update` as the parameters say; returns whether it did."""
-        mean_state, est_cov, ess = self._estimate
+    def hypotheses(self, selection: Selection = BEST) -> list[Hypothesis]:
+        """The (particle, global hypothesis) pairs of the last step that ``selection`` asks for,
+        heaviest first, as plain data (:func:`slam5g.frontend.hypotheses.select`).  Read them
+        before the next :meth:`step` or :meth:`trajectory`."""
+        if self.states is None:
+            raise RuntimeError("ParticleSlam.hypotheses: no step has been processed yet")
+        return select(self, selection)
+
+    def _apply_resampling(self) -> None:
+        """The resampling the last step decided, if any."""
+        if self._pending is None:
+            return
+        est_cov, self._pending = self._pending, None
         if self.params.resampling == "redraw":
-            self._redraw(mean_state, est_cov)
-            return True
-        if ess < self.params.ess_threshold * self.params.particles:
+            self._redraw(self._mean, est_cov)
+        else:
             self._resample(est_cov)
-            return True
-        return False
 
     def _resample(self, est_cov: Array) -> None:
-        assert self.states is not None
+        if self.states is None:
+            raise RuntimeError("ParticleSlam: resampling before the first step")
         n = self.params.particles
         idx = systematic_resample(self.weights, self.rng)
         self.map.select(idx)
@@ -303,8 +338,10 @@ class ParticleSlam:
         self.log_weights = np.full(n, -math.log(n))
 
     def trajectory(self) -> tuple[Array, Array]:
-        """The weighted ancestral trajectories of the current particles: mean (K, 7) and
-        covariance (K, 4, 4) per step (SPEC §8 ``final`` of the filter)."""
+        """The weighted ancestral trajectories of the particles after the last step's
+        resampling (applied here): mean (K, 7) and covariance (K, 4, 4) per step (the filter's
+        ``final`` estimate, docs/files.md §Result)."""
+        self._apply_resampling()
         weights = self.weights
         out = [weighted_estimate(states, weights) for states in self.paths]
         return np.array([m for m, _ in out]), np.array([c for _, c in out])

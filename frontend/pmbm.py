@@ -101,7 +101,7 @@ class PmbmFilter:
 
     Parameters
     ----------
-    params : filter parameters (:meth:`PmbmParams.from_scenario`).
+    params : filter parameters (:meth:`PmbmParams.from_config`).
     particles : N.
     """
 
@@ -123,6 +123,16 @@ class PmbmFilter:
         self.bernoullis = self.bernoullis.with_existence(
             self.bernoullis.existence * self.params.survival_probability
         )
+
+    def step(self, k: int, clusters: StepClusters, state: Array) -> tuple[Landmark, ...]:
+        """One step of the map filter of a single vehicle at the known ``state`` (7,): the
+        prediction, the update with the clusters of step k, and the map of the best global
+        hypothesis (the estimate of docs/pmbm.md §Outputs)."""
+        if self.particles != 1:
+            raise ValueError(f"PmbmFilter.step: the filter has {self.particles} particles, expected 1")
+        self.predict()
+        self.update(k, clusters, np.asarray(state, dtype=float)[None])
+        return tuple(self.landmarks())
 
     def update(self, k: int, clusters: StepClusters, states: Array) -> Array:
         """Update every particle's map with the clusters of step k at its state (N, 7).

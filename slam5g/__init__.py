@@ -31,3 +31,53 @@ def _source_tree_path() -> list[str]:
 
 
 __path__ += _source_tree_path()
+
+#: The working set, re-exported here: name -> the module that defines it.  Imported on first use
+#: (PEP 562), so that ``slam5g check`` does not pay for GTSAM and matplotlib.
+_API = {
+    # scenarios and measurements
+    "Scenario": "slam5g.model.scenario",
+    "load_scenario": "slam5g.catalog",
+    "read_scenario": "slam5g.model.scenario",
+    "simulate": "slam5g.model.simulate",
+    "seed_stream": "slam5g.model.simulate",
+    "Measurements": "slam5g.model.measurements",
+    "read_measurements": "slam5g.model.measurements",
+    "write_measurements": "slam5g.model.measurements",
+    # what the estimators assume
+    "EstimatorConfig": "slam5g.model.estimator",
+    "read_estimator": "slam5g.model.estimator",
+    "PmbmParams": "slam5g.frontend.params",
+    "ParticleParams": "slam5g.frontend.particles",
+    "Selection": "slam5g.frontend.hypotheses",
+    # the filter, stepped or run whole
+    "PmbmFilter": "slam5g.frontend.pmbm",
+    "ParticleSlam": "slam5g.frontend.particles",
+    "filter_slam": "slam5g.backend.filtering",
+    "filter_known_vehicle": "slam5g.backend.filtering",
+    # the smoother
+    "GraphModel": "slam5g.backend.smoothing",
+    "smooth": "slam5g.backend.smoothing",
+    # results, truth, bounds and metrics
+    "Estimate": "slam5g.backend.estimate",
+    "with_truth": "slam5g.pipeline",
+    "evaluate": "slam5g.metrics",
+    "gospa": "slam5g.gospa",
+    "read_result": "slam5g.results",
+    "write_result": "slam5g.results",
+}
+__all__ = ["__version__", *_API]
+
+
+def __getattr__(name: str) -> object:
+    if name not in _API:
+        raise AttributeError(f"module 'slam5g' has no attribute {name!r}")
+    import importlib
+
+    value = getattr(importlib.import_module(_API[name]), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_API))

@@ -18,6 +18,7 @@ from typing import TextIO
 from slam5g import __version__
 from slam5g.catalog import load_scenario, shipped_names
 from slam5g.model.documents import load_document
+from slam5g.model.estimator import ESTIMATOR_FORMAT, parse_estimator
 from slam5g.model.fields import FormatError, Place, text
 from slam5g.model.likelihood_file import LIKELIHOOD_FORMAT, parse_likelihood
 from slam5g.model.measurements import (
@@ -88,7 +89,8 @@ def _choice(value: str, choices: tuple[str, ...], flag: str) -> tuple[str, ...]:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from slam5g.backend.hypothesis import Selection
+    from slam5g.frontend.hypotheses import Selection
+    from slam5g.model.estimator import read_estimator
     from slam5g.pipeline import BACKENDS_AVAILABLE, RunRequest, run, summary
 
     request = RunRequest(
@@ -104,6 +106,8 @@ def cmd_run(args: argparse.Namespace) -> int:
         hypotheses=Selection.parse(args.hypotheses),
         steps=args.steps,
         seed=args.seed,
+        estimator=read_estimator(args.estimator) if args.estimator else None,
+        known_blockage=args.known_blockage,
     )
     metrics = run(request, progress=sys.stderr.isatty())
     print(f"{args.out}: results of scenario {request.scenario.name!r}, seed {args.seed}")
@@ -139,7 +143,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
     (out / "compare.md").write_text(f"# Comparison of {len(metrics)} results\n\n{table}\n")
     plot_gospa_per_type(metrics, out / "gospa-per-type.png")
     plot_gospa_overall(metrics, out / "gospa-overall.png")
-    if any(not e.config.get("known_vehicle") for e in estimates):
+    if any(not e.known_vehicle for e in estimates):
         plot_vehicle_errors(metrics, estimates, out / "errors.png")
         plot_final_errors(estimates, out / "final-errors.png")
     print(f"{out}: comparison of {len(metrics)} results")
@@ -214,7 +218,7 @@ def describe_file(path: str) -> str:
     kind = text(
         data["format"],
         top.at("format"),
-        (SCENARIO_FORMAT, LIKELIHOOD_FORMAT, MEASUREMENTS_FORMAT, RESULT_FORMAT),
+        (SCENARIO_FORMAT, LIKELIHOOD_FORMAT, MEASUREMENTS_FORMAT, RESULT_FORMAT, ESTIMATOR_FORMAT),
     )
     if kind == SCENARIO_FORMAT:
         s = parse_scenario(data, path)
@@ -222,6 +226,9 @@ def describe_file(path: str) -> str:
             f"{path}: valid {kind} {s.name!r}: {s.steps} steps, {len(s.surfaces)} surfaces, "
             f"{len(s.scatterers)} scatterers"
         )
+    if kind == ESTIMATOR_FORMAT:
+        e = parse_estimator(data, path)
+        return f"{path}: valid {kind}: types {', '.join(e.types)}, p_D {e.detection_probability:g}"
     if kind == LIKELIHOOD_FORMAT:
         model = parse_likelihood(data, path)
         return f"{path}: valid {kind}: rows {', '.join(model.rows)}"
@@ -297,6 +304,16 @@ def build_parser() -> argparse.ArgumentParser:
         "global hypothesis) pairs, or 'particles' for every particle's best (default 1); rank r >= 2 "
         "is written to result-smoother-<likelihood>-rank<r>.json, its online block following its "
         "own associations (chosen with all the data)",
+    )
+    run.add_argument(
+        "--estimator",
+        metavar="F",
+        help="a slam5g-estimator/1 file: what the estimators assume, instead of the scenario's [estimator]",
+    )
+    run.add_argument(
+        "--known-blockage",
+        action="store_true",
+        help="tell the filter the scenario's LOS-blockage schedule (an oracle; by default it is not told)",
     )
     run.add_argument("--steps", type=_positive, help="truncate to the first K steps")
     run.add_argument("--seed", type=_non_negative, default=0, help="random seed (default 0)")

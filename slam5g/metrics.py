@@ -16,6 +16,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -24,6 +25,7 @@ from numpy.typing import NDArray
 from slam5g.backend.estimate import Estimate, MapEntry
 from slam5g.gospa import gospa
 from slam5g.model.geometry import wrap
+from slam5g.model.measurements import Truth
 
 Array = NDArray[np.float64]
 SURFACES = ("SM", "MR", "VR")
@@ -92,7 +94,7 @@ def vehicle_metrics(estimate: Estimate) -> dict[str, Any]:
     heading = np.abs(wrap(est[:, 3] - true[:, 3]))
     bias = np.abs(est[:, 6] - true[:, 6])
     scored = np.arange(len(est)) >= FIRST_SCORED_STEP - 1
-    known = bool(estimate.config.get("known_vehicle", False))
+    known = estimate.known_vehicle
     nees: list[float | None] | None = None
     if not known:
         nees = []
@@ -133,20 +135,25 @@ def vehicle_metrics(estimate: Estimate) -> dict[str, Any]:
     }
 
 
-def evaluate(estimate: Estimate, file: str, c: float = 20.0, p: float = 2.0) -> dict[str, Any]:
-    """The metrics object of one result (SPEC §8)."""
+def evaluate(
+    estimate: Estimate, file: str, c: float = 20.0, p: float = 2.0, truth: Truth | None = None
+) -> dict[str, Any]:
+    """The metrics object of one result (docs/metrics.md), against ``truth`` (default: the truth
+    the pipeline attached to the estimate)."""
+    if truth is not None:
+        estimate = replace(estimate, truth=truth)
     if estimate.truth is None:
         raise ValueError(f"evaluate: {file} carries no truth; metrics need simulated data or a truth block")
-    truth = list(estimate.truth.landmarks)
-    labels = [f"{t}:{j}" for j, (t, _) in enumerate(truth)]
-    overall, per_type, matched, paired = map_metrics([s.map for s in estimate.steps], truth, c, p)
+    true_landmarks = list(estimate.truth.landmarks)
+    labels = [f"{t}:{j}" for j, (t, _) in enumerate(true_landmarks)]
+    overall, per_type, matched, paired = map_metrics([s.map for s in estimate.steps], true_landmarks, c, p)
     time_to_map: dict[str, int | None] = {}
     dropouts: dict[str, int] = {}
     for j, label in enumerate(labels):
         hits = np.flatnonzero(matched[j])
         time_to_map[label] = int(hits[0]) + 1 if hits.size else None
         dropouts[label] = int(np.sum(~matched[j, hits[0] :])) if hits.size else 0
-    fin_overall, fin_per_type, _, _ = map_metrics([estimate.final.map], truth, c, p)
+    fin_overall, fin_per_type, _, _ = map_metrics([estimate.final.map], true_landmarks, c, p)
     true = estimate.truth.trajectory
     scored = np.arange(len(true)) >= FIRST_SCORED_STEP - 1
     final_err = np.linalg.norm(estimate.final.trajectory[:, 0:3] - true[:, 0:3], axis=1)[scored]
@@ -154,11 +161,11 @@ def evaluate(estimate: Estimate, file: str, c: float = 20.0, p: float = 2.0) -> 
         "file": file,
         "backend": estimate.backend,
         "likelihood": estimate.likelihood,
-        "rank": estimate.config.get("rank"),
+        "rank": estimate.rank,
         "gospa": {"overall": overall, "per_type": per_type, "overall_mean": float(np.mean(overall))},
         "time_to_map": time_to_map,
         "dropouts": dropouts,
-        "type_accuracy": type_accuracy(paired[-1], truth),
+        "type_accuracy": type_accuracy(paired[-1], true_landmarks),
         "vehicle": vehicle_metrics(estimate),
         "final": {
             "position_rmse": float(np.sqrt(np.mean(final_err**2))) if final_err.size else None,

@@ -5,26 +5,34 @@ Seed streams (SPEC §3): stream 0 simulates; the estimator runs of a likelihood 
 fixed stream each (all-paths 1, specular 2), so every backend and both likelihoods of a seed see
 the same measurements, and a run of one variant reproduces that variant of a run of both.
 Runs execute one after another, so their per-step times are comparable.
+
+The estimators see the measurements and the estimator configuration only; this module is where
+the truth meets them: it passes the true trajectory to the known-vehicle filter and the source
+labels to ``--associations truth`` (oracle options the user chose), and computes the bounds and
+attaches them, with the truth, to each estimate (docs/conventions.md §Estimators never read truth).
 """
 
 from __future__ import annotations
 
 import json
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from slam5g import __version__
-from slam5g.backend.estimate import Estimate
+from slam5g.backend.bound import filter_bound, known_vehicle_bound
+from slam5g.backend.estimate import Bound, Estimate, attach_truth
 from slam5g.backend.filtering import filter_known_vehicle, filter_slam
-from slam5g.backend.hypothesis import BEST, Selection, from_truth
-from slam5g.backend.smoothing import GraphModel, smooth
+from slam5g.backend.hypothesis import from_truth
+from slam5g.backend.smoothing import GraphModel, cramer_rao, labelled, smooth
+from slam5g.frontend.hypotheses import BEST, Selection
 from slam5g.frontend.params import PmbmParams
 from slam5g.frontend.particles import ParticleParams
 from slam5g.metrics import evaluate, summary_row, table_text
+from slam5g.model.estimator import EstimatorConfig
 from slam5g.model.measurements import Measurements, read_measurements
 from slam5g.model.scenario import Scenario
 from slam5g.model.simulate import SIMULATOR_STREAM, seed_stream, simulate
@@ -51,6 +59,17 @@ class RunRequest:
     hypotheses: Selection = BEST
     steps: int | None = None
     seed: int = 0
+    estimator: EstimatorConfig | None = None
+    known_blockage: bool = False
+
+    @property
+    def estimator_config(self) -> EstimatorConfig:
+        """What the estimators assume: ``estimator`` (a ``slam5g-estimator/1`` file) or the
+        scenario's, told the world's LOS-blockage schedule only with ``known_blockage``."""
+        config = self.estimator or self.scenario.estimator
+        if self.known_blockage:
+            config = replace(config, known_los_blocked=self.scenario.sensor.los_blocked)
+        return config
 
 
 def load_measurements(request: RunRequest) -> Measurements:
@@ -62,11 +81,14 @@ def load_measurements(request: RunRequest) -> Measurements:
         return simulate(scenario, seed_stream(request.seed, SIMULATOR_STREAM))
     m = read_measurements(request.measurements)
     name = str(request.measurements)
-    if not np.isclose(m.dt, scenario.dt, rtol=0, atol=1e-12):
-        raise ValueError(f"{name}: dt: found {m.dt}, expected {scenario.dt} (the scenario's)")
-    if not np.allclose(m.base_station, scenario.bs, rtol=0, atol=1e-9):
+    estimator = request.estimator_config  # the scenario's, or that of --estimator
+    whose = "the estimator configuration's" if request.estimator else "the scenario's"
+    if not np.isclose(m.dt, estimator.dt, rtol=0, atol=1e-12):
+        raise ValueError(f"{name}: dt: found {m.dt}, expected {estimator.dt} ({whose})")
+    if not np.allclose(m.base_station, estimator.bs, rtol=0, atol=1e-9):
         raise ValueError(
-            f"{name}: base_station: found {m.base_station.tolist()}, expected {list(scenario.base_station)}"
+            f"{name}: base_station: found {m.base_station.tolist()}, expected "
+            f"{list(estimator.base_station)} ({whose})"
         )
     return m.truncated(request.steps) if request.steps is not None else m
 
@@ -75,52 +97,116 @@ def run_filter(
     request: RunRequest, measurements: Measurements, likelihood: str, progress: bool = False
 ) -> Estimate:
     """The filter run of one likelihood variant: the PMBM map filter along the true trajectory
-    (``known_vehicle``) or the particle SLAM filter, on the estimator stream of the variant."""
-    params = PmbmParams.from_scenario(request.scenario, likelihood)
+    (``known_vehicle``, an oracle) or the particle SLAM filter, on the estimator stream of the
+    variant; with the truth and its bound attached when the measurements carry the truth."""
+    estimator = request.estimator_config
+    params = PmbmParams.from_config(estimator, likelihood)
     config: dict[str, Any] = {
         "scenario": request.scenario_label,
         "seed": request.seed,
         "steps": len(measurements.steps),
         "measurements": str(request.measurements) if request.measurements else "simulated",
         "estimator_stream": ESTIMATOR_STREAM[likelihood],
+        "known_blockage": [list(r) for r in estimator.known_los_blocked],
         "version": __version__,
     }
     if request.known_vehicle:
-        return filter_known_vehicle(measurements, params, {**config, "proposal": "none (known vehicle)"})
-    rng = seed_stream(request.seed, ESTIMATOR_STREAM[likelihood])
-    particles = ParticleParams(particles=request.particles)
-    return filter_slam(
-        measurements,
-        request.scenario,
-        params,
-        particles,
-        rng,
-        config,
-        progress=progress,
-        selection=request.hypotheses,
-    )
+        if measurements.truth is None:
+            raise ValueError("--known-vehicle needs the true trajectory, and the measurements carry no truth")
+        estimate = filter_known_vehicle(
+            measurements,
+            params,
+            measurements.truth.trajectory,
+            {**config, "proposal": "none (known vehicle)"},
+        )
+    else:
+        estimate = filter_slam(
+            measurements,
+            estimator,
+            params,
+            ParticleParams(particles=request.particles),
+            seed_stream(request.seed, ESTIMATOR_STREAM[likelihood]),
+            config,
+            progress=progress,
+            selection=request.hypotheses,
+        )
+    return with_truth(estimate, measurements, request.scenario, estimator)
+
+
+def with_truth(
+    estimate: Estimate,
+    measurements: Measurements,
+    scenario: Scenario,
+    estimator: EstimatorConfig | None = None,
+    bound: Bound | None = None,
+) -> Estimate:
+    """The estimate with the measurements' truth and the bound of its backend attached (the
+    estimate unchanged when the measurements carry no truth).
+
+    The bound of a filter is that of :func:`~slam5g.backend.bound.filter_bound` (the vehicle with
+    the true map, the BS seen where the scenario's line of sight is free) or, with a known
+    vehicle, the landmark bound alone; that of a smoother the batch bound of :func:`smoother_bound`
+    (``bound``, when given, is it already computed: it does not depend on the hypothesis).
+    ``estimator`` (default: the scenario's) gives the p_D, Q, prior and likelihood table.
+    """
+    truth = measurements.truth
+    if truth is None:
+        return estimate
+    estimator = estimator or scenario.estimator
+    if bound is None and estimate.backend == "smoother":
+        bound = smoother_bound(GraphModel.from_config(estimator, estimate.likelihood), measurements)
+    elif bound is None and estimate.known_vehicle:
+        bound = known_vehicle_bound(measurements, estimator.likelihood, estimate.likelihood)
+    elif bound is None:
+        visible = [scenario.sensor.los_visible(k) for k in range(1, len(measurements.steps) + 1)]
+        bound = filter_bound(measurements, estimator, estimate.likelihood, visible)
+    return attach_truth(estimate, truth, bound)
+
+
+def smoother_bound(model: GraphModel, measurements: Measurements) -> Bound | None:
+    """The batch bound of :func:`cramer_rao` when the truth and every source label are known."""
+    if measurements.truth is None:
+        return None
+    if not labelled(measurements):
+        warnings.warn(
+            "smoother: the bound needs every cluster's source label; it is omitted",
+            RuntimeWarning,
+            stacklevel=2,
+        )
+        return None
+    return cramer_rao(model, measurements)
 
 
 def run_smoother(request: RunRequest, measurements: Measurements, filtered: Estimate) -> list[Estimate]:
     """The smoother of the filter run ``filtered``, one estimate per selected hypothesis, heaviest
-    first; with ``associations = "truth"`` the one hypothesis of the source labels (initial
-    values from the filter).
+    first; with ``associations = "truth"`` the one hypothesis of the source labels (an oracle;
+    initial values from the filter).  The truth and the batch bound are attached to each.
 
-    Each ranked result's config carries ``rank`` (1, 2, ...), its pair's ``log_weight``, and
-    ``copies`` and ``log_mass`` (the filter's pairs with the same associations, and the log of
-    their summed weight).  The online (``steps``) block of rank 1 follows each step's best pair
-    (SPEC §7).  A lower-ranked pair was not the best at earlier steps, so its online block
-    follows its own associations up to each step — data up to k, but associations chosen with
-    all the data (config ``online``): its per-step metrics flatter it against rank 1.
+    Each ranked result's config carries its pair's ``log_weight``, and ``copies`` and
+    ``log_mass`` (the filter's pairs with the same associations, and the log of their summed
+    weight).  The online (``steps``) block of rank 1 follows each step's best pair
+    (docs/smoother.md).  A lower-ranked pair was not the best at earlier steps, so its online
+    block follows its own associations up to each step — data up to k, but associations chosen
+    with all the data (config ``online``): its per-step metrics flatter it against rank 1.
     """
-    model = GraphModel.from_scenario(request.scenario, filtered.likelihood)
+    estimator = request.estimator_config
+    model = GraphModel.from_config(estimator, filtered.likelihood)
     config = {**filtered.config, "associations": request.associations}
     steps = len(measurements.steps)
+    bound = smoother_bound(model, measurements)  # the same graph at the truth for every rank
+
+    def scored(estimate: Estimate) -> Estimate:
+        return with_truth(estimate, measurements, request.scenario, estimator, bound)
+
     if request.associations == "truth":
-        final = from_truth(measurements, request.scenario.likelihood, filtered.final.trajectory)
-        return [smooth(model, final, [final] * steps, measurements, config)]
-    per_step = filtered.extra["hypotheses"]  # each step's best pair, taken before resampling
-    selected = filtered.extra["selected"]
+        final = from_truth(measurements, estimator.likelihood, filtered.final.trajectory)
+        return [scored(smooth(model, final, [final] * steps, measurements, config))]
+    if filtered.filter_run is None:
+        raise ValueError(
+            "the smoother needs a particle-filter run (a known-vehicle run has nothing to smooth)"
+        )
+    per_step = filtered.filter_run.best  # each step's best pair, taken before resampling
+    selected = filtered.filter_run.selected
     if request.hypotheses.top is not None and len(selected) < request.hypotheses.top:
         warnings.warn(
             f"--hypotheses {request.hypotheses}: the filter ({filtered.likelihood}) has "
@@ -133,15 +219,13 @@ def run_smoother(request: RunRequest, measurements: Measurements, filtered: Esti
         ranked = {
             **config,
             "hypotheses": str(request.hypotheses),
-            "rank": rank,
             "log_weight": hyp.log_weight,
             "copies": hyp.copies,
             "log_mass": hyp.log_mass,
             "online": "each step's best pair" if rank == 1 else "this pair's associations up to each step",
         }
         online = per_step if rank == 1 else [hyp] * steps
-        bound = out[0].bound if out else None  # the same graph at the truth for every rank
-        out.append(smooth(model, hyp, online, measurements, ranked, bound=bound))
+        out.append(scored(smooth(model, hyp, online, measurements, ranked, rank=rank)))
     return out
 
 
@@ -182,7 +266,7 @@ def run(request: RunRequest, progress: bool = False) -> list[dict[str, Any]]:
                 stale.unlink()  # ranks of an earlier run with more hypotheses
             runs.extend(run_smoother(request, measurements, filtered))
         for estimate in runs:
-            name = result_name(estimate.backend, likelihood, estimate.config.get("rank", 1))
+            name = result_name(estimate.backend, likelihood, estimate.rank or 1)
             path = write_result(estimate, request.out / name)
             estimates.append(estimate)
             if estimate.truth is not None:
@@ -212,7 +296,7 @@ def draw(metrics: list[dict[str, Any]], estimates: list[Estimate], out: Path) ->
         plot_gospa_overall(metrics, out / "gospa-overall.png"),
         plot_maps(estimates, out / "map.png"),
     ]
-    if not all(e.config.get("known_vehicle") for e in estimates):
+    if not all(e.known_vehicle for e in estimates):
         paths.append(plot_vehicle_errors(metrics, estimates, out / "vehicle-errors.png"))
         paths.append(plot_vehicle_mae(metrics, out / "vehicle-mae.png"))
     return paths

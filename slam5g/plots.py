@@ -121,7 +121,7 @@ def _label(m: dict) -> str:
 
 
 def _estimate_label(est) -> str:
-    return f"{estimator_label(est.backend, est.config.get('rank'))}, {est.likelihood}"
+    return f"{estimator_label(est.backend, est.rank)}, {est.likelihood}"
 
 
 def _colour(backend: str, rank: int | None = None) -> tuple[float, ...]:
@@ -186,8 +186,8 @@ def plot_gospa_overall(metrics: list[dict], path: str | Path) -> Path:
 def plot_maps(estimates: list, path: str | Path) -> Path:
     """The final estimated map of each result over the true landmarks, with the trajectory: the
     best hypotheses first, at most ``MAX_MAP_PANELS`` panels."""
-    best = [e for e in estimates if (e.config.get("rank") or 1) == 1]
-    ranked = sorted((e for e in estimates if (e.config.get("rank") or 1) > 1), key=lambda e: e.config["rank"])
+    best = [e for e in estimates if (e.rank or 1) == 1]
+    ranked = sorted((e for e in estimates if (e.rank or 1) > 1), key=lambda e: e.rank or 1)
     estimates = (best + ranked)[: max(MAX_MAP_PANELS, len(best))]
     fig, axes = plt.subplots(1, len(estimates), figsize=(5 * len(estimates), 5), squeeze=False)
     for ax, est in zip(axes[0], estimates, strict=True):
@@ -227,7 +227,7 @@ def plot_vehicle_errors(metrics: list[dict], estimates: list, path: str | Path) 
     ]
     drawn_bound = False
     for m, est in zip(metrics, estimates, strict=True):
-        if est.config.get("known_vehicle"):
+        if est.known_vehicle:
             continue
         for ax, (key, _) in zip(axes, keys, strict=True):
             values = m["vehicle"][key]
@@ -299,7 +299,7 @@ def plot_final_errors(estimates: list, path: str | Path) -> Path:
             np.arange(1, len(err) + 1),
             np.maximum(err, 1e-6),
             STYLE.get(est.likelihood, "-"),
-            color=_colour(est.backend, est.config.get("rank")),
+            color=_colour(est.backend, est.rank),
             label=_estimate_label(est),
         )
         if est.backend == "smoother" and est.bound is not None and est.likelihood not in bounds_drawn:

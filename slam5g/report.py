@@ -57,7 +57,7 @@ def collect(out: Path) -> tuple[dict[tuple, list[dict[str, Any]]], dict[tuple, l
             est.backend,
             est.likelihood,
             int(est.config.get("particles", 1)),
-            bool(est.config.get("known_vehicle", False)),
+            est.known_vehicle,
         )
         groups[key].append(evaluate(est, str(path)))
         estimates[key].append(est)

@@ -18,6 +18,7 @@ from slam5g.model.documents import load_json, write_atomic
 from slam5g.model.environment import LANDMARK_TYPES
 from slam5g.model.fields import (
     Place,
+    boolean,
     entry,
     format_field,
     integer,
@@ -55,7 +56,11 @@ def estimate_to_dict(estimate: Estimate) -> dict[str, Any]:
         "format": RESULT_FORMAT,
         "backend": estimate.backend,
         "likelihood": estimate.likelihood,
-        "config": estimate.config,
+        "config": {
+            **estimate.config,
+            "known_vehicle": estimate.known_vehicle,
+            **({"rank": estimate.rank} if estimate.rank is not None else {}),
+        },
         "steps": [
             {
                 "k": s.k,
@@ -147,6 +152,11 @@ def parse_result(data: Any, file: str) -> Estimate:
         number(entry(rt, "peak_memory_mb", rt_at), rt_at.at("peak_memory_mb"), low=0),
     )
     truth = parse_truth(data["truth"], top.at("truth"), n) if "truth" in data else None
+    config = dict(table(entry(data, "config", top), top.at("config")))
+    known_vehicle = boolean(config.pop("known_vehicle", False), top.at("config").at("known_vehicle"))
+    rank = config.pop("rank", None)
+    if rank is not None:
+        rank = integer(rank, top.at("config").at("rank"), low=1)
     bound = None
     if "bound" in data:
         b_at = top.at("bound")
@@ -162,7 +172,9 @@ def parse_result(data: Any, file: str) -> Estimate:
     return Estimate(
         backend=text(entry(data, "backend", top), top.at("backend"), BACKENDS),
         likelihood=text(entry(data, "likelihood", top), top.at("likelihood"), VARIANTS),
-        config=dict(table(entry(data, "config", top), top.at("config"))),
+        config=config,
+        known_vehicle=known_vehicle,
+        rank=rank,
         steps=tuple(steps),
         final=final,
         runtime=runtime,

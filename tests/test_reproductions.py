@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from slam5g.backend.filtering import filter_known_vehicle, filter_slam
 from slam5g.backend.hypothesis import from_truth
-from slam5g.backend.smoothing import GraphModel, smooth
+from slam5g.backend.smoothing import GraphModel, cramer_rao, smooth
 from slam5g.frontend.params import PmbmParams
 from slam5g.frontend.particles import ParticleParams
 from slam5g.model.simulate import SIMULATOR_STREAM, seed_stream, simulate
@@ -35,7 +35,9 @@ def test_mapping_with_the_true_vehicle_reaches_the_papers_claims():
     for seed in range(20):
         m = simulate(PAPER, seed_stream(seed, SIMULATOR_STREAM))
         for variant, out in runs.items():
-            out.append(evaluate(filter_known_vehicle(m, PmbmParams.from_scenario(PAPER, variant)), str(seed)))
+            params = PmbmParams.from_config(PAPER.estimator, variant)
+            estimate = filter_known_vehicle(m, params, m.truth.trajectory)
+            out.append(evaluate(estimate, str(seed), truth=m.truth))
     labels = list(runs["all-paths"][0]["time_to_map"])
     mr = [lb for lb in labels if lb.startswith("MR")]
     early = [_mapped(r, "VR:2", 2) and any(_mapped(r, lb, 2) for lb in mr) for r in runs["all-paths"]]
@@ -55,31 +57,31 @@ def test_the_smoother_refines_the_filter_and_reaches_the_bound():
     """Issue 5, 10 seeds, all-paths, 500 particles: the smoother's final position RMSE and final
     map GOSPA are better than the filter's on average; with the true associations its final RMSE
     is at most 1.5 times the bound's in every seed."""
-    model = GraphModel.from_scenario(PAPER, "all-paths")
+    model = GraphModel.from_config(PAPER.estimator, "all-paths")
     rows = []
     for seed in range(10):
         m = simulate(PAPER, seed_stream(seed, SIMULATOR_STREAM))
         filtered = filter_slam(
             m,
-            PAPER,
-            PmbmParams.from_scenario(PAPER),
+            PAPER.estimator,
+            PmbmParams.from_config(PAPER.estimator),
             ParticleParams(particles=500),
             seed_stream(seed, ESTIMATOR_STREAM["all-paths"]),
         )
-        hyps = filtered.extra["hypotheses"]
+        hyps = filtered.filter_run.best
         smoothed = smooth(model, hyps[-1], None, m, marginals=False)
         true = smooth(
             model, from_truth(m, PAPER.likelihood, filtered.final.trajectory), None, m, marginals=False
         )
-        std = true.bound.vehicle_std[2:, :2]
+        std = cramer_rao(model, m).vehicle_std[2:, :2]
         bound_rmse = float(np.sqrt(np.mean(np.sum(std**2, axis=1))))
         rows.append(
             [
-                evaluate(e, str(seed))["final"][key]
+                evaluate(e, str(seed), truth=m.truth)["final"][key]
                 for e in (filtered, smoothed)
                 for key in ("position_rmse", "gospa_overall")
             ]
-            + [evaluate(true, str(seed))["final"]["position_rmse"] / bound_rmse]
+            + [evaluate(true, str(seed), truth=m.truth)["final"]["position_rmse"] / bound_rmse]
         )
     f_rmse, f_gospa, s_rmse, s_gospa, ratio = np.array(rows).T
     assert s_rmse.mean() < f_rmse.mean() and s_gospa.mean() < f_gospa.mean()

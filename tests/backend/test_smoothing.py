@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from scipy.stats import chi2
 from slam5g.backend.filtering import filter_slam
-from slam5g.backend.hypothesis import Selection, best_from_filter, from_filter, from_truth
+from slam5g.backend.hypothesis import from_truth
 from slam5g.backend.smoothing import (
     GraphModel,
     batch,
@@ -18,6 +18,7 @@ from slam5g.backend.smoothing import (
     online,
     state_key,
 )
+from slam5g.frontend.hypotheses import Selection, from_filter, select
 from slam5g.frontend.params import PmbmParams
 from slam5g.frontend.particles import ParticleParams
 from slam5g.model.channel import channel
@@ -68,7 +69,7 @@ def truth_values(m, hyp, landmarks):
 
 def test_the_true_graph_has_no_measurement_error_at_the_truth(data):
     m = noise_free(data)
-    model = GraphModel.from_scenario(SCENARIO, "specular")
+    model = GraphModel.from_config(SCENARIO.estimator, "specular")
     model = replace(model, prior_mean=tuple(m.truth.trajectory[0][ESTIMATED]))
     hyp = from_truth(m, SCENARIO.likelihood)
     graph, _, landmarks = build_graph(model, hyp, m)
@@ -82,7 +83,7 @@ def test_the_true_graph_has_no_measurement_error_at_the_truth(data):
 
 
 def test_the_bound_is_the_inverse_information_at_the_truth(data):
-    model = GraphModel.from_scenario(SCENARIO, "all-paths")
+    model = GraphModel.from_config(SCENARIO.estimator, "all-paths")
     bound = cramer_rao(model, data)
     hyp = from_truth(data, SCENARIO.likelihood)
     graph, _, landmarks = build_graph(model, hyp, data)
@@ -104,11 +105,11 @@ def test_the_bound_is_the_inverse_information_at_the_truth(data):
 
 
 def test_online_isam2_ends_where_the_batch_ends(data):
-    model = GraphModel.from_scenario(SCENARIO, "all-paths")
+    model = GraphModel.from_config(SCENARIO.estimator, "all-paths")
     hyp = from_truth(data, SCENARIO.likelihood, data.truth.trajectory + 0.05)
     trajectory, covs, entries, _ = batch(model, hyp, data)
-    steps, info = online(model, [hyp] * 10, data)
-    assert info["rebuilds"] == 1
+    steps, rebuilds, _ = online(model, [hyp] * 10, data)
+    assert rebuilds == 1
     np.testing.assert_allclose(steps[-1].vehicle[ESTIMATED], trajectory[-1, ESTIMATED], atol=1e-3)
     np.testing.assert_allclose(steps[-1].vehicle_cov, covs[-1], rtol=0.05, atol=1e-8)
     for a, b in zip(steps[-1].map, entries, strict=True):
@@ -120,42 +121,46 @@ def test_online_isam2_ends_where_the_batch_ends(data):
 
 def test_online_isam2_numbers_landmarks_in_the_order_they_appear(data):
     """Tracks listed out of first-detection order (a late landmark first) once collided on a key."""
-    model = GraphModel.from_scenario(SCENARIO, "specular")
+    model = GraphModel.from_config(SCENARIO.estimator, "specular")
     hyp = from_truth(data, SCENARIO.likelihood, data.truth.trajectory + 0.05)
     first, *others = hyp.tracks
     late = replace(first, history=tuple(h for h in first.history if h[0] >= 3))  # first seen at 3
     late_first = replace(hyp, tracks=(late, *others))
     assert late.history[0][0] >= 3 and all(t.history[0][0] == 1 for t in others)
-    steps, info = online(model, [late_first] * 10, data)
+    steps, rebuilds, _ = online(model, [late_first] * 10, data)
     trajectory, _, entries, _ = batch(model, late_first, data)
-    assert info["rebuilds"] == 1
+    assert rebuilds == 1
     np.testing.assert_allclose(steps[-1].vehicle[ESTIMATED], trajectory[-1, ESTIMATED], atol=1e-3)
     assert sorted(e.type for e in steps[-1].map) == sorted(e.type for e in entries)
 
 
 def test_online_rebuilds_when_the_followed_associations_change(data):
-    model = GraphModel.from_scenario(SCENARIO, "specular")
+    model = GraphModel.from_config(SCENARIO.estimator, "specular")
     hyp = from_truth(data, SCENARIO.likelihood)
     changed = replace(
         hyp, tracks=tuple(replace(t, label=t.label + "'") if i == 0 else t for i, t in enumerate(hyp.tracks))
     )
-    _, info = online(model, [hyp] * 4 + [changed] * 6, data)
-    assert info["rebuilds"] == 2
+    _, rebuilds, _ = online(model, [hyp] * 4 + [changed] * 6, data)
+    assert rebuilds == 2
 
 
 def test_hypotheses_from_the_filter_and_their_smoothing(data):
     est = filter_slam(
-        data, SCENARIO, PmbmParams.from_scenario(SCENARIO), ParticleParams(particles=40), seed_stream(3, 1)
+        data,
+        SCENARIO.estimator,
+        PmbmParams.from_config(SCENARIO.estimator),
+        ParticleParams(particles=40),
+        seed_stream(3, 1),
     )
-    hyp = est.extra["hypotheses"][-1]
+    hyp = est.filter_run.best[-1]
     # the best pair of the last step, read before resampling: its map is the reported final map
     assert sorted(t.type for t in hyp.tracks) == sorted(e.type for e in est.final.map)
     for t in hyp.tracks:
         assert min(np.linalg.norm(t.mean - e.position) for e in est.final.map) < 1e-9
     assert all(data.steps[k - 1].clusters[j].source == "BS" for k, j in hyp.bs)
-    assert len(est.extra["hypotheses"]) == 10 and len(est.extra["hypotheses"][4].trajectory) == 5
+    assert len(est.filter_run.best) == 10 and len(est.filter_run.best[4].trajectory) == 5
     assert pickle.loads(pickle.dumps(hyp)).structure() == hyp.structure()
-    model = GraphModel.from_scenario(SCENARIO, "all-paths")
+    model = GraphModel.from_config(SCENARIO.estimator, "all-paths")
     trajectory, covs, _, _ = batch(model, hyp, data)
     err = np.linalg.norm(trajectory[2:, :2] - data.truth.trajectory[2:, :2], axis=1)
     assert np.sqrt(np.mean(err**2)) < 0.05
@@ -163,22 +168,25 @@ def test_hypotheses_from_the_filter_and_their_smoothing(data):
 
 
 def test_the_reported_map_is_the_heaviest_particles_before_resampling(data):
-    """Replaying the filter by hand: the map is read between update and resampling."""
+    """Replaying the filter step by step: the map is read before the step's resampling."""
     from slam5g.backend.filtering import map_entries, step_clusters
     from slam5g.frontend.particles import ParticleSlam
 
-    params = PmbmParams.from_scenario(SCENARIO)
-    est = filter_slam(data, SCENARIO, params, ParticleParams(particles=40), seed_stream(3, 1))
-    slam = ParticleSlam.from_scenario(SCENARIO, params, ParticleParams(particles=40), seed_stream(3, 1))
+    params = PmbmParams.from_config(SCENARIO.estimator)
+    est = filter_slam(data, SCENARIO.estimator, params, ParticleParams(particles=40), seed_stream(3, 1))
+    slam = ParticleSlam.from_config(
+        SCENARIO.estimator, params, ParticleParams(particles=40), seed_stream(3, 1)
+    )
     checked = 0
     for step, reported in zip(data.steps, est.steps, strict=True):
-        slam.update(step.k, step_clusters(data, step.k))
+        out = slam.step(step.k, step_clusters(data, step.k))
         heaviest = int(np.argmax(slam.log_weights))
         expected = map_entries(slam.map.landmarks(heaviest))
-        top = best_from_filter(slam, Selection(3))  # the top K distinct pairs, heaviest first
+        assert [e.position.tolist() for e in map_entries(out.map)] == [e.position.tolist() for e in expected]
+        top = slam.hypotheses(Selection(3))  # the top K distinct pairs, heaviest first
         assert [h.log_weight for h in top] == sorted((h.log_weight for h in top), reverse=True)
-        assert top[0].structure() == est.extra["hypotheses"][step.k - 1].structure()
-        if slam.resample() and heaviest != 0:
+        assert top[0].structure() == est.filter_run.best[step.k - 1].structure() == out.best.structure()
+        if out.resampled and heaviest != 0:
             checked += 1
         assert [e.position.tolist() for e in reported.map] == [e.position.tolist() for e in expected]
     assert checked > 0  # resampling steps whose heaviest particle was not particle 0
@@ -201,7 +209,7 @@ def test_the_bound_is_the_smoothers_error_covariance_when_the_truth_follows_the_
         vehicle = replace(v, truth_process_noise=True, prior_offset=tuple(rng.normal(0.0, v.prior_std)))
         scenario = replace(base, vehicle=vehicle)
         m = simulate(scenario, seed_stream(seed, 0))
-        model = GraphModel.from_scenario(scenario, "all-paths")
+        model = GraphModel.from_config(scenario.estimator, "all-paths")
         hyp = from_truth(m, scenario.likelihood, m.truth.trajectory + 0.02)
         trajectory, _, entries, _ = batch(model, hyp, m, marginals=False)
         graph, _, landmarks = build_graph(model, hyp, m)
@@ -233,7 +241,7 @@ def test_the_selected_hypotheses_are_the_heaviest_distinct_pairs():
     clusters a step), against a brute-force grouping of every pair by its associations."""
     from scipy.special import logsumexp
     from slam5g.backend.filtering import step_clusters
-    from slam5g.backend.hypothesis import best_pair, ranked_pairs
+    from slam5g.frontend.hypotheses import best_pair, ranked_pairs
     from slam5g.frontend.particles import ParticleSlam
 
     scenario = load_scenario("paper").truncated(8)
@@ -242,12 +250,12 @@ def test_the_selected_hypotheses_are_the_heaviest_distinct_pairs():
     )
     scenario = replace(scenario, sensor=sensor)
     m = simulate(scenario, seed_stream(2, 0))
-    params = PmbmParams.from_scenario(scenario, "specular")
-    slam = ParticleSlam.from_scenario(scenario, params, ParticleParams(particles=40), seed_stream(2, 2))
-    for step in m.steps[:-1]:
-        slam.update(step.k, step_clusters(m, step.k))
-        slam.resample()
-    slam.update(8, step_clusters(m, 8))
+    params = PmbmParams.from_config(scenario.estimator, "specular")
+    slam = ParticleSlam.from_config(
+        scenario.estimator, params, ParticleParams(particles=40), seed_stream(2, 2)
+    )
+    for step in m.steps:
+        slam.step(step.k, step_clusters(m, step.k))
     pairs = ranked_pairs(slam)
     assert [w for w, _, _ in pairs] == sorted((w for w, _, _ in pairs), reverse=True)
     assert len(pairs) == sum(len(h.log_weight) for h in slam.map.hypotheses)
@@ -259,14 +267,14 @@ def test_the_selected_hypotheses_are_the_heaviest_distinct_pairs():
             groups.setdefault(from_filter(slam, n, h, w).structure(), []).append((w, n))
         expected = sorted(groups.values(), key=lambda g: -max(w for w, _ in g))
         assert len(expected) >= 2  # the data are ambiguous enough to rank
-        chosen = best_from_filter(slam, Selection(None, every_particle))
+        chosen = select(slam, Selection(None, every_particle))
         assert len(chosen) == len(expected)
         for hyp, group in zip(chosen, expected, strict=True):
             w, n = max(group)
             assert hyp.log_weight == w and hyp.copies == len(group)
             assert hyp.log_mass == pytest.approx(logsumexp([w for w, _ in group]))
             np.testing.assert_array_equal(hyp.trajectory, [states[n] for states in slam.paths])
-        top = best_from_filter(slam, Selection(2, every_particle))
+        top = select(slam, Selection(2, every_particle))
         assert [h.structure() for h in top] == [h.structure() for h in chosen[:2]]
     per_particle = ranked_pairs(slam, every_particle=True)
     assert sorted(n for _, n, _ in per_particle) == list(range(40))
@@ -286,11 +294,11 @@ def test_bad_selections_are_rejected(text):
 
 
 def test_the_filter_refuses_measurements_of_another_time_step(data):
-    with pytest.raises(ValueError, match=r"dt 0\.25 s, expected the scenario's 0\.5 s"):
+    with pytest.raises(ValueError, match=r"dt 0\.25 s, expected the estimator's 0\.5 s"):
         filter_slam(
             replace(data, dt=0.25),
-            SCENARIO,
-            PmbmParams.from_scenario(SCENARIO),
+            SCENARIO.estimator,
+            PmbmParams.from_config(SCENARIO.estimator),
             ParticleParams(10),
             seed_stream(0, 1),
         )
@@ -300,8 +308,8 @@ def test_diffuse_paths_share_a_factor_unless_robust(data):
     """One factor per cluster's diffuse paths, one per path with a robust kernel; a Huber kernel
     whose threshold nothing reaches leaves the cost unchanged."""
     hyp = from_truth(data, SCENARIO.likelihood, data.truth.trajectory + 0.05)
-    plain = GraphModel.from_scenario(SCENARIO, "all-paths")
-    robust = GraphModel.from_scenario(SCENARIO, "all-paths", robust=("huber", 1e9))
+    plain = GraphModel.from_config(SCENARIO.estimator, "all-paths")
+    robust = GraphModel.from_config(SCENARIO.estimator, "all-paths", robust=("huber", 1e9))
     g_plain, values, _ = build_graph(plain, hyp, data)
     g_robust, _, _ = build_graph(robust, hyp, data)
     clusters = [data.steps[k - 1].clusters[j] for t in hyp.tracks for k, j in t.history]

@@ -30,7 +30,7 @@ from slam5g.catalog import load_scenario
 def test_one_particle_at_the_truth_is_the_mapping_filter():
     scenario = load_scenario("paper")
     m = simulate(scenario, seed_stream(4, 0))
-    params = PmbmParams.from_scenario(scenario, "all-paths")
+    params = PmbmParams.from_config(scenario.estimator, "all-paths")
     slam = ParticleSlam(
         params,
         ParticleParams(particles=1),
@@ -147,7 +147,7 @@ def test_resampling_copies_maps_per_particle():
     scenario = load_scenario("paper")
     m = simulate(scenario, seed_stream(1, 0))
     slam = ParticleSlam(
-        PmbmParams.from_scenario(scenario),
+        PmbmParams.from_config(scenario.estimator),
         ParticleParams(particles=3),
         np.asarray(scenario.vehicle.initial_state),
         np.full(4, 0.01),

@@ -241,19 +241,19 @@ def test_hypothesis_weights_normalise_under_ambiguity(rng):
     assert max(counts) > 1
 
 
-def test_los_blocked_bs_cannot_be_detected():
-    p = params("all-paths", los_blocked=((1, 1),))
+def test_a_known_los_blockage_means_the_bs_cannot_be_detected():
+    p = params("all-paths", known_los_blocked=((1, 1),))
     assert p.bs_detection_probability(1) == 0.0 and p.bs_detection_probability(2) == 0.9
     f = PmbmFilter(p)
     z, _, _ = los_channel(STATE, BS)
     assert run_one(f, [z])[0] == pytest.approx(math.log(C), rel=1e-12)  # only clutter remains
 
 
-def test_params_from_scenario():
+def test_params_from_the_estimator_configuration():
     from slam5g.catalog import load_scenario
 
-    assert PmbmParams.from_scenario(load_scenario("paper")).types == ("SM", "MR", "VR")
-    kim = PmbmParams.from_scenario(load_scenario("kim2020"), "specular")
+    assert PmbmParams.from_config(load_scenario("paper").estimator).types == ("SM", "MR", "VR")
+    kim = PmbmParams.from_config(load_scenario("kim2020").estimator, "specular")
     assert kim.types == ("SM", "MR", "VR", "SP") and kim.visibility_radius == 50.0
     with pytest.raises(ValueError, match="variant"):
         replace(kim, variant="both")

@@ -23,6 +23,7 @@ LIKELIHOOD = {"format": "slam5g-likelihood/1", "likelihood": SCENARIO["likelihoo
 
 
 def _result_doc():
+    from slam5g.backend.estimate import attach_truth
     from slam5g.backend.filtering import filter_known_vehicle
     from slam5g.frontend.params import PmbmParams
     from slam5g.model.measurements import parse_measurements
@@ -30,7 +31,9 @@ def _result_doc():
     from slam5g.results import estimate_to_dict
 
     m = parse_measurements(MEASUREMENTS, "m.json")
-    return estimate_to_dict(filter_known_vehicle(m, PmbmParams.from_scenario(read_scenario(KIM), "specular")))
+    params = PmbmParams.from_config(read_scenario(KIM).estimator, "specular")
+    estimate = filter_known_vehicle(m, params, m.truth.trajectory)
+    return estimate_to_dict(attach_truth(estimate, m.truth, None))
 
 
 RESULT = _result_doc()

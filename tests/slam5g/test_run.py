@@ -147,7 +147,7 @@ def test_slam_run_writes_the_vehicle_block_and_plots(tmp_path):
     assert len(v["position_error"]) == 6 and v["position_mae"] < 0.2 and len(v["nees"]) == 6
     assert 0 < v["position_bound_rmse"] < 0.05
     result = read_result(out / "result-filter-all-paths.json")
-    assert result.config["particles"] == 60 and result.config["known_vehicle"] is False
+    assert result.config["particles"] == 60 and result.known_vehicle is False
     assert result.config["proposal"] == "informed" and np.all(result.bound.vehicle_std > 0)
     assert np.all(np.linalg.eigvalsh(result.steps[-1].vehicle_cov) >= 0)
     assert {"vehicle-errors.png", "vehicle-mae.png"} <= {p.name for p in out.iterdir()}
@@ -265,7 +265,7 @@ def test_run_smooths_the_top_hypotheses_each_reported(tmp_path, capsys):
         f"result-smoother-specular-rank{r}.json" for r in range(2, n + 1)
     ]
     results = [read_result(out / name) for name in names]
-    assert [r.config["rank"] for r in results] == list(range(1, n + 1))
+    assert [r.rank for r in results] == list(range(1, n + 1))
     weights = [r.config["log_weight"] for r in results]
     assert weights == sorted(weights, reverse=True)
     assert all(r.config["copies"] >= 1 and r.config["log_mass"] >= r.config["log_weight"] for r in results)
