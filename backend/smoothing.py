@@ -1,4 +1,4 @@
-"""The smoothing backend (SPEC §7): a data-association hypothesis as a GTSAM factor graph.
+"""The smoothing backend (docs/smoother.md): a data-association hypothesis as a GTSAM factor graph.
 
 Variables: one float 4-vector [x, y, heading, B] per step (key ``x k``) and one 3-vector per
 landmark (key ``l i``).  Factors: the filter's prior on the first state, a motion factor between
@@ -239,8 +239,8 @@ def online(
 
     iSAM2 takes one Gauss-Newton step per update and relinearises lazily (GTSAM's defaults), so
     the online estimate of step k can sit a fraction of a standard deviation from the batch
-    optimum of the data up to k; tighter settings (threshold 0.01, every update) cost 6x the
-    time here and do not remove that gap.
+    optimum of the data up to k; tighter relinearisation settings cost several times the time
+    and do not remove that gap (the README has the measurement).
     """
     isam: gtsam.ISAM2 | None = None
     previous: frozenset | None = None
@@ -298,11 +298,11 @@ def cramer_rao(model: GraphModel, m: Measurements) -> Bound:
 
     It is the Bayesian bound of the model the graph assumes: a first state drawn from the prior
     and a trajectory driven by the process noise Q.  When the truth does follow that model it is
-    the error covariance of the batch MAP (tested by Monte Carlo: NEES per dimension 1.0).  A
-    scenario whose true trajectory has no process noise (``truth_process_noise = false``, as in
-    the paper) is luckier than the bound assumes wherever the LOS is missed and the motion factors
-    carry the state: on the paper scenario (40 seeds, true associations) the smoother's position
-    MSE is 0.58 of the bound's, and 0.92 of it with ``truth_process_noise = true``.
+    the error covariance of the batch MAP (a Monte Carlo test checks its NEES).  A scenario whose
+    true trajectory has no process noise (``truth_process_noise = false``, as in the paper) is
+    luckier than the bound assumes wherever the LOS is missed and the motion factors carry the
+    state, so there the smoother's error lies below the bound (docs/bounds.md §Model of the
+    bounds; the README has the measured ratio).
     """
     if m.truth is None or not labelled(m):
         raise ValueError("cramer_rao: the bound needs the measurements' truth and every source label")

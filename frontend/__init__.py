@@ -1,2 +1,3 @@
 """The PMBM front end (paper §III): Poisson and Bernoulli components, global hypotheses,
-Murty's k-best assignment, the particle filter and its proposal (docs/pmbm.md)."""
+Murty's k-best assignment (docs/pmbm.md), the particle filter and its proposal
+(docs/particles.md)."""

@@ -1,4 +1,4 @@
-"""Measurement-driven birth (SPEC §6): every cluster offers a new-landmark hypothesis.
+"""Measurement-driven birth (docs/pmbm.md): every cluster offers a new-landmark hypothesis.
 
 For cluster Z and vehicle state s, type m gets the Gaussian N(μ_b,m, P_b,m): μ_b,m is the VA seen
 by the first path with the type's TOA bias (:func:`slam5g.model.inverse.virtual_anchor_from_path`; the
@@ -98,11 +98,12 @@ def newborns(params: PmbmParams, clusters: StepClusters, states: Array) -> Newbo
         if params.variant == "all-paths":
             log_terms[:, t] += row.log_size(paths.size)
             if row.multipath and len(paths.pair):
-                # Σ_l log N(d̂^l(z^l, s, μ_b); μ_d, σ_d²), point-evaluated at μ_b (SPEC §6)
+                # Σ_l log N(d̂^l(z^l, s, μ_b); μ_d, σ_d²), point-evaluated at μ_b (docs/pmbm.md)
                 dif = cluster_sums(
                     kind, row, params.variant, mean, mean, pair_state, paths, bs, AOD_ROWS
                 ).diffuse
-                assert dif is not None
+                if dif is None:  # cluster_sums returns diffuse rows for every multi-path pair
+                    raise RuntimeError(f"birth: no diffuse rows for a {kind} cluster with diffuse paths")
                 log_terms[:, t] += -0.5 * (dif.quadratic + dif.log_var + dif.rows * math.log(2 * math.pi))
     log_rho = (
         params.birth.log_weight(params.clutter, params.detection_probability)

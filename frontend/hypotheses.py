@@ -16,6 +16,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numpy.typing import NDArray
 from scipy.special import logsumexp
+from slam5g.model.fields import UsageError
 
 if TYPE_CHECKING:
     from slam5g.frontend.particles import ParticleSlam
@@ -87,7 +88,7 @@ def ranked_pairs(slam: ParticleSlam, every_particle: bool = False) -> list[tuple
 
 @dataclass(frozen=True)
 class Selection:
-    """Which (particle, global hypothesis) pairs the smoother refines (SPEC §7).
+    """Which (particle, global hypothesis) pairs the smoother refines (docs/smoother.md).
 
     ``top`` heaviest pairs (``None``: all of them), each particle's best only when
     ``every_particle``.  Pairs whose associations and types are the same (:meth:`Hypothesis.
@@ -110,7 +111,7 @@ class Selection:
             return cls(None, True)
         if text.isascii() and text.isdigit() and int(text) > 0:
             return cls(int(text))
-        raise ValueError(f"--hypotheses: found {text!r}, expected a positive integer or 'particles'")
+        raise UsageError(f"--hypotheses: found {text!r}, expected a positive integer or 'particles'")
 
     def __str__(self) -> str:
         """The ``--hypotheses`` text of the selection (what :meth:`parse` reads back), or a
@@ -130,7 +131,7 @@ def select(slam: ParticleSlam, selection: Selection = BEST) -> list[Hypothesis]:
 
     Every candidate pair is scanned: pairs with the same associations are one hypothesis,
     represented by its heaviest pair (its trajectory and means), with ``copies`` and ``log_mass``
-    counting them all.  The ranking is by the heaviest pair's weight (SPEC §7).
+    counting them all.  The ranking is by the heaviest pair's weight (docs/smoother.md).
     """
     groups: dict[frozenset, tuple[Hypothesis, int, list[float]]] = {}
     for w, n, h in ranked_pairs(slam, selection.every_particle):

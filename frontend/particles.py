@@ -1,4 +1,4 @@
-"""Rao-Blackwellised particle SLAM (paper §III.B "Vehicle prediction/update", SPEC §6).
+"""Rao-Blackwellised particle SLAM (paper §III.B "Vehicle prediction/update", docs/particles.md).
 
 Particles carry the estimated part [x, y, heading, B] of the vehicle state (height, speed and
 turn rate are known inputs); each particle carries its own PMBM map, all held by one
@@ -50,7 +50,7 @@ MIN_VARIANCE = 1e-18
 
 @dataclass(frozen=True)
 class ParticleParams:
-    """Particle-filter parameters (SPEC §6, §9).
+    """Particle-filter parameters (docs/particles.md, docs/parameters.md).
 
     Attributes
     ----------

@@ -359,7 +359,7 @@ class PmbmFilter:
     def landmarks(
         self, particle: int = 0, hypothesis: int | None = None, min_existence: float | None = None
     ) -> list[Landmark]:
-        """The map of one global hypothesis (default: the best) of one particle (SPEC §6 "Outputs"):
+        """The map of one global hypothesis (default: the best) of one particle (docs/pmbm.md §Outputs):
         the Bernoullis with existence >= ``min_existence`` (default ``estimate_existence``)."""
         hyp = self.hypotheses[particle]
         h = hyp.best if hypothesis is None else hypothesis

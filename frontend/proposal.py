@@ -1,4 +1,4 @@
-"""Proposals for the vehicle particles (SPEC §6 "Proposal").
+"""Proposals for the vehicle particles (docs/particles.md §Proposal).
 
 The LOS path is far more informative (3 mm, 1e-4 rad) than the process noise (0.2 m), so a
 bootstrap proposal N(v(s), Q) leaves a handful of particles inside the likelihood.  The informed

@@ -153,7 +153,8 @@ def cluster_sums(
     first = row_sums(e[:, first_rows], dh[:, first_rows, :], row.std[first_rows] ** 2)
     if variant == "specular" or not row.multipath or len(paths.pair) == 0:
         return ClusterSums(first, None)
-    assert row.diffuse_mean is not None and row.diffuse_std is not None
+    if row.diffuse_mean is None or row.diffuse_std is None:
+        raise ValueError(f"cluster_sums: the {kind} row has diffuse paths but no diffuse_mean or diffuse_std")
     q = paths.pair
     x_q = x_lin[q]
     if lin_cov is None:
@@ -248,7 +249,7 @@ def first_path_gate(
 def detection_probability(
     kind: str, landmark: Array, state: Array, bs: Array, p_d: float, visibility_radius: float | None
 ) -> Array:
-    """p_D(x_LM, s): ``p_d`` where the landmark is visible, 0 elsewhere (SPEC §3).
+    """p_D(x_LM, s): ``p_d`` where the landmark is visible, 0 elsewhere (docs/conventions.md).
 
     A surface (SM/MR/VR, landmark = VA) is visible while the vehicle is on the BS side of it; a
     point scatterer (SP) within ``visibility_radius`` of the vehicle.

@@ -5,7 +5,7 @@ the surface (paper §II-B).  The surface plane is the perpendicular bisector of 
 
 .. math:: x_e = (b + v) / 2, \\quad n = (v - b) / \\|v - b\\|,
 
-with the normal n pointing from the BS side *through* the surface (SPEC §3; the paper writes
+with the normal n pointing from the BS side *through* the surface (docs/conventions.md; the paper writes
 e = -n, which only flips the sign of the distance d̂).
 """
 

@@ -1,4 +1,4 @@
-"""Validation of parsed file content, with errors that say where and what (SPEC §8).
+"""Validation of parsed file content, with errors that say where and what (docs/files.md).
 
 Readers parse a file into plain Python values (dicts, lists, numbers, strings) and walk them with
 a :class:`Place`, which remembers the file and the position inside it.  Every check raises a
@@ -33,6 +33,12 @@ class FormatError(ValueError):
         self.file, self.place, self.found, self.expected = file, place, found, expected
         where = f"{file}: {place}" if place else file
         super().__init__(f"{where}: found {found}, expected {expected}")
+
+
+class UsageError(ValueError):
+    """A bad argument, or inputs that cannot be used together (``--steps`` beyond the scenario,
+    measurements of another time step, ``--backend smoother`` with ``--known-vehicle``): the
+    user's to fix, reported in one line like a :class:`FormatError`."""
 
 
 def render(value: Any, limit: int = 60) -> str:

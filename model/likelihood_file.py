@@ -1,4 +1,4 @@
-"""Likelihood tables in files: ``[likelihood.TYPE]`` overrides of Table I (SPEC §5, §8).
+"""Likelihood tables in files: ``[likelihood.TYPE]`` overrides of Table I (docs/likelihood.md, docs/files.md).
 
 The same tables appear in a scenario and in a standalone ``slam5g-likelihood/1`` file::
 

@@ -1,4 +1,4 @@
-"""Measurement files: what a channel estimator delivers, with optional truth (SPEC §8).
+"""Measurement files: what a channel estimator delivers, with optional truth (docs/files.md).
 
 ::
 
@@ -10,7 +10,7 @@
                              {"type": "SP", "position": [x, y, z]}]}}
 
 The reader wraps azimuths into (-pi, pi] and sorts each cluster's paths by TOA (path 0 is then the
-shortest delay, SPEC §3); everything else that is not as specified is an error.
+shortest delay, docs/conventions.md); everything else that is not as specified is an error.
 """
 
 from __future__ import annotations
@@ -27,7 +27,18 @@ from numpy.typing import NDArray
 from slam5g.model.channel import CHANNEL_FIELDS
 from slam5g.model.documents import load_json, write_atomic
 from slam5g.model.environment import LANDMARK_TYPES
-from slam5g.model.fields import Place, entry, format_field, integer, number, sequence, table, text, vector
+from slam5g.model.fields import (
+    Place,
+    UsageError,
+    entry,
+    format_field,
+    integer,
+    number,
+    sequence,
+    table,
+    text,
+    vector,
+)
 from slam5g.model.geometry import wrap
 from slam5g.model.vehicle import STATE_FIELDS
 
@@ -77,7 +88,7 @@ class Measurements:
     def truncated(self, steps: int) -> Measurements:
         """The first ``steps`` steps."""
         if not 1 <= steps <= len(self.steps):
-            raise ValueError(f"--steps is {steps}, expected 1..{len(self.steps)} for these measurements")
+            raise UsageError(f"--steps is {steps}, expected 1..{len(self.steps)} for these measurements")
         truth = self.truth and replace(self.truth, trajectory=self.truth.trajectory[:steps])
         return replace(self, steps=self.steps[:steps], truth=truth)
 
@@ -136,7 +147,7 @@ def _check_source(label: str, place: Place, truth: Truth | None) -> None:
 
 
 def parse_measurements(data: Any, file: str) -> Measurements:
-    """A parsed ``slam5g-measurements/1`` document, validated (SPEC §8)."""
+    """A parsed ``slam5g-measurements/1`` document, validated (docs/files.md)."""
     top = Place(file)
     format_field(data, top, MEASUREMENTS_FORMAT)
     table(data, top, ("format", "dt", "base_station", "steps", "truth"))

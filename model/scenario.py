@@ -1,4 +1,4 @@
-"""Scenarios: everything needed to simulate measurements and to start the filter (SPEC §8).
+"""Scenarios: everything needed to simulate measurements and to start the filter (docs/files.md).
 
 A scenario is a ``slam5g-scenario/1`` TOML file::
 
@@ -50,6 +50,7 @@ from slam5g.model.environment import SURFACE_TYPES, Scatterer, Surface
 from slam5g.model.estimator import TABLE_FIELDS, EstimatorConfig, estimator_to_dict, parse_fields
 from slam5g.model.fields import (
     Place,
+    UsageError,
     boolean,
     entry,
     format_field,
@@ -104,7 +105,7 @@ class VehicleSetup:
 
 @dataclass(frozen=True)
 class Sensor:
-    """Detection, clutter and visibility (SPEC §3, §5).
+    """Detection, clutter and visibility (docs/conventions.md, docs/likelihood.md).
 
     Attributes
     ----------
@@ -182,7 +183,7 @@ class Scenario:
     def truncated(self, steps: int) -> Scenario:
         """The first ``steps`` steps of the scenario (``--steps``)."""
         if not 1 <= steps <= self.steps:
-            raise ValueError(f"--steps is {steps}, expected 1..{self.steps} for scenario {self.name!r}")
+            raise UsageError(f"--steps is {steps}, expected 1..{self.steps} for scenario {self.name!r}")
         return replace(self, steps=steps)
 
 
@@ -291,7 +292,7 @@ _TOP_FIELDS = (
 
 
 def parse_scenario(data: Any, file: str) -> Scenario:
-    """A parsed ``slam5g-scenario/1`` document (a dict from TOML), validated (SPEC §8)."""
+    """A parsed ``slam5g-scenario/1`` document (a dict from TOML), validated (docs/files.md)."""
     top = Place(file)
     format_field(data, top, SCENARIO_FORMAT)
     table(data, top, _TOP_FIELDS)

@@ -1,4 +1,5 @@
-"""Vehicle state and its constant-turn-rate motion (paper eq. ``dynamicmodel``, SPEC §3, §4).
+"""Vehicle state and its constant-turn-rate motion (paper eq. ``dynamicmodel``; docs/conventions.md,
+docs/model.md §Motion).
 
 The full state is s = [x, y, z, heading, speed, turn_rate, clock_bias]; height, speed and turn rate
 are known inputs, the *estimated part* is the 4-vector [x, y, heading, clock_bias].
@@ -41,7 +42,7 @@ def transition(state: ArrayLike, dt: float) -> tuple[Array, Array]:
 
     with z, speed, turn rate and clock bias unchanged.  The sinc form is algebraically identical
     and has the straight-line limit x' = x + ζΔt cos α at ω = 0 without a division by zero.
-    The heading is not wrapped (SPEC §3).
+    The heading is not wrapped (docs/conventions.md).
 
     Parameters
     ----------
@@ -92,7 +93,7 @@ def trajectory(
     process_noise_std: ArrayLike | None = None,
     rng: np.random.Generator | None = None,
 ) -> Array:
-    """States of steps 1 … K: s_0, v(s_0), …, v^{K-1}(s_0) (SPEC §3 "Time").
+    """States of steps 1 … K: s_0, v(s_0), …, v^{K-1}(s_0) (docs/conventions.md §Time).
 
     With ``process_noise_std`` (4 stds on [x, y, heading, clock_bias]) and ``rng``, each transition
     adds Gaussian process noise q ~ N(0, diag(std)²) (eq. ``dynamicmodel``).

@@ -2,7 +2,7 @@
 
 One import root: the repository's folders ``model/``, ``frontend/``, ``factors/`` and
 ``backend/`` are installed as ``slam5g.model``, ``slam5g.frontend``, ``slam5g.factors`` and
-``slam5g.backend`` (docs/conventions.md §1).
+``slam5g.backend`` (docs/conventions.md §Layout and import root).
 """
 
 from importlib.metadata import PackageNotFoundError, version
@@ -51,6 +51,7 @@ _API = {
     "ParticleParams": "slam5g.frontend.particles",
     "Selection": "slam5g.frontend.hypotheses",
     # the filter, stepped or run whole
+    "StepClusters": "slam5g.frontend.sensor",
     "PmbmFilter": "slam5g.frontend.pmbm",
     "ParticleSlam": "slam5g.frontend.particles",
     "filter_slam": "slam5g.backend.filtering",

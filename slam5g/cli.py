@@ -1,7 +1,9 @@
-"""The ``slam5g`` command line (SPEC §8).
+"""The ``slam5g`` command line (docs/files.md).
 
-Errors in files and arguments end in one line on stderr (file, place, the value found, what was
-expected) and a non-zero exit status; set ``SLAM5G_DEBUG=1`` to see the traceback instead.
+Errors in files end in one line on stderr (file, place, the value found, what was expected) and
+exit status 1, bad arguments in one line and status 2; anything else (a numerical failure, a
+GTSAM error, a bug) is an internal error, status 3, with a hint to set ``SLAM5G_DEBUG=1``, which
+shows the traceback instead; Ctrl-C ends with one line and status 130.
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ from slam5g import __version__
 from slam5g.catalog import load_scenario, shipped_names
 from slam5g.model.documents import load_document
 from slam5g.model.estimator import ESTIMATOR_FORMAT, parse_estimator
-from slam5g.model.fields import FormatError, Place, text
+from slam5g.model.fields import FormatError, Place, UsageError, text
 from slam5g.model.likelihood_file import LIKELIHOOD_FORMAT, parse_likelihood
 from slam5g.model.measurements import (
     MEASUREMENTS_FORMAT,
@@ -33,6 +35,8 @@ from slam5g.model.simulate import SIMULATOR_STREAM, seed_stream, simulate
 
 EXIT_FILE_ERROR = 1
 EXIT_USAGE = 2
+EXIT_INTERNAL = 3
+EXIT_INTERRUPTED = 130
 
 
 def _non_negative(value: str) -> int:
@@ -84,7 +88,7 @@ def _choice(value: str, choices: tuple[str, ...], flag: str) -> tuple[str, ...]:
     if value == "both":
         return choices
     if value not in choices:
-        raise ValueError(f"{flag}: found {value!r}, expected one of {', '.join((*choices, 'both'))}")
+        raise UsageError(f"{flag}: found {value!r}, expected one of {', '.join((*choices, 'both'))}")
     return (value,)
 
 
@@ -155,7 +159,7 @@ def _list(value: str, choices: tuple[str, ...], flag: str) -> tuple[str, ...]:
     items = tuple(v.strip() for v in value.split(",") if v.strip())
     for v in items:
         if v not in choices:
-            raise ValueError(f"{flag}: found {v!r}, expected a comma-separated list of {', '.join(choices)}")
+            raise UsageError(f"{flag}: found {v!r}, expected a comma-separated list of {', '.join(choices)}")
     return items
 
 
@@ -166,7 +170,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     particles = []
     for item in args.particles.split(","):
         if not item.strip().isdigit() or int(item) < 1:
-            raise ValueError(f"--particles: found {item!r}, expected comma-separated positive whole numbers")
+            raise UsageError(f"--particles: found {item!r}, expected comma-separated positive whole numbers")
         particles.append(int(item))
     if args.steps is not None:
         scenario.truncated(args.steps)  # validates --steps
@@ -366,22 +370,33 @@ def main(argv: Sequence[str] | None = None) -> int:
     ) -> None:
         print(f"slam5g {args.command}: warning: {message}", file=sys.stderr)
 
+    debug = bool(os.environ.get("SLAM5G_DEBUG"))
     try:
         with warnings.catch_warnings():
             warnings.showwarning = show  # one line per warning; restored on exit
             return int(args.run(args))
-    except (FormatError, ValueError, OSError) as e:
-        if os.environ.get("SLAM5G_DEBUG"):
+    except (FormatError, OSError, UsageError) as e:
+        if debug:
             raise
         message = e.strerror + f": {e.filename}" if isinstance(e, OSError) and e.strerror else str(e)
         print(f"slam5g {args.command}: error: {message}", file=sys.stderr)
-        return EXIT_FILE_ERROR if isinstance(e, FormatError | OSError) else EXIT_USAGE
-    except RuntimeError as e:  # GTSAM's failures (e.g. an indeterminant system) arrive as these
-        if os.environ.get("SLAM5G_DEBUG"):
+        return EXIT_USAGE if isinstance(e, UsageError) else EXIT_FILE_ERROR
+    except KeyboardInterrupt:
+        if debug:
             raise
-        print(f"slam5g {args.command}: error: {e} (SLAM5G_DEBUG=1 shows the traceback)", file=sys.stderr)
-        return EXIT_FILE_ERROR
-
+        print(f"slam5g {args.command}: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    except Exception as e:  # numerical failures, GTSAM's RuntimeErrors, bugs
+        if debug:
+            raise
+        text = " ".join(str(e).split())  # GTSAM's messages run over several lines
+        text = text if len(text) <= 300 else text[:297] + "..."
+        print(
+            f"slam5g {args.command}: internal error: {type(e).__name__}: {text} "
+            "(set SLAM5G_DEBUG=1 for the traceback, and please report it)",
+            file=sys.stderr,
+        )
+        return EXIT_INTERNAL
 
 if __name__ == "__main__":
     raise SystemExit(main())

@@ -1,4 +1,4 @@
-"""Metrics of an estimate against the truth (SPEC §8 "Metrics", §10).
+"""Metrics of an estimate against the truth (docs/metrics.md).
 
 - GOSPA (c = 20 m, p = 2, alpha = 2) per step: *overall* over the true surfaces (SM/MR/VR) and
   the estimated ones, position only; *per type* t over the true and estimated landmarks of type t.
@@ -24,6 +24,7 @@ from numpy.typing import NDArray
 
 from slam5g.backend.estimate import Estimate, MapEntry
 from slam5g.gospa import gospa
+from slam5g.model.fields import UsageError
 from slam5g.model.geometry import wrap
 from slam5g.model.measurements import Truth
 
@@ -77,7 +78,7 @@ def map_metrics(
 
 def type_accuracy(paired: list[tuple[int, str]], truth: list[tuple[str, Array]]) -> float | None:
     """The fraction of the paired landmarks (see :func:`map_metrics`) whose estimate has the
-    right type; None when nothing is paired.  (SPEC §10's "matched" already requires the type, so
+    right type; None when nothing is paired.  (docs/metrics.md's "matched" already requires the type, so
     the pairing here is that of the assignment alone.)"""
     if not paired:
         return None
@@ -86,7 +87,8 @@ def type_accuracy(paired: list[tuple[int, str]], truth: list[tuple[str, Array]])
 
 def vehicle_metrics(estimate: Estimate) -> dict[str, Any]:
     truth = estimate.truth
-    assert truth is not None
+    if truth is None:
+        raise UsageError("vehicle metrics need the truth: attach it (slam5g.with_truth) or pass truth=")
     true = truth.trajectory
     est = np.array([s.vehicle for s in estimate.steps])
     covs = np.array([s.vehicle_cov for s in estimate.steps])
@@ -143,7 +145,7 @@ def evaluate(
     if truth is not None:
         estimate = replace(estimate, truth=truth)
     if estimate.truth is None:
-        raise ValueError(f"evaluate: {file} carries no truth; metrics need simulated data or a truth block")
+        raise UsageError(f"evaluate: {file} carries no truth; metrics need simulated data or a truth block")
     true_landmarks = list(estimate.truth.landmarks)
     labels = [f"{t}:{j}" for j, (t, _) in enumerate(true_landmarks)]
     overall, per_type, matched, paired = map_metrics([s.map for s in estimate.steps], true_landmarks, c, p)

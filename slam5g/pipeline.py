@@ -1,7 +1,7 @@
 """``slam5g run``: measurements (simulated or read), every requested estimator, result files,
-metrics, plots and a summary table (SPEC §8).
+metrics, plots and a summary table (docs/files.md).
 
-Seed streams (SPEC §3): stream 0 simulates; the estimator runs of a likelihood variant take a
+Seed streams (docs/conventions.md): stream 0 simulates; the estimator runs of a likelihood variant take a
 fixed stream each (all-paths 1, specular 2), so every backend and both likelihoods of a seed see
 the same measurements, and a run of one variant reproduces that variant of a run of both.
 Runs execute one after another, so their per-step times are comparable.
@@ -33,6 +33,7 @@ from slam5g.frontend.params import PmbmParams
 from slam5g.frontend.particles import ParticleParams
 from slam5g.metrics import evaluate, summary_row, table_text
 from slam5g.model.estimator import EstimatorConfig
+from slam5g.model.fields import UsageError
 from slam5g.model.measurements import Measurements, read_measurements
 from slam5g.model.scenario import Scenario
 from slam5g.model.simulate import SIMULATOR_STREAM, seed_stream, simulate
@@ -84,9 +85,9 @@ def load_measurements(request: RunRequest) -> Measurements:
     estimator = request.estimator_config  # the scenario's, or that of --estimator
     whose = "the estimator configuration's" if request.estimator else "the scenario's"
     if not np.isclose(m.dt, estimator.dt, rtol=0, atol=1e-12):
-        raise ValueError(f"{name}: dt: found {m.dt}, expected {estimator.dt} ({whose})")
+        raise UsageError(f"{name}: dt: found {m.dt}, expected {estimator.dt} ({whose})")
     if not np.allclose(m.base_station, estimator.bs, rtol=0, atol=1e-9):
-        raise ValueError(
+        raise UsageError(
             f"{name}: base_station: found {m.base_station.tolist()}, expected "
             f"{list(estimator.base_station)} ({whose})"
         )
@@ -112,7 +113,7 @@ def run_filter(
     }
     if request.known_vehicle:
         if measurements.truth is None:
-            raise ValueError("--known-vehicle needs the true trajectory, and the measurements carry no truth")
+            raise UsageError("--known-vehicle needs the true trajectory, and the measurements carry no truth")
         estimate = filter_known_vehicle(
             measurements,
             params,
@@ -202,7 +203,7 @@ def run_smoother(request: RunRequest, measurements: Measurements, filtered: Esti
         final = from_truth(measurements, estimator.likelihood, filtered.final.trajectory)
         return [scored(smooth(model, final, [final] * steps, measurements, config))]
     if filtered.filter_run is None:
-        raise ValueError(
+        raise UsageError(
             "the smoother needs a particle-filter run (a known-vehicle run has nothing to smooth)"
         )
     per_step = filtered.filter_run.best  # each step's best pair, taken before resampling
@@ -236,23 +237,23 @@ def run(request: RunRequest, progress: bool = False) -> list[dict[str, Any]]:
     vehicle there is nothing to smooth and only the filter runs."""
     for backend in request.backends:
         if backend not in BACKENDS_AVAILABLE:
-            raise ValueError(f"--backend: found {backend!r}, expected one of {', '.join(BACKENDS_AVAILABLE)}")
+            raise UsageError(f"--backend: found {backend!r}, expected one of {', '.join(BACKENDS_AVAILABLE)}")
     if request.known_vehicle and request.backends == ("smoother",):
-        raise ValueError(
+        raise UsageError(
             "--backend smoother needs an unknown vehicle: with --known-vehicle there is nothing to smooth"
         )
     if request.associations == "truth" and "smoother" not in request.backends:
-        raise ValueError("--associations truth applies to the smoother: add --backend smoother or both")
+        raise UsageError("--associations truth applies to the smoother: add --backend smoother or both")
     if request.hypotheses != BEST:
         flag = f"--hypotheses {request.hypotheses}"
         if "smoother" not in request.backends:
-            raise ValueError(f"{flag} chooses what the smoother refines: add --backend smoother or both")
+            raise UsageError(f"{flag} chooses what the smoother refines: add --backend smoother or both")
         if request.known_vehicle:
-            raise ValueError(
+            raise UsageError(
                 f"{flag} needs an unknown vehicle: with --known-vehicle there is nothing to smooth"
             )
         if request.associations == "truth":
-            raise ValueError(f"{flag} chooses among the filter's hypotheses: it needs --associations filter")
+            raise UsageError(f"{flag} chooses among the filter's hypotheses: it needs --associations filter")
     request.out.mkdir(parents=True, exist_ok=True)
     measurements = load_measurements(request)
     estimates, metrics = [], []

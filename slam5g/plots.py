@@ -6,6 +6,8 @@ from pathlib import Path
 
 import matplotlib
 
+from slam5g.model.fields import UsageError
+
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
@@ -37,12 +39,12 @@ def _wall_trace(va: np.ndarray, bs: np.ndarray, height: float, box: np.ndarray) 
 def plot_scenario(scenario: Scenario, measurements: Measurements, step: int, path: str | Path) -> Path:
     """Top view: the BS, the walls, the VAs, the true trajectory and every path's x̂ at ``step``.
 
-    x̂ (SPEC §4) is computed at the true vehicle state of that step; first paths are drawn as
+    x̂ (docs/model.md) is computed at the true vehicle state of that step; first paths are drawn as
     filled markers, diffuse paths as small dots, clutter in grey.  Points outside the scene are
     counted in the title rather than stretching the axes.
     """
     if not 1 <= step <= len(measurements.steps):
-        raise ValueError(f"--plot-step is {step}, expected 1..{len(measurements.steps)}")
+        raise UsageError(f"--plot-step is {step}, expected 1..{len(measurements.steps)}")
     bs = scenario.bs
     states = (
         measurements.truth.trajectory

@@ -13,6 +13,7 @@ import numpy as np
 from scipy import stats
 
 from slam5g.metrics import FIRST_SCORED_STEP, evaluate
+from slam5g.model.fields import UsageError
 from slam5g.results import read_result
 from slam5g.sweep import ERROR_FILE, TRIALS
 
@@ -200,7 +201,7 @@ def report(out: Path) -> str:
     """Write ``DIR/report.md`` and its figures; returns the headline table."""
     groups, estimates, failed = collect(out)
     if not groups:
-        raise ValueError(f"{out}: no result files under {out / TRIALS}; run slam5g sweep first")
+        raise UsageError(f"{out}: no result files under {out / TRIALS}; run slam5g sweep first")
     table = headline(groups)
     names = figures(groups, estimates, out)
     text = [

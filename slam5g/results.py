@@ -1,4 +1,4 @@
-"""Result files: one estimate of one backend and likelihood (SPEC §8 "Result", ``slam5g-result/1``).
+"""Result files: one estimate of one backend and likelihood (docs/files.md §Result ``slam5g-result/1``).
 
 A bound that is infinite (a landmark never detected) is written as ``null``.  Files are written
 atomically (a temporary file renamed into place).

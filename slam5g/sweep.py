@@ -1,4 +1,4 @@
-"""``slam5g sweep``: Monte-Carlo trials on Dask that never lose finished work (SPEC §8).
+"""``slam5g sweep``: Monte-Carlo trials on Dask that never lose finished work (docs/files.md).
 
 A trial is (scenario, seed, likelihood, particles, known vehicle); it simulates the seed's
 measurements, runs the filter and (when asked) the smoother, and writes

@@ -1,4 +1,4 @@
-"""The PMBM front end against hand-derived single-target cases (SPEC §6)."""
+"""The PMBM front end against hand-derived single-target cases (docs/pmbm.md)."""
 
 import math
 from dataclasses import replace

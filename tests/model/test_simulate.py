@@ -1,4 +1,4 @@
-"""The simulator against the distributions it claims (SPEC §5), checked with the independent
+"""The simulator against the distributions it claims (docs/likelihood.md), checked with the independent
 reference model of ``support`` on scenarios nothing was tuned on."""
 
 from dataclasses import replace

@@ -3,6 +3,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 from slam5g.model.measurements import read_measurements
 
@@ -124,3 +125,30 @@ def test_python_dash_m_is_the_same_command(tmp_path):
     )
     assert run.returncode == 0, run.stderr
     assert "2 steps of scenario 'kim2020'" in run.stdout
+
+
+@pytest.mark.parametrize(
+    ("raised", "status", "words"),
+    [
+        (np.linalg.LinAlgError("Matrix is not positive definite"), 3, "internal error: LinAlgError: Matrix"),
+        (RuntimeError("Indeterminant linear system\ndetected while working near variable x3"), 3, "x3"),
+        (KeyError("hypotheses"), 3, "internal error: KeyError: 'hypotheses'"),
+        (KeyboardInterrupt(), 130, "slam5g run: interrupted"),
+    ],
+)
+def test_failures_that_are_not_the_users_are_internal_errors(monkeypatch, capsys, raised, status, words):
+    """A numerical failure (LinAlgError is a ValueError) is not a usage error; one line each."""
+    import slam5g.pipeline
+
+    def fail(*args, **kwargs):
+        raise raised
+
+    monkeypatch.setattr(slam5g.pipeline, "run", fail)
+    monkeypatch.delenv("SLAM5G_DEBUG", raising=False)
+    assert main(["run", "--steps", "2"]) == status
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and "Traceback" not in err
+    assert (words in err) if status == 130 else (words in err and "SLAM5G_DEBUG=1" in err)
+    monkeypatch.setenv("SLAM5G_DEBUG", "1")
+    with pytest.raises(type(raised)):
+        main(["run", "--steps", "2"])

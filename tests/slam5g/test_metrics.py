@@ -1,4 +1,4 @@
-"""Mapping metrics by hand (SPEC §10)."""
+"""Mapping metrics by hand (docs/metrics.md)."""
 
 import itertools
 
