@@ -2,7 +2,8 @@
 
 Fixed seeds, so every number here is the one the closing notes report; a change that moves them
 across the bars fails.  The examples print the full tables: ``examples/mapping_known_vehicle.py``
-and ``examples/filter_vs_smoother.py``.
+and ``examples/filter_vs_smoother.py``.  Each claim runs at two sizes: the full one, and a
+CI-sized subset of its seeds (marked ``ci``; ``.ci/run`` runs ``pytest -m "slow and ci"``).
 """
 
 import numpy as np
@@ -20,6 +21,14 @@ from slam5g.pipeline import ESTIMATOR_STREAM
 
 pytestmark = pytest.mark.slow
 
+
+def sizes(ci: int, full: int) -> pytest.MarkDecorator:
+    """The number of seeds: ``ci`` in the CI-sized run, ``full`` in the full reproduction."""
+    return pytest.mark.parametrize(
+        "seeds", [pytest.param(ci, id="ci", marks=pytest.mark.ci), pytest.param(full, id="full")]
+    )
+
+
 PAPER = load_scenario("paper")
 
 
@@ -28,11 +37,12 @@ def _mapped(metrics: dict, label: str, step: int) -> bool:
     return t is not None and t <= step
 
 
-def test_mapping_with_the_true_vehicle_reaches_the_papers_claims():
+@sizes(ci=8, full=20)
+def test_mapping_with_the_true_vehicle_reaches_the_papers_claims(seeds):
     """Issue 3, 20 seeds: VR and an MR surface by step 2, every surface by step 4 (bars 80 %),
     overall GOSPA of steps 10-40 at most 2 m, and the diffuse paths help the rough surfaces."""
     runs: dict[str, list[dict]] = {"all-paths": [], "specular": []}
-    for seed in range(20):
+    for seed in range(seeds):
         m = simulate(PAPER, seed_stream(seed, SIMULATOR_STREAM))
         for variant, out in runs.items():
             params = PmbmParams.from_config(PAPER.estimator, variant)
@@ -53,13 +63,16 @@ def test_mapping_with_the_true_vehicle_reaches_the_papers_claims():
     assert mean_gospa("all-paths", "SM") <= mean_gospa("specular", "SM") + 0.2
 
 
-def test_the_smoother_refines_the_filter_and_reaches_the_bound():
+@sizes(ci=4, full=10)
+def test_the_smoother_refines_the_filter_and_reaches_the_bound(seeds):
     """Issue 5, 10 seeds, all-paths, 500 particles: the smoother's final position RMSE and final
     map GOSPA are better than the filter's on average; with the true associations its final RMSE
-    is at most 1.5 times the bound's in every seed."""
+    is at most 1.5 times the bound's in every seed.  The CI-sized run (4 seeds) checks the RMSE
+    and the bound only: the paired difference of the final GOSPA is within its Monte-Carlo noise
+    on that few seeds (its interval over 20 seeds is in the README)."""
     model = GraphModel.from_config(PAPER.estimator, "all-paths")
     rows = []
-    for seed in range(10):
+    for seed in range(seeds):
         m = simulate(PAPER, seed_stream(seed, SIMULATOR_STREAM))
         filtered = filter_slam(
             m,
@@ -84,5 +97,6 @@ def test_the_smoother_refines_the_filter_and_reaches_the_bound():
             + [evaluate(true, str(seed), truth=m.truth)["final"]["position_rmse"] / bound_rmse]
         )
     f_rmse, f_gospa, s_rmse, s_gospa, ratio = np.array(rows).T
-    assert s_rmse.mean() < f_rmse.mean() and s_gospa.mean() < f_gospa.mean()
-    assert ratio.max() <= 1.5
+    assert s_rmse.mean() < f_rmse.mean() and ratio.max() <= 1.5
+    if seeds >= 10:  # the map's paired difference is within its noise on fewer seeds (the README)
+        assert s_gospa.mean() < f_gospa.mean()
