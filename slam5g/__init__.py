@@ -1,8 +1,8 @@
 """slam5g: 5G mmWave SLAM exploiting diffuse multipath.
 
-One import root: the repository's folders ``model/``, ``frontend/``, ``factors/`` and
-``backend/`` are installed as ``slam5g.model``, ``slam5g.frontend``, ``slam5g.factors`` and
-``slam5g.backend`` (docs/conventions.md §Layout and import root).
+One import root: the repository's folders ``model/``, ``phy/``, ``frontend/``, ``factors/`` and
+``backend/`` are installed as ``slam5g.model``, ``slam5g.phy``, ``slam5g.frontend``,
+``slam5g.factors`` and ``slam5g.backend`` (docs/conventions.md §Layout and import root).
 """
 
 from importlib.metadata import PackageNotFoundError, version
@@ -26,7 +26,7 @@ def _source_tree_path() -> list[str]:
     root = here.parent
     if (here / "model").is_dir() or not (root / "pyproject.toml").is_file():
         return []
-    siblings = ("model", "frontend", "factors", "backend")
+    siblings = ("model", "phy", "frontend", "factors", "backend")
     return [str(root)] if all((root / s / "__init__.py").is_file() for s in siblings) else []
 
 

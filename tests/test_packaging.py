@@ -16,7 +16,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-SUBPACKAGES = ("model", "frontend", "factors", "backend")
+SUBPACKAGES = ("model", "phy", "frontend", "factors", "backend")
 MODULES = (
     "slam5g",
     "slam5g.model.channel",
