@@ -10,7 +10,10 @@ mean over seeds) into ``--out``.
 (the paper's truth has none): the control experiment in which the smoother is the efficient
 estimator of the data, to read its per-seed wins against.
 
-    python examples/filter_vs_smoother.py [--seeds 10] [--particles 500] [--workers 2]
+``--steps K`` runs the first K steps only; trials run in ``--workers`` processes (in this process
+with ``--workers 1``).
+
+    python examples/filter_vs_smoother.py [--seeds 10] [--particles 500] [--workers 2] [--steps 40]
         [--truth-process-noise] [--out fvs-out]
 """
 
@@ -26,41 +29,39 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
-from slam5g.backend.filtering import filter_slam
 from slam5g.backend.hypothesis import from_truth
-from slam5g.backend.smoothing import GraphModel, smooth
-from slam5g.frontend.params import PmbmParams
-from slam5g.frontend.particles import ParticleParams
-from slam5g.model.simulate import SIMULATOR_STREAM, seed_stream, simulate
+from slam5g.model.simulate import SIMULATOR_STREAM
 
-from slam5g.catalog import load_scenario
-from slam5g.metrics import evaluate
-from slam5g.pipeline import ESTIMATOR_STREAM
+import slam5g
+from slam5g.pipeline import ESTIMATOR_STREAM, smoother_bound
 from slam5g.report import interval
 
 VARIANTS = ("all-paths", "specular")
 RUNS = ("filter", "smoother", "smoother, true associations")
 
 
-def trial(args: tuple[int, str, int, bool]) -> dict:
-    seed, variant, particles, truth_noise = args
-    scenario = load_scenario("paper")
+def trial(args: tuple[int, str, int, bool, int | None]) -> dict:
+    seed, variant, particles, truth_noise, steps = args
+    scenario = slam5g.load_scenario("paper")
+    if steps is not None:
+        scenario = scenario.truncated(steps)
     scenario = replace(scenario, vehicle=replace(scenario.vehicle, truth_process_noise=truth_noise))
-    m = simulate(scenario, seed_stream(seed, SIMULATOR_STREAM))
-    filtered = filter_slam(
+    estimator = scenario.estimator
+    m = slam5g.simulate(scenario, slam5g.seed_stream(seed, SIMULATOR_STREAM))
+    filtered = slam5g.filter_slam(
         m,
-        scenario,
-        PmbmParams.from_scenario(scenario, variant),
-        ParticleParams(particles=particles),
-        seed_stream(seed, ESTIMATOR_STREAM[variant]),
+        estimator,
+        slam5g.PmbmParams.from_config(estimator, variant),
+        slam5g.ParticleParams(particles=particles),
+        slam5g.seed_stream(seed, ESTIMATOR_STREAM[variant]),
     )
-    model = GraphModel.from_scenario(scenario, variant)
-    smoothed = smooth(model, filtered.extra["hypotheses"][-1], filtered.extra["hypotheses"], m)
-    true_hyp = from_truth(m, scenario.likelihood, filtered.final.trajectory)
-    truth_smoothed = smooth(model, true_hyp, None, m)
+    model = slam5g.GraphModel.from_config(estimator, variant)
+    smoothed = slam5g.smooth(model, filtered.filter_run.selected[0], filtered.filter_run.best, m)
+    true_hyp = from_truth(m, estimator.likelihood, filtered.final.trajectory)
+    truth_smoothed = slam5g.smooth(model, true_hyp, None, m)
     out = {"seed": seed, "variant": variant}
     for name, est in zip(RUNS, (filtered, smoothed, truth_smoothed), strict=True):
-        met = evaluate(est, name)
+        met = slam5g.evaluate(est, name, truth=m.truth)
         err = np.linalg.norm(est.final.trajectory[:, :3] - m.truth.trajectory[:, :3], axis=1)
         out[name] = {
             "final_rmse": met["final"]["position_rmse"],
@@ -70,7 +71,7 @@ def trial(args: tuple[int, str, int, bool]) -> dict:
             "time": sum(met["runtime"]["per_step_s"]),
             "total": est.runtime.total_s,
         }
-    std = smoothed.bound.vehicle_std
+    std = smoother_bound(model, m).vehicle_std  # the batch bound: the same for every hypothesis
     out["bound_rmse"] = float(np.sqrt(np.mean(std[2:, 0] ** 2 + std[2:, 1] ** 2)))
     out["bound"] = np.hypot(std[:, 0], std[:, 1])
     return out
@@ -146,9 +147,8 @@ def plot(rows: list[dict], out: Path) -> None:
         for name, style in zip(RUNS, ("-", "--", "-."), strict=True):
             curve = np.mean([r[name]["error"] for r in sub], axis=0)
             ax.semilogy(np.arange(1, len(curve) + 1), curve, style, label=name)
-        ax.semilogy(
-            np.arange(1, 41), np.mean([r["bound"] for r in sub], axis=0), ":", color="k", label="batch bound"
-        )
+        bound = np.mean([r["bound"] for r in sub], axis=0)
+        ax.semilogy(np.arange(1, len(bound) + 1), bound, ":", color="k", label="batch bound")
         ax.set_title(variant)
         ax.set_xlabel("time step")
         ax.grid(alpha=0.3, which="both")
@@ -164,15 +164,23 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, default=10)
     parser.add_argument("--particles", type=int, default=500)
     parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--steps", type=int, default=None, help="the first STEPS steps only (default: all)")
     parser.add_argument("--truth-process-noise", action="store_true")
     parser.add_argument("--out", type=Path, default=Path("fvs-out"))
     args = parser.parse_args()
-    args.out.mkdir(parents=True, exist_ok=True)
+    if args.seeds < 1:
+        parser.error("--seeds: expected at least 1")
     jobs = [
-        (seed, v, args.particles, args.truth_process_noise) for seed in range(args.seeds) for v in VARIANTS
+        (seed, v, args.particles, args.truth_process_noise, args.steps)
+        for seed in range(args.seeds)
+        for v in VARIANTS
     ]
-    with ProcessPoolExecutor(args.workers) as pool:
-        rows = list(pool.map(trial, jobs))
+    if args.workers > 1:
+        with ProcessPoolExecutor(args.workers) as pool:
+            rows = list(pool.map(trial, jobs))
+    else:
+        rows = [trial(job) for job in jobs]
+    args.out.mkdir(parents=True, exist_ok=True)
     plot(rows, args.out)
     text = report(rows, args.particles, args.truth_process_noise)
     (args.out / "filter-vs-smoother.md").write_text(text)

@@ -5,7 +5,9 @@ Writes ``mapping-gospa-per-type.png`` (the paper's Fig. "GOSPA", mean over seeds
 ``mapping-gospa-overall.png`` (Fig. "GOSPA_VAs") and ``mapping.md`` (time-to-map table and the
 figures the issue's acceptance criteria name) into ``--out``.
 
-    python examples/mapping_known_vehicle.py [SCENARIO] [--seeds 20] [--out mapping-out]
+``--steps K`` runs the first K steps only.
+
+    python examples/mapping_known_vehicle.py [SCENARIO] [--seeds 20] [--steps 40] [--out mapping-out]
 """
 
 from __future__ import annotations
@@ -14,25 +16,26 @@ import argparse
 from pathlib import Path
 
 import numpy as np
-from slam5g.backend.filtering import filter_known_vehicle
-from slam5g.frontend.params import PmbmParams
-from slam5g.model.simulate import SIMULATOR_STREAM, seed_stream, simulate
+from slam5g.model.simulate import SIMULATOR_STREAM
 
-from slam5g.catalog import load_scenario
-from slam5g.metrics import evaluate
+import slam5g
 from slam5g.plots import plot_gospa_overall, plot_gospa_per_type
 
 VARIANTS = ("all-paths", "specular")
 
 
-def monte_carlo(scenario_name: str, seeds: int) -> dict[str, list[dict]]:
-    scenario = load_scenario(scenario_name)
+def monte_carlo(scenario_name: str, seeds: int, steps: int | None = None) -> dict[str, list[dict]]:
+    scenario = slam5g.load_scenario(scenario_name)
+    if steps is not None:
+        scenario = scenario.truncated(steps)
     out: dict[str, list[dict]] = {v: [] for v in VARIANTS}
     for seed in range(seeds):
-        m = simulate(scenario, seed_stream(seed, SIMULATOR_STREAM))
+        m = slam5g.simulate(scenario, slam5g.seed_stream(seed, SIMULATOR_STREAM))
         for variant in VARIANTS:
-            estimate = filter_known_vehicle(m, PmbmParams.from_scenario(scenario, variant), {"seed": seed})
-            out[variant].append(evaluate(estimate, f"seed {seed}"))
+            params = slam5g.PmbmParams.from_config(scenario.estimator, variant)
+            # the oracle of this experiment: the map filter runs along the true trajectory
+            estimate = slam5g.filter_known_vehicle(m, params, m.truth.trajectory, {"seed": seed})
+            out[variant].append(slam5g.evaluate(estimate, f"seed {seed}", truth=m.truth))
     return out
 
 
@@ -76,7 +79,11 @@ def report(results: dict[str, list[dict]], scenario_name: str) -> str:
     for t in types:
         vals = [np.mean([np.mean(r["gospa"]["per_type"][t]) for r in results[v]]) for v in VARIANTS]
         lines.append(f"| {t}, all steps | " + " | ".join(f"{x:.3f}" for x in vals) + " |")
-    for name, sl in (("overall, all steps", slice(None)), ("overall, steps 10-40", slice(9, None))):
+    steps = len(results["all-paths"][0]["gospa"]["overall"])
+    spans = [("overall, all steps", slice(None))]
+    if steps >= 10:
+        spans.append((f"overall, steps 10-{steps}", slice(9, None)))
+    for name, sl in spans:
         vals = [np.mean([np.mean(r["gospa"]["overall"][sl]) for r in results[v]]) for v in VARIANTS]
         lines.append(f"| {name} | " + " | ".join(f"{x:.3f}" for x in vals) + " |")
     last = [np.mean([r["gospa"]["overall"][-1] for r in results[v]]) for v in VARIANTS]
@@ -104,10 +111,13 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("scenario", nargs="?", default="paper")
     parser.add_argument("--seeds", type=int, default=20)
+    parser.add_argument("--steps", type=int, default=None, help="the first STEPS steps only (default: all)")
     parser.add_argument("--out", type=Path, default=Path("mapping-out"))
     args = parser.parse_args()
+    if args.seeds < 1:
+        parser.error("--seeds: expected at least 1")
+    results = monte_carlo(args.scenario, args.seeds, args.steps)
     args.out.mkdir(parents=True, exist_ok=True)
-    results = monte_carlo(args.scenario, args.seeds)
     means = [mean_metrics(results[v], v) for v in VARIANTS]
     plot_gospa_per_type(means, args.out / "mapping-gospa-per-type.png")
     plot_gospa_overall(means, args.out / "mapping-gospa-overall.png")

@@ -6,7 +6,10 @@ of the table, and the diffuse distance d̂ of every diffuse path against N(0.435
 count per step against its Poisson rate.  Residuals and d̂ are computed from the truth labels with
 the model's functions at the true states.
 
-    python examples/simulator_statistics.py [SCENARIO] [--seeds 50] [--out simulator-statistics.md]
+Writes ``simulator-statistics.md`` into ``--out`` (default: the current folder); ``--steps K``
+simulates the first K steps only.
+
+    python examples/simulator_statistics.py [SCENARIO] [--seeds 50] [--steps 40] [--out .]
 """
 
 from __future__ import annotations
@@ -19,18 +22,22 @@ from slam5g.model.channel import channel
 from slam5g.model.geometry import wrap_channel
 from slam5g.model.inverse import diffuse_distance
 from slam5g.model.measurements import parse_source
-from slam5g.model.simulate import seed_stream, simulate
+from slam5g.model.simulate import SIMULATOR_STREAM
 
-from slam5g.catalog import load_scenario
+import slam5g
 
 
-def gather(scenario_name: str, seeds: int) -> tuple[dict[str, dict[str, list]], list[int], object]:
-    scenario = load_scenario(scenario_name)
+def gather(
+    scenario_name: str, seeds: int, steps: int | None = None
+) -> tuple[dict[str, dict[str, list]], list[int], slam5g.Scenario]:
+    scenario = slam5g.load_scenario(scenario_name)
+    if steps is not None:
+        scenario = scenario.truncated(steps)
     landmarks = scenario.landmarks()
     stats: dict[str, dict[str, list]] = {}
     clutter_counts: list[int] = []
     for seed in range(seeds):
-        m = simulate(scenario, seed_stream(seed, 0))
+        m = slam5g.simulate(scenario, slam5g.seed_stream(seed, SIMULATOR_STREAM))
         for step in m.steps:
             state = m.truth.trajectory[step.k - 1]
             clutter_counts.append(sum(c.source == "clutter" for c in step.clusters))
@@ -47,8 +54,8 @@ def gather(scenario_name: str, seeds: int) -> tuple[dict[str, dict[str, list]], 
     return stats, clutter_counts, scenario
 
 
-def report(scenario_name: str, seeds: int) -> str:
-    stats, clutter, scenario = gather(scenario_name, seeds)
+def report(scenario_name: str, seeds: int, steps: int | None = None) -> str:
+    stats, clutter, scenario = gather(scenario_name, seeds, steps)
     lines = [
         f"# Simulator statistics: scenario `{scenario.name}`, {seeds} seeds",
         "",
@@ -88,10 +95,14 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("scenario", nargs="?", default="paper")
     parser.add_argument("--seeds", type=int, default=50)
-    parser.add_argument("--out", type=Path, default=Path("simulator-statistics.md"))
+    parser.add_argument("--steps", type=int, default=None, help="the first STEPS steps only (default: all)")
+    parser.add_argument("--out", type=Path, default=Path("."), help="folder of simulator-statistics.md")
     args = parser.parse_args()
-    text = report(args.scenario, args.seeds)
-    args.out.write_text(text)
+    if args.seeds < 1:
+        parser.error("--seeds: expected at least 1")
+    text = report(args.scenario, args.seeds, args.steps)
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "simulator-statistics.md").write_text(text)
     print(text)
 
 
