@@ -1,4 +1,5 @@
-"""Cramér–Rao bounds at the ground truth with the true associations (docs/bounds.md, docs/files.md).
+"""Cramér–Rao bounds at the ground truth with the true associations (docs/bounds.md §Filter bound, §Landmark
+information).
 
 The information a cluster from a landmark carries about its position, at the true vehicle state:
 the first path gives Hᵀ R⁻¹ H (H = ∂h/∂x_LM, R the first-path noise of the type), and in the

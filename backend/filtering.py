@@ -5,7 +5,7 @@ Full SLAM runs the Rao-Blackwellised particle filter (:func:`filter_slam`), a lo
 experiment) the PMBM map filter runs along the trajectory it is given; its estimate at step k is
 the map of its best global hypothesis (docs/pmbm.md §Outputs), its final estimate the map at the
 last step.  Neither reads the measurements' truth or source labels: the pipeline attaches the
-truth and the bounds (docs/bounds.md).
+truth and the bounds (docs/bounds.md §Who computes bounds).
 """
 
 from __future__ import annotations
@@ -31,6 +31,7 @@ from slam5g.frontend.particles import ParticleParams, ParticleSlam
 from slam5g.frontend.pmbm import Landmark, PmbmFilter
 from slam5g.frontend.sensor import StepClusters
 from slam5g.model.estimator import EstimatorConfig
+from slam5g.model.fields import UsageError
 from slam5g.model.measurements import Measurements
 from tqdm import tqdm
 
@@ -53,14 +54,20 @@ def step_clusters(measurements: Measurements, k: int) -> StepClusters:
     return StepClusters.from_paths([c.paths for c in measurements.steps[k - 1].clusters])
 
 
-def check_measurements(measurements: Measurements, estimator: EstimatorConfig) -> None:
-    """The measurements' time step and BS must be those the estimator assumes."""
+def check_measurements(
+    measurements: Measurements,
+    estimator: EstimatorConfig,
+    name: str = "measurements",
+    whose: str = "the estimator's",
+) -> None:
+    """The measurements' time step and BS must be those the estimator assumes (``name`` and
+    ``whose`` name the two in the error)."""
     if not np.isclose(measurements.dt, estimator.dt, rtol=0, atol=1e-12):
-        raise ValueError(f"measurements: dt {measurements.dt} s, expected the estimator's {estimator.dt} s")
+        raise UsageError(f"{name}: dt: found {measurements.dt}, expected {estimator.dt} ({whose})")
     if not np.allclose(measurements.base_station, estimator.bs, rtol=0, atol=1e-9):
-        raise ValueError(
-            f"measurements: base_station {measurements.base_station.tolist()}, expected the estimator's "
-            f"{list(estimator.base_station)}"
+        raise UsageError(
+            f"{name}: base_station: found {measurements.base_station.tolist()}, expected "
+            f"{list(estimator.base_station)} ({whose})"
         )
 
 
@@ -71,6 +78,11 @@ def filter_known_vehicle(
 
     The result carries that trajectory with zero covariance.
     """
+    if not np.allclose(measurements.base_station, params.bs, rtol=0, atol=1e-9):
+        raise UsageError(
+            f"measurements: base_station: found {measurements.base_station.tolist()}, expected "
+            f"{list(params.base_station)} (the filter's)"
+        )
     trajectory = np.asarray(trajectory, dtype=float)
     if trajectory.shape != (len(measurements.steps), 7):
         raise ValueError(

@@ -1,5 +1,5 @@
 """The hypothesis of the true associations (the ``source`` labels): the oracle of
-``--associations truth`` and the associations of the Cramér–Rao bound (docs/bounds.md).
+``--associations truth`` and the associations of the Cramér–Rao bound (docs/bounds.md §Batch bound).
 Only the pipeline and the bounds call it; the estimators never read the labels."""
 
 from __future__ import annotations
@@ -7,6 +7,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 from slam5g.frontend.hypotheses import Hypothesis, Track
+from slam5g.model.fields import UsageError
 from slam5g.model.inverse import scatter_point, virtual_anchor_from_path
 from slam5g.model.likelihood import LikelihoodModel
 from slam5g.model.measurements import Measurements, parse_source
@@ -21,14 +22,14 @@ def from_truth(
     true trajectory (or ``trajectory``, e.g. the filter's, as initial values) and landmark means
     from the first detection's inverse (VA of the first path, x̂ for SP) at that trajectory."""
     if measurements.truth is None:
-        raise ValueError("the true associations need the measurements' truth and source labels")
+        raise UsageError("the true associations need the measurements' truth and source labels")
     traj = measurements.truth.trajectory if trajectory is None else trajectory
     histories: dict[int, list[tuple[int, int]]] = {}
     bs = []
     for step in measurements.steps:
         for j, cluster in enumerate(step.clusters):
             if cluster.source is None:
-                raise ValueError(f"step {step.k}, cluster {j}: no source label for the true associations")
+                raise UsageError(f"step {step.k}, cluster {j}: no source label for the true associations")
             kind, index = parse_source(cluster.source)
             if kind == "BS":
                 bs.append((step.k, j))

@@ -1,4 +1,5 @@
-"""The smoothing backend (docs/smoother.md): a data-association hypothesis as a GTSAM factor graph.
+"""The smoothing backend: a data-association hypothesis as a GTSAM factor graph (docs/smoother.md
+§Factor graph).
 
 Variables: one float 4-vector [x, y, heading, B] per step (key ``x k``) and one 3-vector per
 landmark (key ``l i``).  Factors: the filter's prior on the first state, a motion factor between

@@ -1,4 +1,5 @@
-"""GTSAM custom factors over the model's residual functions (docs/smoother.md)."""
+"""GTSAM custom factors over the model's residual functions (docs/smoother.md §Factor graph, §Factor
+adapter)."""
 
 from slam5g.factors.adapter import FactorShapeError, custom_factor, noise_model
 from slam5g.factors.channel import channel_factor, diffuse_factor, los_factor

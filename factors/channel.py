@@ -1,7 +1,7 @@
 """Measurement factors: a path's channel parameters and a diffuse path's distance d̂.
 
-Residuals are the ``model`` functions with their analytic Jacobians (docs/smoother.md): nothing here
-redoes geometry.  Noise comes from the likelihood table (Table I by default).
+Residuals are the ``model`` functions with their analytic Jacobians (docs/smoother.md §Factor
+graph): nothing here redoes geometry.  Noise comes from the likelihood table (Table I by default).
 """
 
 from __future__ import annotations
@@ -80,7 +80,7 @@ def diffuse_factor(
     robust: tuple[str, float] | None = None,
 ) -> gtsam.CustomFactor:
     """Diffuse paths of a rough surface: residual d̂(z, s, x_LM) - μ_d per path, noise σ_d (paper
-    eq. ``likelihoodfunction_final``; d̂ with the sign of docs/conventions.md).
+    eq. ``likelihoodfunction_final``; d̂ with the sign of docs/conventions.md §Surface normal and d̂ sign).
 
     ``z`` is one path (5,) or the n diffuse paths of a cluster (n, 5): one factor with n
     independent rows is the product of the n one-path factors (the same cost and the same linear

@@ -1,4 +1,4 @@
-"""Measurement-driven birth (docs/pmbm.md): every cluster offers a new-landmark hypothesis.
+"""Measurement-driven birth (docs/pmbm.md §Birth): every cluster offers a new-landmark hypothesis.
 
 For cluster Z and vehicle state s, type m gets the Gaussian N(μ_b,m, P_b,m): μ_b,m is the VA seen
 by the first path with the type's TOA bias (:func:`slam5g.model.inverse.virtual_anchor_from_path`; the
@@ -98,7 +98,7 @@ def newborns(params: PmbmParams, clusters: StepClusters, states: Array) -> Newbo
         if params.variant == "all-paths":
             log_terms[:, t] += row.log_size(paths.size)
             if row.multipath and len(paths.pair):
-                # Σ_l log N(d̂^l(z^l, s, μ_b); μ_d, σ_d²), point-evaluated at μ_b (docs/pmbm.md)
+                # Σ_l log N(d̂^l(z^l, s, μ_b); μ_d, σ_d²), point-evaluated at μ_b (docs/pmbm.md §Birth)
                 dif = cluster_sums(
                     kind, row, params.variant, mean, mean, pair_state, paths, bs, AOD_ROWS
                 ).diffuse

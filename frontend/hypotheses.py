@@ -88,7 +88,7 @@ def ranked_pairs(slam: ParticleSlam, every_particle: bool = False) -> list[tuple
 
 @dataclass(frozen=True)
 class Selection:
-    """Which (particle, global hypothesis) pairs the smoother refines (docs/smoother.md).
+    """Which (particle, global hypothesis) pairs the smoother refines (docs/smoother.md §Which hypothesis).
 
     ``top`` heaviest pairs (``None``: all of them), each particle's best only when
     ``every_particle``.  Pairs whose associations and types are the same (:meth:`Hypothesis.
@@ -131,7 +131,7 @@ def select(slam: ParticleSlam, selection: Selection = BEST) -> list[Hypothesis]:
 
     Every candidate pair is scanned: pairs with the same associations are one hypothesis,
     represented by its heaviest pair (its trajectory and means), with ``copies`` and ``log_mass``
-    counting them all.  The ranking is by the heaviest pair's weight (docs/smoother.md).
+    counting them all.  The ranking is by the heaviest pair's weight (docs/smoother.md §Which hypothesis).
     """
     groups: dict[frozenset, tuple[Hypothesis, int, list[float]]] = {}
     for w, n, h in ranked_pairs(slam, selection.every_particle):

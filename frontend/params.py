@@ -1,5 +1,5 @@
-"""Parameters of the PMBM front end (docs/pmbm.md, docs/parameters.md), with the sensor and
-likelihood of the estimator configuration (docs/estimator.md)."""
+"""Parameters of the PMBM front end (docs/pmbm.md §Recursion, docs/parameters.md §Defaults), with
+the sensor and likelihood of the estimator configuration (docs/estimator.md §Who reads it)."""
 
 from __future__ import annotations
 
@@ -15,7 +15,7 @@ from slam5g.model.likelihood import ClutterModel, LikelihoodModel, Variant
 
 @dataclass(frozen=True)
 class BirthModel:
-    """Measurement-driven birth (docs/pmbm.md): one newborn per cluster, a Gaussian per landmark type.
+    """Measurement-driven birth (docs/pmbm.md §Birth): one newborn per cluster, a Gaussian per landmark type.
 
     The birth weight w_B is a density in the first path's measurement space, set from the
     existence a lone one-path cluster gets in the specular variant:
@@ -43,7 +43,7 @@ class BirthModel:
 
 @dataclass(frozen=True)
 class PmbmParams:
-    """Everything the PMBM map filter needs, with the defaults of docs/parameters.md.
+    """Everything the PMBM map filter needs, with the defaults of docs/parameters.md §Defaults.
 
     Attributes
     ----------
@@ -142,7 +142,8 @@ class PmbmParams:
 
     def log_clutter(self, size: NDArray[np.int64]) -> NDArray[np.float64]:
         """log c(Z) per cluster: c(z0) for one-path clusters, 0 for larger ones in the all-paths
-        variant; c(z0) for every cluster in the specular variant (docs/likelihood.md)."""
+        variant; c(z0) for every cluster in the specular variant (docs/likelihood.md §Clutter, §Specular
+        variant)."""
         log_c = np.full(size.shape, self.clutter.log_intensity)
         if self.variant == "all-paths":
             log_c[size > 1] = -math.inf

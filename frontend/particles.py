@@ -1,4 +1,4 @@
-"""Rao-Blackwellised particle SLAM (paper §III.B "Vehicle prediction/update", docs/particles.md).
+"""Rao-Blackwellised particle SLAM (paper §III.B "Vehicle prediction/update", docs/particles.md §Step).
 
 Particles carry the estimated part [x, y, heading, B] of the vehicle state (height, speed and
 turn rate are known inputs); each particle carries its own PMBM map, all held by one
@@ -20,7 +20,7 @@ Each particle's ancestral trajectory is kept through resampling (the smoother ne
 (6) is applied at the start of the next step, or when :meth:`ParticleSlam.trajectory` is read,
 so that until then the step's weights, its best pair and its hypotheses
 (:meth:`ParticleSlam.hypotheses`) can be read.  The random draws happen in the same order as
-with an immediate resampling.  docs/particles.md has the maths.
+with an immediate resampling.  docs/particles.md §Stepping has the maths.
 """
 
 from __future__ import annotations
@@ -50,7 +50,7 @@ MIN_VARIANCE = 1e-18
 
 @dataclass(frozen=True)
 class ParticleParams:
-    """Particle-filter parameters (docs/particles.md, docs/parameters.md).
+    """Particle-filter parameters (docs/particles.md §Proposal, §Resampling; docs/parameters.md §Defaults).
 
     Attributes
     ----------
@@ -64,8 +64,8 @@ class ParticleParams:
     proposal_gate : first-path Mahalanobis gate (5 dof) of the paths the proposal uses; 50.7 is the
         1 - 1e-9 quantile, wide enough for the paper's prior offset of 3 sigma in every component.
     proposal_los_gate : the (wide) gate of the LOS path: a particle whose state and map drifted
-        together must still see the BS; clutter falls this close to the LOS path with
-        probability ~1e-6 per step in the paper scenario.
+        together must still see the BS; a clutter cluster of the paper scenario's box rarely
+        falls this close to the LOS path (the volume of the gate against the box's).
     proposal_min_existence, proposal_min_type_weight : a landmark is used by the proposal when
         its existence and its dominant type weight reach these.
     proposal_iterations : Gauss-Newton linearisations of the proposal.
@@ -191,6 +191,7 @@ class ParticleSlam:
         self.paths: list[Array] = []  # per step the (N, 7) states of the current particles' ancestors
         self._pending: Array | None = None  # the covariance to resample with, decided by the last step
         self._mean = self.prior_state  # the last step's weighted mean (the redraw's centre)
+        self._stale = False  # whether the last step's resampling was applied by trajectory()
 
     @classmethod
     def from_config(
@@ -230,6 +231,7 @@ class ParticleSlam:
         posterior, before its own resampling, which waits for the next step.
         """
         self._apply_resampling()
+        self._stale = False
         n = self.params.particles
         if self.states is None:
             template = np.tile(self.prior_state, (n, 1))
@@ -299,6 +301,11 @@ class ParticleSlam:
         before the next :meth:`step` or :meth:`trajectory`."""
         if self.states is None:
             raise RuntimeError("ParticleSlam.hypotheses: no step has been processed yet")
+        if self._stale:
+            raise RuntimeError(
+                "ParticleSlam.hypotheses: the last step was resampled by trajectory(); read the "
+                "hypotheses before it"
+            )
         return select(self, selection)
 
     def _apply_resampling(self) -> None:
@@ -306,6 +313,7 @@ class ParticleSlam:
         if self._pending is None:
             return
         est_cov, self._pending = self._pending, None
+        self._stale = True  # the weights and maps are no longer the last step's posterior
         if self.params.resampling == "redraw":
             self._redraw(self._mean, est_cov)
         else:

@@ -455,7 +455,8 @@ def _child_keys(prior: GlobalHypotheses, chosen, particle: int, n_rows: int, n_c
 
 
 def _log_sum(values: Array) -> float:
-    """log Σ exp(values) of a small 1-D array (scipy's logsumexp costs ~20 µs a call)."""
+    """log Σ exp(values) of a small 1-D array (scipy's logsumexp has a large fixed cost per call,
+    which this hot path pays once per particle and hypothesis)."""
     top = float(np.max(values))
     if not math.isfinite(top):
         return top

@@ -249,7 +249,7 @@ def first_path_gate(
 def detection_probability(
     kind: str, landmark: Array, state: Array, bs: Array, p_d: float, visibility_radius: float | None
 ) -> Array:
-    """p_D(x_LM, s): ``p_d`` where the landmark is visible, 0 elsewhere (docs/conventions.md).
+    """p_D(x_LM, s): ``p_d`` where the landmark is visible, 0 elsewhere (docs/conventions.md §Visibility).
 
     A surface (SM/MR/VR, landmark = VA) is visible while the vehicle is on the BS side of it; a
     point scatterer (SP) within ``visibility_radius`` of the vehicle.

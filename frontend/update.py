@@ -11,7 +11,7 @@ cluster under type m,
   w'_m ∝ w_m p_D,m ℓ_m(Z); each Gaussian gets the update of its type.
 
 ℓ_m(Z) = p(|Z| | m) N(z0 and d̂ rows) in the all-paths variant and N(z0 rows) in the specular
-one.  The landmark update (docs/pmbm.md) linearises the first path analytically and the d̂ rows either
+one.  The landmark update (docs/pmbm.md §Updates) linearises the first path analytically and the d̂ rows either
 analytically (``linearisation = "ekf"``) or by statistical linear regression over the prior
 (``"slr"``, the default: see :func:`slam5g.frontend.sensor.cluster_sums`); with ``iterations`` > 1 both
 are redone about the latest posterior (iterated EKF, or iterated posterior linearisation).

@@ -1,4 +1,5 @@
-"""The measurement function h: channel parameters of a path and their Jacobians (docs/model.md).
+"""The measurement function h: channel parameters of a path and their Jacobians (docs/model.md §LOS,
+§Surface, §Point scatterer).
 
 z = [tau, aoa_az, aoa_el, aod_az, aod_el]: TOA expressed in metres (clock bias added), AOA in the
 vehicle frame (azimuth relative to the heading), AOD in the BS (world) frame.  Every function takes

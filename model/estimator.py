@@ -1,4 +1,4 @@
-"""The estimator configuration: what the filter and the smoothers assume (docs/estimator.md).
+"""The estimator configuration: what the filter and the smoothers assume (docs/estimator.md §What it is).
 
 It is separate from the simulated world: an estimator reads measurements and this
 configuration, never the scenario's truth.  In a scenario it is the optional ``[estimator]``
@@ -111,6 +111,16 @@ class EstimatorConfig:
 
         if not (math.isfinite(self.dt) and self.dt > 0):
             fail("dt", self.dt, "a finite number > 0")
+        bs = np.asarray(self.base_station, dtype=float)
+        if bs.shape != (3,) or not np.all(np.isfinite(bs)):
+            fail("base_station", self.base_station, "3 finite numbers")
+        for name in ("height", "speed", "turn_rate"):
+            if not math.isfinite(getattr(self, name)):
+                fail(name, getattr(self, name), "a finite number")
+        if self.visibility_radius is not None and not (
+            math.isfinite(self.visibility_radius) and self.visibility_radius > 0
+        ):
+            fail("visibility_radius", self.visibility_radius, "a finite radius > 0")
         for name, length in (("prior_mean", 4), ("prior_std", 4), ("process_noise_std", 4)):
             values = np.asarray(getattr(self, name), dtype=float)
             if values.shape != (length,) or not np.all(np.isfinite(values)):

@@ -1,4 +1,4 @@
-"""Validation of parsed file content, with errors that say where and what (docs/files.md).
+"""Validation of parsed file content, with errors that say where and what (docs/files.md §Common rules).
 
 Readers parse a file into plain Python values (dicts, lists, numbers, strings) and walk them with
 a :class:`Place`, which remembers the file and the position inside it.  Every check raises a

@@ -18,7 +18,7 @@ ELEVATIONS = (2, 4)
 
 
 def wrap(angle: ArrayLike) -> Array:
-    """Wrap angles into (-pi, pi] (docs/conventions.md): ``wrap(a) = pi - mod(pi - a, 2 pi)``.
+    """Wrap angles into (-pi, pi] (docs/conventions.md §Angles): ``wrap(a) = pi - mod(pi - a, 2 pi)``.
 
     Angles already in (-pi, pi] are returned unchanged (the formula would move them by an ulp),
     so wrapping is idempotent and files round-trip exactly.

@@ -1,5 +1,5 @@
 """Inverses of the measurement function: a VA from a first path, a scatter point from one path,
-and the diffuse distance d̂ (docs/model.md paper §IV-B).
+and the diffuse distance d̂ (docs/model.md §Diffuse distance; paper §IV-B).
 
 Every function takes leading batch dimensions and returns analytic Jacobians w.r.t. the channel
 parameters z = [tau, aoa_az, aoa_el, aod_az, aod_el] (..., k, 5) and the estimated state
@@ -81,11 +81,11 @@ def _split(jac: Array) -> tuple[Array, Array]:
 def virtual_anchor_from_path(
     z: ArrayLike, state: ArrayLike, toa_bias: ArrayLike = 0.0
 ) -> tuple[Array, Array, Array]:
-    """The VA seen by a first path: v = p + (tau - B - bias) u_A (docs/model.md).
+    """The VA seen by a first path: v = p + (tau - B - bias) u_A (docs/model.md §VA from a first path).
 
     u_A = u(aoa_az + heading, aoa_el) is the world-frame arrival direction.  Exact for a
     noise-free specular path of :func:`slam5g.model.channel.surface_channel` when ``toa_bias`` is that
-    path's TOA bias (the first-path bias of its type, docs/likelihood.md).
+    path's TOA bias (the first-path bias of its type, docs/likelihood.md §Table I).
 
     Parameters
     ----------
@@ -109,7 +109,7 @@ def virtual_anchor_from_path(
 
 
 def scatter_point(z: ArrayLike, state: ArrayLike, bs: ArrayLike) -> tuple[Array, Array, Array]:
-    """Scatter point x̂(z, s) of a single-bounce path, least-squares form (docs/model.md).
+    """Scatter point x̂(z, s) of a single-bounce path, least-squares form (docs/model.md §Scatter point).
 
     With r = tau - B, u_D = u(aod_az, aod_el) and u_A the world arrival direction, the scatterer
     satisfies b + d_1 u_D = p + (r - d_1) u_A.  With g = u_D + u_A and c = p - b + r u_A,
@@ -161,14 +161,15 @@ def scatter_point(z: ArrayLike, state: ArrayLike, bs: ArrayLike) -> tuple[Array,
 def diffuse_distance(
     z: ArrayLike, state: ArrayLike, va: ArrayLike, bs: ArrayLike
 ) -> tuple[Array, Array, Array, Array]:
-    """Signed distance d̂ of a path's scatter point from a surface (paper §IV-B, docs/conventions.md).
+    """Signed distance d̂ of a path's scatter point from a surface (paper §IV-B, docs/conventions.md §Surface
+    normal and d̂ sign).
 
     .. math:: \\hat d(z, s, v) = n^T(\\hat x(z, s) - x_e), \\quad x_e = (b + v)/2, \\quad
               n = (v - b)/\\|v - b\\|.
 
     Zero for the specular path of the surface, positive for points behind it.  This is the
     paper's compressed measurement, not a density in z: the likelihood uses p(d̂ | m) without the
-    Jacobian |∂d̂/∂z| (docs/likelihood.md).
+    Jacobian |∂d̂/∂z| (docs/likelihood.md §The d̂ term).
 
     Parameters
     ----------

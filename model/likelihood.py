@@ -164,7 +164,8 @@ class LikelihoodModel:
         return hash(tuple(sorted(self.rows.items())))
 
 
-#: Table I of the paper, plus the SP row of docs/likelihood.md (the authors' kim2020 point-scatterer noise).
+#: Table I of the paper, plus the SP row of docs/likelihood.md §Default rows (the authors' kim2020
+#: point-scatterer noise).
 TABLE_I = LikelihoodModel(
     {
         "BS": _single((0.003, 1e-4, 1e-4, 1e-4, 1e-4)),
@@ -226,7 +227,7 @@ def landmark_log_likelihood(
     """log ℓ(Z | x_LM, s, m) of one cluster (eq. ``likelihoodfunction_final``).
 
     All-paths: log p(|Z| | m) + log N(z0; h + bias, Σ) + Σ_{l>=1} log N(d̂^l; μ_d, σ_d²).
-    Specular: log N(z0; h + bias, Σ) of the first path only (docs/likelihood.md).
+    Specular: log N(z0; h + bias, Σ) of the first path only (docs/likelihood.md §Specular variant).
 
     Parameters
     ----------

@@ -1,4 +1,5 @@
-"""Likelihood tables in files: ``[likelihood.TYPE]`` overrides of Table I (docs/likelihood.md, docs/files.md).
+"""Likelihood tables in files: ``[likelihood.TYPE]`` overrides of Table I (docs/likelihood.md §Likelihood
+table file).
 
 The same tables appear in a scenario and in a standalone ``slam5g-likelihood/1`` file::
 

@@ -1,4 +1,4 @@
-"""Measurement files: what a channel estimator delivers, with optional truth (docs/files.md).
+"""Measurement files: what a channel estimator delivers, with optional truth (docs/files.md §Measurements).
 
 ::
 
@@ -10,7 +10,7 @@
                              {"type": "SP", "position": [x, y, z]}]}}
 
 The reader wraps azimuths into (-pi, pi] and sorts each cluster's paths by TOA (path 0 is then the
-shortest delay, docs/conventions.md); everything else that is not as specified is an error.
+shortest delay, docs/conventions.md §Clusters); everything else that is not as specified is an error.
 """
 
 from __future__ import annotations
@@ -147,7 +147,7 @@ def _check_source(label: str, place: Place, truth: Truth | None) -> None:
 
 
 def parse_measurements(data: Any, file: str) -> Measurements:
-    """A parsed ``slam5g-measurements/1`` document, validated (docs/files.md)."""
+    """A parsed ``slam5g-measurements/1`` document, validated (docs/files.md §Measurements)."""
     top = Place(file)
     format_field(data, top, MEASUREMENTS_FORMAT)
     table(data, top, ("format", "dt", "base_station", "steps", "truth"))

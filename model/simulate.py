@@ -1,5 +1,6 @@
 """The measurement simulator: clusters drawn from the likelihood model (docs/likelihood.md
-§Simulating clusters), with the time convention and the seed streams of docs/conventions.md.
+§Simulating clusters), with the time convention and the seed streams of docs/conventions.md §Time,
+§Randomness.
 
 Per step and per visible source detected with probability p_D:
 
@@ -40,7 +41,8 @@ SIMULATOR_STREAM = 0
 
 
 def seed_stream(seed: int, index: int) -> np.random.Generator:
-    """Stream ``index`` of a seed: child ``index`` of ``SeedSequence(seed).spawn`` (docs/conventions.md).
+    """Stream ``index`` of a seed: child ``index`` of ``SeedSequence(seed).spawn`` (docs/conventions.md
+    §Randomness).
 
     Stream 0 is the simulator's; the estimator runs of a command take 1, 2, …  A child's key
     does not depend on how many siblings are spawned, so a seed reproduces every stream.
@@ -57,7 +59,8 @@ class SimulatorParams:
     Attributes
     ----------
     diffuse_spread : [m] sigma_s of the in-plane scatter points per surface type (MR 2 m and VR 5
-        m per docs/likelihood.md; SM 1 m is ours, used only if a likelihood override gives SM diffuse paths).
+        m per docs/likelihood.md §Simulating clusters; SM 1 m is ours, used only if a likelihood override
+        gives SM diffuse paths).
     redraws_before_widening : failed redraws of a diffuse path after which sigma_s doubles.
     """
 

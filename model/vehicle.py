@@ -1,5 +1,5 @@
-"""Vehicle state and its constant-turn-rate motion (paper eq. ``dynamicmodel``; docs/conventions.md,
-docs/model.md §Motion).
+"""Vehicle state and its constant-turn-rate motion (paper eq. ``dynamicmodel``;
+docs/conventions.md §Vehicle state, docs/model.md §Motion).
 
 The full state is s = [x, y, z, heading, speed, turn_rate, clock_bias]; height, speed and turn rate
 are known inputs, the *estimated part* is the 4-vector [x, y, heading, clock_bias].
@@ -42,7 +42,7 @@ def transition(state: ArrayLike, dt: float) -> tuple[Array, Array]:
 
     with z, speed, turn rate and clock bias unchanged.  The sinc form is algebraically identical
     and has the straight-line limit x' = x + ζΔt cos α at ω = 0 without a division by zero.
-    The heading is not wrapped (docs/conventions.md).
+    The heading is not wrapped (docs/conventions.md §Vehicle state).
 
     Parameters
     ----------

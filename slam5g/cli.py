@@ -1,4 +1,4 @@
-"""The ``slam5g`` command line (docs/files.md).
+"""The ``slam5g`` command line (docs/files.md §Commands).
 
 Errors in files end in one line on stderr (file, place, the value found, what was expected) and
 exit status 1, bad arguments in one line and status 2; anything else (a numerical failure, a
@@ -19,6 +19,7 @@ from typing import TextIO
 
 from slam5g import __version__
 from slam5g.catalog import load_scenario, shipped_names
+from slam5g.frontend.pmbm import FilterError
 from slam5g.model.documents import load_document
 from slam5g.model.estimator import ESTIMATOR_FORMAT, parse_estimator
 from slam5g.model.fields import FormatError, Place, UsageError, text
@@ -370,7 +371,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     ) -> None:
         print(f"slam5g {args.command}: warning: {message}", file=sys.stderr)
 
-    debug = bool(os.environ.get("SLAM5G_DEBUG"))
+    debug = os.environ.get("SLAM5G_DEBUG", "") not in ("", "0")
     try:
         with warnings.catch_warnings():
             warnings.showwarning = show  # one line per warning; restored on exit
@@ -381,6 +382,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         message = e.strerror + f": {e.filename}" if isinstance(e, OSError) and e.strerror else str(e)
         print(f"slam5g {args.command}: error: {message}", file=sys.stderr)
         return EXIT_USAGE if isinstance(e, UsageError) else EXIT_FILE_ERROR
+    except FilterError as e:  # the data and the estimator configuration do not fit together
+        if debug:
+            raise
+        print(f"slam5g {args.command}: error: {e}", file=sys.stderr)
+        return EXIT_FILE_ERROR
     except KeyboardInterrupt:
         if debug:
             raise
@@ -397,6 +403,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             file=sys.stderr,
         )
         return EXIT_INTERNAL
+
 
 if __name__ == "__main__":
     raise SystemExit(main())

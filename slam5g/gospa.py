@@ -1,5 +1,5 @@
 """GOSPA, the generalised optimal sub-pattern assignment metric (Rahmathullah, García-Fernández
-and Svensson 2017), with alpha = 2 (docs/metrics.md).
+and Svensson 2017), with alpha = 2 (docs/metrics.md §GOSPA).
 
 .. math::
     d^{(c)}_p(X, Y) = \\Big(\\min_{\\gamma} \\sum_{(i,j) \\in \\gamma} d(x_i, y_j)^p

@@ -1,4 +1,4 @@
-"""Metrics of an estimate against the truth (docs/metrics.md).
+"""Metrics of an estimate against the truth (docs/metrics.md §GOSPA, §Mapping, §Vehicle).
 
 - GOSPA (c = 20 m, p = 2, alpha = 2) per step: *overall* over the true surfaces (SM/MR/VR) and
   the estimated ones, position only; *per type* t over the true and estimated landmarks of type t.
@@ -78,8 +78,8 @@ def map_metrics(
 
 def type_accuracy(paired: list[tuple[int, str]], truth: list[tuple[str, Array]]) -> float | None:
     """The fraction of the paired landmarks (see :func:`map_metrics`) whose estimate has the
-    right type; None when nothing is paired.  (docs/metrics.md's "matched" already requires the type, so
-    the pairing here is that of the assignment alone.)"""
+    right type; None when nothing is paired.  (docs/metrics.md §Mapping: "matched" already
+    requires the type, so the pairing here is that of the assignment alone.)"""
     if not paired:
         return None
     return sum(truth[j][0] == kind for j, kind in paired) / len(paired)
@@ -140,7 +140,7 @@ def vehicle_metrics(estimate: Estimate) -> dict[str, Any]:
 def evaluate(
     estimate: Estimate, file: str, c: float = 20.0, p: float = 2.0, truth: Truth | None = None
 ) -> dict[str, Any]:
-    """The metrics object of one result (docs/metrics.md), against ``truth`` (default: the truth
+    """The metrics object of one result (docs/metrics.md §Metrics file), against ``truth`` (default: the truth
     the pipeline attached to the estimate)."""
     if truth is not None:
         estimate = replace(estimate, truth=truth)

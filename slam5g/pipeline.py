@@ -1,9 +1,10 @@
 """``slam5g run``: measurements (simulated or read), every requested estimator, result files,
-metrics, plots and a summary table (docs/files.md).
+metrics, plots and a summary table (docs/files.md §Commands).
 
-Seed streams (docs/conventions.md): stream 0 simulates; the estimator runs of a likelihood variant take a
-fixed stream each (all-paths 1, specular 2), so every backend and both likelihoods of a seed see
-the same measurements, and a run of one variant reproduces that variant of a run of both.
+Seed streams (docs/conventions.md §Randomness): stream 0 simulates; the estimator runs of a
+likelihood variant take a fixed stream each (all-paths 1, specular 2), so every backend and both
+likelihoods of a seed see the same measurements, and a run of one variant reproduces that variant
+of a run of both.
 Runs execute one after another, so their per-step times are comparable.
 
 The estimators see the measurements and the estimator configuration only; this module is where
@@ -20,19 +21,17 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from slam5g import __version__
 from slam5g.backend.bound import filter_bound, known_vehicle_bound
 from slam5g.backend.estimate import Bound, Estimate, attach_truth
-from slam5g.backend.filtering import filter_known_vehicle, filter_slam
+from slam5g.backend.filtering import check_measurements, filter_known_vehicle, filter_slam
 from slam5g.backend.hypothesis import from_truth
 from slam5g.backend.smoothing import GraphModel, cramer_rao, labelled, smooth
 from slam5g.frontend.hypotheses import BEST, Selection
 from slam5g.frontend.params import PmbmParams
 from slam5g.frontend.particles import ParticleParams
 from slam5g.metrics import evaluate, summary_row, table_text
-from slam5g.model.estimator import EstimatorConfig
+from slam5g.model.estimator import EstimatorConfig, estimator_to_dict
 from slam5g.model.fields import UsageError
 from slam5g.model.measurements import Measurements, read_measurements
 from slam5g.model.scenario import Scenario
@@ -74,24 +73,21 @@ class RunRequest:
 
 
 def load_measurements(request: RunRequest) -> Measurements:
-    """Simulated (simulator stream of the seed) or read measurements, truncated to ``steps``."""
+    """Simulated (simulator stream of the seed) or read measurements, truncated to ``steps``;
+    their time step and BS must be those of the estimator configuration."""
     scenario = request.scenario
     if request.measurements is None:
         if request.steps is not None:
             scenario = scenario.truncated(request.steps)
-        return simulate(scenario, seed_stream(request.seed, SIMULATOR_STREAM))
-    m = read_measurements(request.measurements)
-    name = str(request.measurements)
-    estimator = request.estimator_config  # the scenario's, or that of --estimator
-    whose = "the estimator configuration's" if request.estimator else "the scenario's"
-    if not np.isclose(m.dt, estimator.dt, rtol=0, atol=1e-12):
-        raise UsageError(f"{name}: dt: found {m.dt}, expected {estimator.dt} ({whose})")
-    if not np.allclose(m.base_station, estimator.bs, rtol=0, atol=1e-9):
-        raise UsageError(
-            f"{name}: base_station: found {m.base_station.tolist()}, expected "
-            f"{list(estimator.base_station)} ({whose})"
-        )
-    return m.truncated(request.steps) if request.steps is not None else m
+        m = simulate(scenario, seed_stream(request.seed, SIMULATOR_STREAM))
+        name = f"scenario {scenario.name!r}"
+    else:
+        m = read_measurements(request.measurements)
+        name = str(request.measurements)
+        m = m.truncated(request.steps) if request.steps is not None else m
+    whose = "the estimator configuration's, --estimator" if request.estimator else "the scenario's"
+    check_measurements(m, request.estimator_config, name, whose)
+    return m
 
 
 def run_filter(
@@ -109,6 +105,7 @@ def run_filter(
         "measurements": str(request.measurements) if request.measurements else "simulated",
         "estimator_stream": ESTIMATOR_STREAM[likelihood],
         "known_blockage": [list(r) for r in estimator.known_los_blocked],
+        "estimator": estimator_to_dict(estimator),  # what the estimators assumed, whole
         "version": __version__,
     }
     if request.known_vehicle:
@@ -186,7 +183,7 @@ def run_smoother(request: RunRequest, measurements: Measurements, filtered: Esti
     Each ranked result's config carries its pair's ``log_weight``, and ``copies`` and
     ``log_mass`` (the filter's pairs with the same associations, and the log of their summed
     weight).  The online (``steps``) block of rank 1 follows each step's best pair
-    (docs/smoother.md).  A lower-ranked pair was not the best at earlier steps, so its online
+    (docs/smoother.md §Online).  A lower-ranked pair was not the best at earlier steps, so its online
     block follows its own associations up to each step — data up to k, but associations chosen
     with all the data (config ``online``): its per-step metrics flatter it against rank 1.
     """
@@ -254,8 +251,17 @@ def run(request: RunRequest, progress: bool = False) -> list[dict[str, Any]]:
             )
         if request.associations == "truth":
             raise UsageError(f"{flag} chooses among the filter's hypotheses: it needs --associations filter")
-    request.out.mkdir(parents=True, exist_ok=True)
+    if request.known_blockage and request.estimator is not None and request.estimator.known_los_blocked:
+        raise UsageError(
+            "--known-blockage: the estimator configuration given with --estimator has its own "
+            f"known_los_blocked {[list(r) for r in request.estimator.known_los_blocked]}; use one of them"
+        )
     measurements = load_measurements(request)
+    if request.associations == "truth" and (measurements.truth is None or not labelled(measurements)):
+        raise UsageError(
+            "--associations truth needs the measurements' truth and a source label on every cluster"
+        )
+    request.out.mkdir(parents=True, exist_ok=True)
     estimates, metrics = [], []
     for likelihood in request.likelihoods:
         filtered = run_filter(request, measurements, likelihood, progress)

@@ -1,4 +1,4 @@
-"""``slam5g sweep``: Monte-Carlo trials on Dask that never lose finished work (docs/files.md).
+"""``slam5g sweep``: Monte-Carlo trials on Dask that never lose finished work (docs/files.md §Commands).
 
 A trial is (scenario, seed, likelihood, particles, known vehicle); it simulates the seed's
 measurements, runs the filter and (when asked) the smoother, and writes
@@ -20,7 +20,7 @@ from pathlib import Path
 from typing import Any
 
 from slam5g.model.documents import write_atomic
-from slam5g.model.fields import FormatError
+from slam5g.model.fields import FormatError, UsageError
 from slam5g.model.scenario import Scenario, parse_scenario, scenario_to_dict
 from slam5g.pipeline import RunRequest, load_measurements, run_filter, run_smoother
 from slam5g.results import read_result, result_name, write_result
@@ -80,11 +80,11 @@ def parse_seeds(text: str) -> range:
     """``A:B`` (half-open) or a single seed."""
     match = re.fullmatch(r"(\d+):(\d+)", text) or re.fullmatch(r"(\d+)", text)
     if match is None:
-        raise FormatError("argument", "--seeds", repr(text), "A:B with whole numbers A < B, or one seed")
+        raise UsageError(f"--seeds: found {text!r}, expected A:B with whole numbers A < B, or one seed")
     a = int(match.group(1))
     b = int(match.group(2)) if match.lastindex == 2 else a + 1
     if b <= a:
-        raise FormatError("argument", "--seeds", repr(text), "A:B with A < B (the range is half-open)")
+        raise UsageError(f"--seeds: found {text!r}, expected A:B with A < B (the range is half-open)")
     return range(a, b)
 
 

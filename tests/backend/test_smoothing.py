@@ -294,7 +294,7 @@ def test_bad_selections_are_rejected(text):
 
 
 def test_the_filter_refuses_measurements_of_another_time_step(data):
-    with pytest.raises(ValueError, match=r"dt 0\.25 s, expected the estimator's 0\.5 s"):
+    with pytest.raises(ValueError, match=r"dt: found 0\.25, expected 0\.5 \(the estimator's\)"):
         filter_slam(
             replace(data, dt=0.25),
             SCENARIO.estimator,

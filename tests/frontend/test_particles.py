@@ -173,3 +173,30 @@ def test_particle_params_are_validated():
     with pytest.raises(ValueError, match="resampling"):
         replace(ParticleParams(), resampling="multinomial")
     assert math.isclose(ParticleParams().proposal_gate, stats.chi2.ppf(1 - 1e-9, 5), rel_tol=0.01)
+
+
+def test_a_step_is_read_before_its_resampling_and_not_after():
+    """step() leaves the posterior of its step readable (the resampling it decides waits for the
+    next step); trajectory() applies it, after which the step's hypotheses are gone."""
+    scenario = load_scenario("paper").truncated(3)
+    m = simulate(scenario, seed_stream(1, 0))
+    config = scenario.estimator
+    slam = ParticleSlam.from_config(
+        config,
+        PmbmParams.from_config(config),
+        ParticleParams(particles=30, resampling="redraw"),
+        seed_stream(1, 1),
+    )
+    with pytest.raises(RuntimeError, match="no step has been processed"):
+        slam.hypotheses()
+    for step in m.steps:
+        out = slam.step(step.k, StepClusters.from_paths([c.paths for c in step.clusters]))
+        assert out.resampled  # redraw resamples every step
+        weights = slam.weights.copy()
+        (best,) = slam.hypotheses()
+        assert best.structure() == out.best.structure() and best.log_weight == out.best.log_weight
+        np.testing.assert_array_equal(slam.weights, weights)  # reading resamples nothing
+        assert not np.allclose(weights, 1 / 30)  # the step's weights, not the resampled ones
+    slam.trajectory()
+    with pytest.raises(RuntimeError, match="resampled by trajectory"):
+        slam.hypotheses()

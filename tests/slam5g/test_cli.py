@@ -152,3 +152,58 @@ def test_failures_that_are_not_the_users_are_internal_errors(monkeypatch, capsys
     monkeypatch.setenv("SLAM5G_DEBUG", "1")
     with pytest.raises(type(raised)):
         main(["run", "--steps", "2"])
+
+
+def test_user_errors_found_late_are_still_usage_errors(tmp_path, capsys):
+    """Errors that only the measurements or the estimator file reveal: one line, exit 2, and
+    nothing run or written first."""
+    from dataclasses import replace
+
+    from slam5g.model.estimator import write_estimator
+    from slam5g.model.measurements import Cluster, Measurements, Step, write_measurements
+
+    scenario = load_scenario("paper")
+    estimator = tmp_path / "e.toml"
+    write_estimator(replace(scenario.estimator, dt=0.25), estimator)
+    out = tmp_path / "out"
+    assert main(["run", "--estimator", str(estimator), "--steps", "2", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "scenario 'paper': dt: found 0.5, expected 0.25 (the estimator configuration's" in err
+    assert not out.exists()
+    main(["simulate", "--steps", "2", "--out", str(tmp_path / "m.json")])
+    m = read_measurements(tmp_path / "m.json")
+    blind = Measurements(
+        m.dt, m.base_station, tuple(Step(s.k, tuple(Cluster(c.paths) for c in s.clusters)) for s in m.steps)
+    )
+    write_measurements(blind, tmp_path / "blind.json")
+    capsys.readouterr()
+    argv = [
+        "run",
+        "--measurements",
+        str(tmp_path / "blind.json"),
+        "--associations",
+        "truth",
+        "--out",
+        str(out),
+    ]
+    assert main([*argv, "--backend", "smoother"]) == 2
+    assert "--associations truth needs the measurements' truth and a source label" in capsys.readouterr().err
+    assert not out.exists()
+
+
+def test_data_the_filter_cannot_explain_is_a_data_error(tmp_path, capsys, monkeypatch):
+    """No clutter and only smooth walls: the rough walls' multi-path clusters have no
+    explanation (a FilterError), which is the data's or the configuration's fault, not a bug."""
+    monkeypatch.delenv("SLAM5G_DEBUG", raising=False)
+    doc = (Path(__file__).parents[2] / "slam5g" / "scenarios" / "paper.toml").read_text()
+    path = tmp_path / "s.toml"
+    path.write_text(doc + '\n[estimator]\nclutter_rate = 0.0\ntypes = ["SM"]\n')
+    assert main(["run", str(path), "--known-vehicle", "--steps", "2", "--out", str(tmp_path / "o")]) == 1
+    err = capsys.readouterr().err
+    assert "no association of its" in err and "internal error" not in err and len(err.splitlines()) == 1
+
+
+def test_slam5g_debug_0_is_off(monkeypatch, capsys):
+    monkeypatch.setenv("SLAM5G_DEBUG", "0")
+    assert main(["run", "--steps", "99"]) == 2
+    assert "Traceback" not in capsys.readouterr().err

@@ -108,7 +108,7 @@ def test_an_interrupted_sweep_resumes_with_every_trial_exactly_once(tmp_path):
 
 def test_sweep_arguments(tmp_path, capsys):
     assert list(parse_seeds("3:6")) == [3, 4, 5] and list(parse_seeds("4")) == [4]
-    assert main(["sweep", "--seeds", "5:5", "--out", str(tmp_path)]) == 1
+    assert main(["sweep", "--seeds", "5:5", "--out", str(tmp_path)]) == 2  # a usage error
     assert "expected A:B with A < B" in capsys.readouterr().err
     assert main(["sweep", "--seeds", "0:1", "--backend", "kalman", "--out", str(tmp_path)]) == 2
     assert "--backend: found 'kalman'" in capsys.readouterr().err
