@@ -5,8 +5,8 @@ the surface (paper §II-B).  The surface plane is the perpendicular bisector of 
 
 .. math:: x_e = (b + v) / 2, \\quad n = (v - b) / \\|v - b\\|,
 
-with the normal n pointing from the BS side *through* the surface (docs/conventions.md; the paper writes
-e = -n, which only flips the sign of the distance d̂).
+with the normal n pointing from the BS side *through* the surface (docs/conventions.md §Surface
+normal and d̂ sign; the paper writes e = -n, which only flips the sign of the distance d̂).
 """
 
 from __future__ import annotations
@@ -27,12 +27,35 @@ SURFACE_TYPES: tuple[str, ...] = ("SM", "MR", "VR")
 LANDMARK_TYPES: tuple[str, ...] = ("BS", "SM", "MR", "VR", "SP")
 
 
+Vector3 = tuple[float, float, float]
+
+
 @dataclass(frozen=True)
 class Surface:
-    """A reflecting surface: its roughness type and virtual anchor [m]."""
+    """A reflecting surface: its roughness type and virtual anchor [m], and optionally its physics.
+
+    The optional fields describe the rough surface to the physical layer's path source
+    (``slam5g.phy.geometric``); ``None`` takes the default there (the type's roughness, a
+    rectangle around the BS's foot on the plane, the configured number of diffuse points).  The
+    estimators see only ``type`` and ``virtual_anchor``.
+
+    Attributes
+    ----------
+    type : the roughness type, SM, MR or VR (paper §IV-A).
+    virtual_anchor : v, the mirror image of the BS in the surface [m].
+    roughness : (S, R, alpha_R): the scattered and the specularly reflected *power* fractions of the
+        incident power (S, R >= 0, S + R <= 1, the rest absorbed) and the width parameter
+        alpha_R >= 0 of the scattering lobe, larger is narrower (paper §II-B).
+    extent : (corner, edge_1, edge_2) [m]: the finite rectangle {corner + a edge_1 + c edge_2 :
+        a, c in [0, 1]} of the surface plane; edge_1 and edge_2 orthogonal, both in the plane.
+    diffuse_points : how many diffuse scatter points represent the surface per step.
+    """
 
     type: str
-    virtual_anchor: tuple[float, float, float]
+    virtual_anchor: Vector3
+    roughness: Vector3 | None = None
+    extent: tuple[Vector3, Vector3, Vector3] | None = None
+    diffuse_points: int | None = None
 
 
 @dataclass(frozen=True)

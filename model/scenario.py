@@ -1,4 +1,4 @@
-"""Scenarios: everything needed to simulate measurements and to start the filter (docs/files.md).
+"""Scenarios: everything needed to simulate measurements and to start the filter (docs/files.md §Scenario).
 
 A scenario is a ``slam5g-scenario/1`` TOML file::
 
@@ -23,17 +23,24 @@ A scenario is a ``slam5g-scenario/1`` TOML file::
     [[surfaces]]
     type = "SM"
     virtual_anchor = [200.0, 0.0, 40.0]
+    roughness = {S = 0.0, R = 0.8, alpha_R = 100}  # optional physics, for the physical layer
+    extent = {corner = [100.0, -100.0, 0.0], edges = [[0.0, 200.0, 0.0], [0.0, 0.0, 80.0]]}
+    diffuse_points = 256                           # optional
     [[scatterers]]
     position = [65.0, 65.0, 12.0]
     [likelihood.SM]                    # optional overrides of Table I
     first_path_std = [0.01, 0.002, 0.002, 0.002, 0.002]
-    [estimator]                        # optional: what the estimators assume (docs/estimator.md)
+    [estimator]                        # optional: what the estimators assume
     detection_probability = 0.8        # every field defaults from the world above
 
+A surface's ``roughness``, ``extent`` and ``diffuse_points`` are the world's physics, read by the
+physical layer's path source only (:class:`~slam5g.model.environment.Surface`); the estimators
+know a surface by its type and VA.
+
 ``[vehicle]``'s prior and process noise and ``[sensor]``'s detection probability, clutter and
-visibility radius are the defaults of the estimator configuration; ``los_blocked`` is part of
-the simulated world only (the estimators are told of it only through the estimator table's
-``known_los_blocked``).
+visibility radius are the defaults of the estimator configuration (docs/estimator.md §In a
+scenario); ``los_blocked`` is part of the simulated world only (the estimators are told of it
+only through the estimator table's ``known_los_blocked``).
 """
 
 from __future__ import annotations
@@ -46,7 +53,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 from slam5g.model.documents import load_toml
-from slam5g.model.environment import SURFACE_TYPES, Scatterer, Surface
+from slam5g.model.environment import SURFACE_TYPES, Scatterer, Surface, surface_plane
 from slam5g.model.estimator import TABLE_FIELDS, EstimatorConfig, estimator_to_dict, parse_fields
 from slam5g.model.fields import (
     Place,
@@ -73,6 +80,15 @@ SCENARIO_FORMAT = "slam5g-scenario/1"
 MIN_VA_DISTANCE = 1.0
 #: A sanity bound on a scenario's length (a typo like steps = 4e9 should not allocate).
 MAX_STEPS = 1_000_000
+#: Bounds of a surface's optional physics: the lobe width alpha_R, the diffuse points per step,
+#: the shortest and the longest extent edge [m] (an edge must not be zero, and a typo like 1e30
+#: should not pass), and the relative tolerance of "in the surface plane" and "orthogonal" for an
+#: extent.
+MAX_ALPHA_R = 1000.0
+MAX_DIFFUSE_POINTS = 100_000
+MIN_EDGE = 1e-3
+MAX_EDGE = 1e7
+PLANE_TOLERANCE = 1e-6
 
 
 @dataclass(frozen=True)
@@ -105,7 +121,7 @@ class VehicleSetup:
 
 @dataclass(frozen=True)
 class Sensor:
-    """Detection, clutter and visibility (docs/conventions.md, docs/likelihood.md).
+    """Detection, clutter and visibility (docs/conventions.md §Visibility, docs/likelihood.md §Clutter).
 
     Attributes
     ----------
@@ -252,18 +268,73 @@ def _parse_sensor(value: Any, place: Place, steps: int, has_scatterers: bool) ->
     return Sensor(p_d, ClutterModel(rate, toa_range), radius, tuple(blocked))
 
 
+def _parse_roughness(value: Any, place: Place) -> tuple[float, float, float]:
+    """``roughness = {S, R, alpha_R}``: power fractions S, R in [0, 1] with S + R <= 1, and the
+    lobe width alpha_R in [0, MAX_ALPHA_R]."""
+    data = table(value, place, ("S", "R", "alpha_R"))
+    s = number(entry(data, "S", place), place.at("S"), low=0, high=1)
+    r = number(entry(data, "R", place), place.at("R"), low=0, high=1)
+    alpha = number(entry(data, "alpha_R", place), place.at("alpha_R"), low=0, high=MAX_ALPHA_R)
+    if s + r > 1.0 + 1e-12:  # room for the rounding of decimal fractions
+        place.fail(dict(data), "power fractions with S + R <= 1")
+    return (s, r, alpha)
+
+
+def _parse_extent(
+    value: Any, place: Place, va: Array, bs: Array
+) -> tuple[tuple[float, float, float], tuple[float, float, float], tuple[float, float, float]]:
+    """``extent = {corner, edges}``: a rectangle in the surface plane (x_e, n of
+    :func:`~slam5g.model.environment.surface_plane`).  With ε = PLANE_TOLERANCE and ‖·‖_∞ the
+    largest absolute component: the corner c has |nᵀ(c − x_e)| <= ε max(‖c − b‖_∞, ‖v − b‖_∞);
+    each edge e has MIN_EDGE <= ‖e‖ <= MAX_EDGE and |nᵀe| <= ε‖e‖; and |e_1ᵀe_2| <= ε‖e_1‖‖e_2‖."""
+    data = table(value, place, ("corner", "edges"))
+    corner = _vector3(entry(data, "corner", place), place.at("corner"))
+    x_e, n = surface_plane(va, bs)
+    c = np.asarray(corner)
+    scale = max(float(np.max(np.abs(c - bs))), float(np.max(np.abs(va - bs))))
+    residual = abs(float(n @ (c - x_e)))
+    if not (math.isfinite(residual) and residual <= PLANE_TOLERANCE * scale):
+        place.at("corner").fail(list(corner), "a point on the surface plane (within 1e-6 relative)")
+    where = place.at("edges")
+    edges = []
+    for j, item in enumerate(sequence(entry(data, "edges", place), where, length=2)):
+        edge = _vector3(item, where.at(j))
+        e = np.asarray(edge)
+        length = float(np.linalg.norm(e))
+        if not MIN_EDGE <= length <= MAX_EDGE:
+            where.at(j).fail(list(edge), f"an edge {MIN_EDGE:g} m to {MAX_EDGE:g} m long")
+        if not abs(float(n @ e)) <= PLANE_TOLERANCE * length:
+            where.at(j).fail(list(edge), "an edge in the surface plane (within 1e-6 relative)")
+        edges.append(edge)
+    e1, e2 = np.asarray(edges[0]), np.asarray(edges[1])
+    if not abs(float(e1 @ e2)) <= PLANE_TOLERANCE * float(np.linalg.norm(e1) * np.linalg.norm(e2)):
+        where.fail([list(e) for e in edges], "two orthogonal edges (within 1e-6 relative)")
+    return (corner, edges[0], edges[1])
+
+
 def _parse_surfaces(value: Any, place: Place, bs: Array) -> tuple[Surface, ...]:
     out = []
     for i, item in enumerate(sequence(value, place)):
         where = place.at(i)
-        data = table(item, where, ("type", "virtual_anchor"))
+        data = table(item, where, ("type", "virtual_anchor", "roughness", "extent", "diffuse_points"))
         kind = text(entry(data, "type", where), where.at("type"), SURFACE_TYPES)
         va = _vector3(entry(data, "virtual_anchor", where), where.at("virtual_anchor"))
         if np.linalg.norm(np.asarray(va) - bs) < MIN_VA_DISTANCE:
             where.at("virtual_anchor").fail(
                 list(va), f"a virtual anchor at least {MIN_VA_DISTANCE:g} m from the base station"
             )
-        out.append(Surface(kind, va))
+        roughness = None
+        if "roughness" in data:
+            roughness = _parse_roughness(data["roughness"], where.at("roughness"))
+        extent = None
+        if "extent" in data:
+            extent = _parse_extent(data["extent"], where.at("extent"), np.asarray(va), bs)
+        points = None
+        if "diffuse_points" in data:
+            points = integer(
+                data["diffuse_points"], where.at("diffuse_points"), low=1, high=MAX_DIFFUSE_POINTS
+            )
+        out.append(Surface(kind, va, roughness, extent, points))
     return tuple(out)
 
 
@@ -292,7 +363,7 @@ _TOP_FIELDS = (
 
 
 def parse_scenario(data: Any, file: str) -> Scenario:
-    """A parsed ``slam5g-scenario/1`` document (a dict from TOML), validated (docs/files.md)."""
+    """A parsed ``slam5g-scenario/1`` document (a dict from TOML), validated (docs/files.md §Scenario)."""
     top = Place(file)
     format_field(data, top, SCENARIO_FORMAT)
     table(data, top, _TOP_FIELDS)
@@ -323,6 +394,20 @@ def read_scenario(path: str | Path) -> Scenario:
     return parse_scenario(load_toml(path), str(path))
 
 
+def _surface_to_dict(surface: Surface) -> dict[str, Any]:
+    """A ``[[surfaces]]`` entry; the optional physics only where it is set."""
+    out: dict[str, Any] = {"type": surface.type, "virtual_anchor": list(surface.virtual_anchor)}
+    if surface.roughness is not None:
+        s, r, alpha = surface.roughness
+        out["roughness"] = {"S": s, "R": r, "alpha_R": alpha}
+    if surface.extent is not None:
+        corner, e1, e2 = surface.extent
+        out["extent"] = {"corner": list(corner), "edges": [list(e1), list(e2)]}
+    if surface.diffuse_points is not None:
+        out["diffuse_points"] = surface.diffuse_points
+    return out
+
+
 def scenario_to_dict(scenario: Scenario) -> dict[str, Any]:
     """The TOML document of a scenario (only the likelihood rows that differ from Table I)."""
     v, s = scenario.vehicle, scenario.sensor
@@ -351,9 +436,7 @@ def scenario_to_dict(scenario: Scenario) -> dict[str, Any]:
         "sensor": sensor,
     }
     if scenario.surfaces:
-        doc["surfaces"] = [
-            {"type": x.type, "virtual_anchor": list(x.virtual_anchor)} for x in scenario.surfaces
-        ]
+        doc["surfaces"] = [_surface_to_dict(x) for x in scenario.surfaces]
     if scenario.scatterers:
         doc["scatterers"] = [{"position": list(x.position)} for x in scenario.scatterers]
     overrides = overrides_to_tables(scenario.likelihood)

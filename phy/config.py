@@ -12,6 +12,7 @@ In a scenario it is the optional ``[phy]`` table, every field defaulting to the 
     noise_figure = 0.0                # [dB], added to the "thermal" preset only
     repetitions = 10                  # sweeps of the BS's DFT beams (one beam per OFDM symbol)
     diffuse_points = 256              # per rough surface, unless the surface gives its own
+    scatterer_rcs = 1.0               # [m²] radar cross-section of a point scatterer
     [phy.bs_array]                    # in the world frame
     rows = 8
     cols = 8
@@ -62,6 +63,7 @@ FIELDS = (
     "noise_figure",
     "repetitions",
     "diffuse_points",
+    "scatterer_rcs",
     "bs_array",
     "ue_array",
 )
@@ -135,6 +137,7 @@ class PhyConfig:
     noise_psd : N_0 [dBm/Hz] (a preset already resolved).
     repetitions : sweeps of the BS's DFT beams that the observation averages.
     diffuse_points : diffuse points per rough surface (a surface may give its own).
+    scatterer_rcs : σ [m²], the radar cross-section of every point scatterer (bistatic, isotropic).
     bs_array : the BS's array, world frame.
     ue_array : the vehicle's array, vehicle frame.
     """
@@ -146,11 +149,12 @@ class PhyConfig:
     noise_psd: float = NOISE_PRESETS["table1"]
     repetitions: int = 10
     diffuse_points: int = 256
+    scatterer_rcs: float = 1.0
     bs_array: ArrayConfig = field(default_factory=_bs_array)
     ue_array: ArrayConfig = field(default_factory=ArrayConfig)
 
     def __post_init__(self) -> None:
-        for name in ("carrier_frequency", "subcarrier_spacing", "transmit_power"):
+        for name in ("carrier_frequency", "subcarrier_spacing", "transmit_power", "scatterer_rcs"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"PhyConfig: {name} is {value}, expected a finite number > 0")
@@ -248,6 +252,7 @@ def parse_phy(value: Any, place: Place) -> PhyConfig:
         diffuse_points=integer(
             data.get("diffuse_points", base.diffuse_points), place.at("diffuse_points"), low=1, high=100_000
         ),
+        scatterer_rcs=positive("scatterer_rcs", 1e6),
         bs_array=_parse_array(data.get("bs_array", {}), place.at("bs_array"), base.bs_array),
         ue_array=_parse_array(data.get("ue_array", {}), place.at("ue_array"), base.ue_array),
     )

@@ -73,9 +73,23 @@ def test_array_positions_are_centred_and_spaced():
             "phy, ue_array, axes: found [[1, 0, 0]], expected two 3-vectors",
         ),
         ({"beams": 64}, "phy, beams: found 'beams', expected no unknown field"),
+        ({"scatterer_rcs": 0}, "phy, scatterer_rcs: found 0, expected a finite number in (0, 1e+06]"),
+        (
+            {"scatterer_rcs": 2e6},
+            "phy, scatterer_rcs: found 2000000.0, expected a finite number in (0, 1e+06]",
+        ),
+        ({"scatterer_rcs": "big"}, "phy, scatterer_rcs: found 'big', expected a finite number in (0, 1e+06]"),
     ],
 )
 def test_bad_tables_are_refused_with_the_place(table, message):
     with pytest.raises(FormatError) as e:
         parse(table)
     assert message in str(e.value)
+
+
+def test_the_scatterer_cross_section():
+    assert PhyConfig().scatterer_rcs == 1.0 and parse({}).scatterer_rcs == 1.0
+    assert parse({"scatterer_rcs": 2.5}).scatterer_rcs == 2.5
+    assert parse({"scatterer_rcs": 1e6}).scatterer_rcs == 1e6
+    with pytest.raises(ValueError, match="scatterer_rcs"):
+        PhyConfig(scatterer_rcs=-1.0)
