@@ -40,8 +40,8 @@ def plot_scenario(scenario: Scenario, measurements: Measurements, step: int, pat
     """Top view: the BS, the walls, the VAs, the true trajectory and every path's x̂ at ``step``.
 
     x̂ (docs/model.md §Scatter point) is computed at the true vehicle state of that step; first
-    paths are drawn as filled markers, diffuse paths as small dots, clutter in grey.  Points outside the scene are
-    counted in the title rather than stretching the axes.
+    paths are drawn as filled markers, diffuse paths as small dots, clutter in grey.  Points
+    outside the scene are counted in the title rather than stretching the axes.
     """
     if not 1 <= step <= len(measurements.steps):
         raise UsageError(f"--plot-step is {step}, expected 1..{len(measurements.steps)}")

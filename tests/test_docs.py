@@ -22,6 +22,7 @@ def headings(name: str) -> list[str]:
 
 def test_every_cited_section_exists():
     cited = 0
+    unsectioned: list[str] = []
     for path in sources():
         for match in CITATION.finditer(path.read_text()):
             name, section = match.groups()
@@ -31,7 +32,11 @@ def test_every_cited_section_exists():
                 assert any(words.startswith(h) for h in headings(name)), (
                     f"{path}: cites docs/{name} §{words}; its sections: {headings(name)}"
                 )
+            else:
+                unsectioned.append(f"{path.relative_to(ROOT)}: docs/{name}")
             cited += 1
+    # a package's overview may cite a whole file; everything else names the section it rests on
+    assert [u for u in unsectioned if "__init__.py" not in u] == [], unsectioned
     assert cited >= 40
 
 
