@@ -264,6 +264,21 @@ def read_estimator(path: str | Path) -> EstimatorConfig:
     return parse_estimator(load_toml(path), str(path))
 
 
+def explicit_fields(data: Any, config: EstimatorConfig, base: EstimatorConfig) -> dict[str, Any]:
+    """The fields that a table ``data`` sets, as ``config`` (parsed from it over ``base``) has
+    them: normalised values (floats, lists), likelihood overrides relative to ``base``'s table.
+
+    A scenario keeps this form of its ``[estimator]`` table, so that equal tables compare equal
+    and a written scenario reads back equal (fields equal to the world's are kept: the table
+    said them, and they stay fixed when the world changes).
+    """
+    full = estimator_to_dict(config)
+    out = {key: full[key] for key in data if key in full and key != "likelihood"}
+    if "likelihood" in data:
+        out["likelihood"] = overrides_to_tables(config.likelihood, base.likelihood)
+    return out
+
+
 def write_estimator(config: EstimatorConfig, path: str | Path) -> Path:
     """Write a standalone ``slam5g-estimator/1`` TOML file; returns the path."""
     return write_atomic(path, dumps(estimator_to_dict(config)))

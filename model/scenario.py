@@ -54,7 +54,7 @@ import numpy as np
 from numpy.typing import NDArray
 from slam5g.model.documents import load_toml
 from slam5g.model.environment import SURFACE_TYPES, Scatterer, Surface, surface_plane
-from slam5g.model.estimator import TABLE_FIELDS, EstimatorConfig, estimator_to_dict, parse_fields
+from slam5g.model.estimator import TABLE_FIELDS, EstimatorConfig, explicit_fields, parse_fields
 from slam5g.model.fields import (
     Place,
     UsageError,
@@ -143,7 +143,13 @@ class Sensor:
 
 @dataclass(frozen=True)
 class Scenario:
-    """A complete scenario: geometry, vehicle, sensor and likelihood table."""
+    """A complete scenario: geometry, vehicle, sensor and likelihood table.
+
+    ``estimator_table`` is the ``[estimator]`` table in the normalised form of
+    :func:`~slam5g.model.estimator.explicit_fields` (:attr:`estimator` resolves it over the
+    world's defaults); ``phy_table`` is the ``[phy]`` table as read, which the physical layer
+    validates and resolves (:func:`slam5g.phy.config.phy_config`): this floor cannot import it.
+    """
 
     name: str
     steps: int
@@ -155,6 +161,7 @@ class Scenario:
     scatterers: tuple[Scatterer, ...] = ()
     likelihood: LikelihoodModel = TABLE_I
     estimator_table: dict[str, Any] = field(default_factory=dict, hash=False)
+    phy_table: dict[str, Any] = field(default_factory=dict, hash=False)
 
     @property
     def bs(self) -> Array:
@@ -359,6 +366,7 @@ _TOP_FIELDS = (
     "scatterers",
     "likelihood",
     "estimator",
+    "phy",
 )
 
 
@@ -383,10 +391,12 @@ def parse_scenario(data: Any, file: str) -> Scenario:
         surfaces=_parse_surfaces(data.get("surfaces", []), top.at("surfaces"), np.asarray(bs)),
         scatterers=scatterers,
         likelihood=parse_likelihood_tables(data.get("likelihood", {}), top.at("likelihood")),
-        estimator_table=dict(table(data.get("estimator", {}), top.at("estimator"), TABLE_FIELDS)),
+        phy_table=dict(table(data.get("phy", {}), top.at("phy"))),
     )
-    parse_fields(scenario.estimator_table, top.at("estimator"), scenario.world_estimator, TABLE_FIELDS)
-    return scenario
+    raw = table(data.get("estimator", {}), top.at("estimator"), TABLE_FIELDS)
+    world = scenario.world_estimator
+    config = parse_fields(raw, top.at("estimator"), world, TABLE_FIELDS)
+    return replace(scenario, estimator_table=explicit_fields(raw, config, world))
 
 
 def read_scenario(path: str | Path) -> Scenario:
@@ -442,9 +452,10 @@ def scenario_to_dict(scenario: Scenario) -> dict[str, Any]:
     overrides = overrides_to_tables(scenario.likelihood)
     if overrides:
         doc["likelihood"] = overrides
-    estimator = estimator_to_dict(scenario.estimator, scenario.world_estimator)
-    if estimator:
-        doc["estimator"] = estimator
+    if scenario.estimator_table:
+        doc["estimator"] = scenario.estimator_table
+    if scenario.phy_table:
+        doc["phy"] = scenario.phy_table
     return doc
 
 

@@ -36,6 +36,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 from slam5g.model.fields import Place, integer, number, table, vector
+from slam5g.model.scenario import Scenario
 
 Array = NDArray[np.float64]
 
@@ -195,6 +196,12 @@ class PhyConfig:
         """
         n0 = 10.0 ** (self.noise_psd / 10.0) * 1e-3  # W/Hz
         return n0 * self.subcarrier_spacing * self.subcarriers / (self.transmit_power * self.repetitions)
+
+
+def phy_config(scenario: Scenario, file: str | None = None) -> PhyConfig:
+    """The physical-layer configuration of a scenario: its ``[phy]`` table over the paper's
+    defaults, validated (errors name ``file``, default the scenario's name)."""
+    return parse_phy(scenario.phy_table, Place(file or f"scenario {scenario.name!r}").at("phy"))
 
 
 def _parse_array(value: Any, place: Place, base: ArrayConfig) -> ArrayConfig:

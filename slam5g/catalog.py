@@ -8,6 +8,7 @@ from pathlib import Path
 from slam5g.model.documents import load_toml
 from slam5g.model.fields import FormatError
 from slam5g.model.scenario import Scenario, parse_scenario
+from slam5g.phy.config import phy_config
 
 
 def shipped_names() -> tuple[str, ...]:
@@ -28,5 +29,11 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
                 "argument", "SCENARIO", repr(text), f"a TOML file or one of {', '.join(shipped_names())}"
             )
         with resources.as_file(resources.files("slam5g") / "scenarios" / f"{text}.toml") as path:
-            return parse_scenario(load_toml(path), f"{text}.toml")
-    return parse_scenario(load_toml(text), text)
+            return checked(parse_scenario(load_toml(path), f"{text}.toml"), f"{text}.toml")
+    return checked(parse_scenario(load_toml(text), text), text)
+
+
+def checked(scenario: Scenario, file: str) -> Scenario:
+    """The scenario, once the tables that upper floors resolve are valid too (its ``[phy]``)."""
+    phy_config(scenario, file)
+    return scenario

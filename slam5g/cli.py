@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import TextIO
 
 from slam5g import __version__
-from slam5g.catalog import load_scenario, shipped_names
+from slam5g.catalog import checked, load_scenario, shipped_names
 from slam5g.frontend.pmbm import FilterError
 from slam5g.model.documents import load_document
 from slam5g.model.estimator import ESTIMATOR_FORMAT, parse_estimator
@@ -226,7 +226,7 @@ def describe_file(path: str) -> str:
         (SCENARIO_FORMAT, LIKELIHOOD_FORMAT, MEASUREMENTS_FORMAT, RESULT_FORMAT, ESTIMATOR_FORMAT),
     )
     if kind == SCENARIO_FORMAT:
-        s = parse_scenario(data, path)
+        s = checked(parse_scenario(data, path), path)
         return (
             f"{path}: valid {kind} {s.name!r}: {s.steps} steps, {len(s.surfaces)} surfaces, "
             f"{len(s.scatterers)} scatterers"

@@ -139,3 +139,38 @@ def test_the_dataclass_refuses_nonsense():
     ]:
         with pytest.raises(ValueError, match=f"EstimatorConfig: {message}"):
             EstimatorConfig(**{**e.__dict__, **change})
+
+
+def test_a_scenario_with_an_estimator_table_reads_back_equal():
+    doc = paper_document()
+    doc["estimator"] = {
+        "detection_probability": 0.9,  # equal to the world's, but said: it stays
+        "prior_std": [1, 1, 0.1, 1],
+        "likelihood": {"MR": {"diffuse_std": 0.4}},
+    }
+    s = parse_scenario(doc, "s.toml")
+    again = parse_scenario(load_toml_text(scenario_to_dict(s)), "again.toml")
+    assert again == s and again.estimator == s.estimator
+    assert s.estimator_table["prior_std"] == [1.0, 1.0, 0.1, 1.0]
+    assert set(s.estimator_table) == {"detection_probability", "prior_std", "likelihood"}
+    moved = replace(s, sensor=replace(s.sensor, detection_probability=0.5))
+    assert moved.estimator.detection_probability == 0.9  # said in the table: not the world's
+
+
+def test_a_bad_phy_table_is_refused_by_the_loaders(tmp_path):
+    from slam5g.catalog import load_scenario as load
+    from slam5g.cli import main
+
+    doc = paper_document()
+    doc["phy"] = {"subcarriers": 1}
+    path = tmp_path / "s.toml"
+    path.write_text(toml_text(doc))
+    with pytest.raises(FormatError, match=r"s\.toml: phy, subcarriers: found 1"):
+        load(str(path))
+    assert main(["check", str(path)]) == 1
+
+
+def toml_text(doc: dict) -> str:
+    from slam5g.model.toml_writer import dumps
+
+    return dumps(doc)
