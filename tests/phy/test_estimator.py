@@ -1,0 +1,333 @@
+"""The cascade ESPRIT and the clustering: accuracy against the CRB, resolution, false alarms,
+unwrapping, clusters.  A reduced configuration (64 subcarriers, 4 x 4 arrays) by default; the
+paper's configuration under ``slow``."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from slam5g.model.geometry import az_el
+from slam5g.phy.array import direction, steering_from_frequencies
+from slam5g.phy.clusters import ClusterParams, cluster_paths
+from slam5g.phy.config import ArrayConfig, PhyConfig
+from slam5g.phy.crb import single_path_crb
+from slam5g.phy.estimator import (
+    EspritParams,
+    EstimatedPaths,
+    calibrate_threshold,
+    covariance_eigh,
+    detection_threshold,
+    duplicates,
+    estimate_paths,
+    hankel_covariance,
+    merge_delays,
+    noise_only_statistics,
+    refine_frequency,
+    unwrap_delays,
+)
+from slam5g.phy.paths import PathSet
+from slam5g.phy.signal import channel_tensor, observe
+
+REDUCED = PhyConfig(
+    subcarriers=64,
+    ue_array=ArrayConfig(rows=4, cols=4),
+    bs_array=ArrayConfig(rows=4, cols=4, boresight=(0.0, 0.0, -1.0)),
+)
+FULL = PhyConfig()
+
+
+def rayleigh(phy: PhyConfig) -> float:
+    """c/B [m]."""
+    return phy.unambiguous_delay / phy.subcarriers
+
+
+def gain_of(phy: PhyConfig, snr_db: float, phase: float | np.ndarray = 0.0) -> np.ndarray:
+    """|g| giving an integrated SNR |g|² N N_R N_T / σ² of ``snr_db``."""
+    cells = phy.subcarriers * phy.ue_array.elements * phy.bs_array.elements
+    return np.sqrt(10 ** (snr_db / 10) * phy.noise_variance / cells) * np.exp(1j * np.asarray(phase))
+
+
+def paths_of(phy: PhyConfig, toa, nu_rx, nu_tx, gain) -> PathSet:
+    """Paths with given TOAs [m] and spatial frequencies at the UE (vehicle frame) and the BS."""
+    toa = np.atleast_1d(np.asarray(toa, dtype=float))
+    n = len(toa)
+    rx, _ = az_el(direction(phy.ue_array, np.reshape(nu_rx, (n, 2))))
+    tx, _ = az_el(direction(phy.bs_array, np.reshape(nu_tx, (n, 2))))
+    z = np.column_stack([toa, rx, tx])
+    return PathSet.from_z(
+        np.atleast_1d(gain), z, np.zeros(n, np.int64), np.zeros(n, np.int64), np.zeros((n, 3))
+    )
+
+
+def observed(phy: PhyConfig, paths: PathSet, rng: np.random.Generator) -> np.ndarray:
+    return observe(channel_tensor(paths, phy), phy, rng)
+
+
+def single_path_errors(phy: PhyConfig, snr_db: float, trials: int, rng: np.random.Generator) -> dict:
+    """Errors of the strongest estimated path against one true path, with their bounds."""
+    err, norm_angles, gains = [], [], []
+    for _ in range(trials):
+        nu_r, nu_t = rng.uniform(-0.55, 0.55, 2), rng.uniform(-0.55, 0.55, 2)
+        toa = rng.uniform(300.0, 590.0)
+        g = gain_of(phy, snr_db, rng.uniform(0, 2 * np.pi))
+        paths = paths_of(phy, toa, nu_r, nu_t, g)
+        est = estimate_paths(observed(phy, paths, rng), phy)
+        assert len(est) >= 1
+        i = int(np.argmax(np.abs(est.gain)))
+        err.append(np.r_[est.toa[i] - toa, est.nu_rx[i] - nu_r, est.nu_tx[i] - nu_t])
+        bound = single_path_crb(phy, g, paths.aoa_az, paths.aoa_el, paths.aod_az, paths.aod_el)
+        dz = est.z[i] - paths.z[0]
+        dz[[1, 3]] = (dz[[1, 3]] + np.pi) % (2 * np.pi) - np.pi
+        norm_angles.append(dz[1:] / bound.std_z[0, 1:])
+        gains.append(est.gain[i] - g)
+    bound = single_path_crb(phy, gain_of(phy, snr_db), 0.0, 0.5, 0.0, -0.5)
+    crb = np.sqrt(np.r_[bound.toa, bound.nu_rx, bound.nu_tx])
+    return {
+        "ratio": np.sqrt(np.mean(np.square(err), axis=0)) / crb,
+        "angles": np.sqrt(np.mean(np.square(norm_angles), axis=0)),
+        "gain": np.sqrt(np.mean(np.abs(gains) ** 2) / (2 * bound.gain)),
+    }
+
+
+@pytest.mark.parametrize("snr_db", [40.0, 60.0])
+def test_a_single_path_is_estimated_within_twice_the_crb(snr_db):
+    """RMSE of τ and of the four spatial frequencies, 200 trials (relative s.e. of an RMSE ≈ 5 %),
+    an independent stream per SNR."""
+    out = single_path_errors(REDUCED, snr_db, 200, np.random.default_rng((20201207, int(snr_db))))
+    assert np.all(out["ratio"] <= 2.0), out
+    assert np.all(out["ratio"] >= 0.7), out  # an error-free "estimator" would be a bug too
+    assert np.all(out["angles"] <= 2.0), out  # the same in az/el, each trial against its own bound
+    assert out["gain"] <= 2.0, out
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("snr_db", [40.0, 60.0])
+def test_a_single_path_is_estimated_within_twice_the_crb_at_full_size(snr_db):
+    out = single_path_errors(FULL, snr_db, 200, np.random.default_rng((20201207, int(snr_db))))
+    assert np.all(out["ratio"] <= 2.0) and np.all(out["ratio"] >= 0.7), out
+    assert np.all(out["angles"] <= 2.0) and out["gain"] <= 2.0, out
+
+
+def pair_trials(
+    phy: PhyConfig,
+    rng: np.random.Generator,
+    separation: float,
+    dnu: float,
+    trials: int,
+    params: EspritParams | None = None,
+) -> tuple[float, float]:
+    """Two paths at 50 dB each, ``separation`` c/B apart in delay and ``dnu`` apart in ν_1 at both
+    arrays, random phases.  Returns the fraction with both found (within c/(4B) in delay and a
+    tenth of a Rayleigh width in ν at both ends) and the fraction with one estimate near them."""
+    both = one = 0
+    width = 1.0 / (phy.ue_array.rows * phy.ue_array.spacing)
+    for _ in range(trials):
+        nu_r, nu_t = rng.uniform(-0.3, 0.3, 2), rng.uniform(-0.3, 0.3, 2)
+        toa = rng.uniform(300.0, 500.0) + np.array([0.0, separation * rayleigh(phy)])
+        step = np.array([dnu / 2, 0.0])
+        rx, tx = np.stack([nu_r - step, nu_r + step]), np.stack([nu_t + step, nu_t - step])
+        paths = paths_of(phy, toa, rx, tx, gain_of(phy, 50.0, rng.uniform(0, 2 * np.pi, 2)))
+        est = estimate_paths(observed(phy, paths, rng), phy, params, reference=250.0)
+        near = np.abs(est.toa - toa.mean()) < separation * rayleigh(phy) / 2 + rayleigh(phy)
+        one += int(np.count_nonzero(near) == 1)
+        found = [
+            np.any(
+                (np.abs(est.toa - toa[k]) < rayleigh(phy) / 4)
+                & (np.max(np.abs(est.nu_rx - rx[k]), axis=1) < 0.1 * width)
+                & (np.max(np.abs(est.nu_tx - tx[k]), axis=1) < 0.1 * width)
+            )
+            for k in range(2)
+        ]
+        both += int(all(found))
+    return both / trials, one / trials
+
+
+def test_two_equal_angle_paths_two_rayleigh_cells_apart_are_resolved(rng):
+    both, _ = pair_trials(REDUCED, rng, separation=2.0, dnu=0.0, trials=200)
+    assert both >= 0.95
+
+
+def test_two_same_delay_paths_twice_the_beamwidth_apart_are_split_by_the_rank_test(rng):
+    width = 1.0 / (REDUCED.ue_array.rows * REDUCED.ue_array.spacing)
+    both, _ = pair_trials(REDUCED, rng, separation=0.0, dnu=2 * width, trials=100)
+    assert both >= 0.95
+
+
+def test_equal_angle_paths_a_quarter_cell_apart_come_out_as_one(rng):
+    """The documented limit: delays closer than ``resolution`` c/B (0.5) are one delay; with the
+    limit lowered, ESPRIT's own super-resolution separates the pair at this SNR."""
+    _, one = pair_trials(REDUCED, rng, separation=0.25, dnu=0.0, trials=100)
+    assert one >= 0.95
+    both, _ = pair_trials(
+        REDUCED, rng, separation=0.25, dnu=0.0, trials=100, params=EspritParams(resolution=0.05)
+    )
+    assert both >= 0.8
+
+
+def test_the_false_alarm_rate_is_the_design_rate(rng):
+    """P(≥ 1 path | noise only) over fresh noise tensors (not the calibration's shortcut), within
+    three standard errors of the design (binomial, the calibration's own sampling included)."""
+    params = EspritParams(false_alarm=0.05, calibration_trials=4000)
+    detection_threshold(REDUCED, params)
+    trials = 600
+    zero = np.zeros((REDUCED.subcarriers, REDUCED.ue_array.elements, REDUCED.bs_array.elements), complex)
+    alarms = sum(len(estimate_paths(observe(zero, REDUCED, rng), REDUCED, params)) > 0 for _ in range(trials))
+    rate, alpha = alarms / trials, params.false_alarm
+    se = math.sqrt(alpha * (1 - alpha) * (1 / trials + 1 / params.calibration_trials))
+    assert abs(rate - alpha) < 3 * se, (rate, alpha, se)
+
+
+def test_the_calibration_is_scale_free_reproducible_and_cached(rng):
+    params = EspritParams(false_alarm=0.1, calibration_trials=300, calibration_seed=7)
+    a = calibrate_threshold(64, 256, params, np.random.default_rng(7))
+    assert a == calibrate_threshold(64, 256, params, np.random.default_rng(7))
+    louder = PhyConfig(subcarriers=64, noise_psd=-100.0, ue_array=REDUCED.ue_array, bs_array=REDUCED.bs_array)
+    assert detection_threshold(REDUCED, params) == detection_threshold(louder, params) == a
+    t = noise_only_statistics(64, 256, params, 300, rng)
+    assert np.mean(t > a) == pytest.approx(0.1, abs=0.06)
+    assert detection_threshold(REDUCED, EspritParams(threshold=12.5)) == 12.5
+
+
+def test_a_wrapped_delay_comes_back_unwrapped(rng):
+    """Clock bias 300 m: a path 330 m long has TOA 630 m, observed modulo c/Δf as 30.4 m."""
+    bias = 300.0
+    far = paths_of(REDUCED, bias + 330.0, [0.2, -0.1], [-0.3, 0.2], gain_of(REDUCED, 50.0, 0.7))
+    est = estimate_paths(observed(REDUCED, far, rng), REDUCED, reference=bias)
+    assert len(est) == 1
+    assert est.toa[0] == pytest.approx(630.0, abs=0.05)
+    assert abs(est.gain[0] / far.gain[0] - 1) < 0.05  # the centred phase's sign is undone
+    without = estimate_paths(observed(REDUCED, far, rng), REDUCED)
+    assert without.toa[0] == pytest.approx(630.0 - REDUCED.unambiguous_delay, abs=0.05)
+    # against the strongest path (a LOS at 81 m) instead of a given reference
+    los = paths_of(REDUCED, bias + 81.0, [0.5, 0.3], [0.1, -0.6], gain_of(REDUCED, 60.0, 0.2))
+    est = estimate_paths(observed(REDUCED, PathSet.concatenate([los, far]), rng), REDUCED)
+    np.testing.assert_allclose(est.toa, [381.0, 630.0], atol=0.05)
+    assert abs(est.gain[1] / far.gain[0] - 1) < 0.05
+
+
+def test_unwrapping_and_merging_rules():
+    period = 600.0
+    toa, k = unwrap_delays(np.array([30.0, 295.0, 580.0, 1230.0]), 300.0, 10.0, period)
+    np.testing.assert_allclose(toa, [630.0, 295.0, 580.0, 630.0])
+    np.testing.assert_array_equal(k, [1, 0, 0, -1])
+    # runs spanning at most the tolerance, no chaining, across the wrap
+    np.testing.assert_allclose(
+        merge_delays(np.array([10.0, 10.4, 10.8, 11.2, 11.6]), 0.5, period), [10.2, 11.0, 11.6]
+    )
+    np.testing.assert_allclose(
+        merge_delays(np.array([599.9, 0.1, 300.0]), 0.5, period), [0.0, 300.0], atol=1e-9
+    )
+
+
+@pytest.mark.parametrize(("window", "columns"), [(7, 3), (8, 12)])
+def test_the_hankel_covariance_and_its_real_eigendecomposition(rng, window, columns):
+    y = rng.standard_normal((2 * window + 3, columns)) + 1j * rng.standard_normal((2 * window + 3, columns))
+    shifts = y.shape[0] - window + 1
+    r = sum(
+        np.outer(y[k : k + window, c], y[k : k + window, c].conj())
+        for k in range(shifts)
+        for c in range(columns)
+    )
+    r = 0.5 * (r + r.conj()[::-1, ::-1])
+    np.testing.assert_allclose(hankel_covariance(y, window), r, atol=1e-12 * np.abs(r).max())
+    lam, vec = covariance_eigh(r)
+    np.testing.assert_allclose(lam, np.linalg.eigvalsh(r), atol=1e-12 * lam.max())
+    np.testing.assert_allclose(r @ vec, vec * lam, atol=1e-12 * lam.max())
+    np.testing.assert_allclose(vec.conj().T @ vec, np.eye(window), atol=1e-12)
+
+
+def test_the_newton_step_converges_on_a_steering_vector(rng):
+    for array in (REDUCED.ue_array, ArrayConfig(rows=1, cols=5, spacing=0.4)):
+        truth = rng.uniform(-0.5, 0.5, (20, 2)) * [array.rows > 1, 1]
+        x = steering_from_frequencies(array, truth) * np.exp(2j * np.pi * rng.uniform(size=(20, 1)))
+        nu = truth + rng.uniform(-0.04, 0.04, (20, 2)) * [array.rows > 1, 1]
+        for _ in range(4):
+            nu = refine_frequency(array, x, nu)
+        np.testing.assert_allclose(nu, truth, atol=1e-9)
+
+
+def test_duplicates_keep_the_stronger_of_one_path_described_twice():
+    width = 1.0 / (4 * 0.5)  # the reduced arrays' Rayleigh width in ν
+    toa = np.array([400.0, 400.0 + 0.2 * rayleigh(REDUCED), 400.0, 470.0])
+    nu_rx = np.array([[0.1, 0.1], [0.1 + 0.2 * width, 0.1], [0.1 + 0.8 * width, 0.1], [0.1, 0.1]])
+    nu_tx = np.zeros((4, 2))
+    gain = np.array([0.5, 1.0, 1.0, 1.0])
+    np.testing.assert_array_equal(duplicates(toa, nu_rx, nu_tx, gain, REDUCED, 0.5), [1, 2, 3])
+
+
+def test_noise_only_and_malformed_inputs():
+    zero = np.zeros((REDUCED.subcarriers, 16, 16), complex)
+    assert len(estimate_paths(zero, REDUCED)) == 0
+    assert estimate_paths(zero, REDUCED).z.shape == (0, 5)
+    with pytest.raises(ValueError, match="expected"):
+        estimate_paths(zero[:, :8], REDUCED)
+    with pytest.raises(ValueError, match="false_alarm"):
+        EspritParams(false_alarm=1.5)
+    with pytest.raises(ValueError, match="window"):
+        EspritParams(window=80).window_for(64)
+
+
+# --- clusters --------------------------------------------------------------------------------------
+
+
+def estimated(toa, nu_rx, nu_tx) -> EstimatedPaths:
+    toa = np.asarray(toa, dtype=float)
+    zeros = np.zeros(len(toa))
+    return EstimatedPaths(
+        toa,
+        zeros,
+        zeros,
+        zeros,
+        zeros,
+        np.ones(len(toa), complex),
+        np.asarray(nu_rx, float),
+        np.asarray(nu_tx, float),
+    )
+
+
+def test_single_linkage_chains_and_sorts_by_toa():
+    # 0-1-2 chain in delay (50 m links) though 0 and 2 are 100 m apart; 3 is far in angle at the BS
+    paths = estimated(
+        [480.0, 430.0, 380.0, 400.0], [[0.1, 0.1]] * 4, [[0.0, 0.0], [0.05, 0.0], [0.1, 0.0], [0.6, 0.0]]
+    )
+    clusters = cluster_paths(paths, ClusterParams(delta_u=0.22))  # 3 is 0.5 away: beyond 0.22
+    assert len(clusters) == 2
+    np.testing.assert_array_equal(clusters.index[0], [2, 1, 0])
+    np.testing.assert_array_equal(clusters.index[1], [3])
+    np.testing.assert_allclose(clusters.z[0][:, 0], [380.0, 430.0, 480.0])
+    # a tighter delay scale breaks the chain
+    assert len(cluster_paths(paths, ClusterParams(delta_u=0.22, delta_tau=40.0))) == 4
+    assert len(cluster_paths(paths)) == 1  # the default delta_u = 0.5 links 3 (0.5 away) too
+    assert len(cluster_paths(estimated([], np.empty((0, 2)), np.empty((0, 2))))) == 0
+    assert len(cluster_paths(estimated([5.0], [[0.0, 0.0]], [[0.0, 0.0]]))) == 1
+
+
+def test_paths_from_two_sources_land_in_two_clusters_sorted_by_toa(rng):
+    """Two walls' worth of paths: a strong specular and weaker diffuse ones around it, far apart
+    in angle; estimated, then clustered."""
+    phy = REDUCED
+    groups = [
+        (
+            [401.0, 415.0, 432.0],
+            [[0.45, 0.1], [0.5, 0.18], [0.42, 0.2]],
+            [[-0.4, 0.2], [-0.35, 0.15], [-0.45, 0.1]],
+        ),
+        ([520.0, 538.0], [[-0.5, -0.3], [-0.45, -0.35]], [[0.35, -0.4], [0.45, -0.35]]),
+    ]
+    sets = []
+    for toa, nu_r, nu_t in groups:
+        snr = [50.0] + [42.0] * (len(toa) - 1)
+        sets.append(
+            paths_of(phy, toa, nu_r, nu_t, np.array([gain_of(phy, s, rng.uniform(0, 6.3)) for s in snr]))
+        )
+    est = estimate_paths(observed(phy, PathSet.concatenate(sets), rng), phy, reference=300.0)
+    clusters = cluster_paths(est, ClusterParams(delta_u=0.25, delta_tau=60.0))
+    assert len(clusters) == 2
+    for cluster, rows, (toa, _, _) in zip(clusters.z, clusters.index, groups, strict=True):
+        np.testing.assert_allclose(cluster, est.z[rows])
+        assert np.all(np.diff(cluster[:, 0]) >= 0)
+        np.testing.assert_allclose(cluster[:, 0], toa, atol=0.3)
+    np.testing.assert_array_equal(np.sort(np.concatenate(clusters.index)), np.arange(len(est)))
