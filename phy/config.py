@@ -35,6 +35,7 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
+
 from slam5g.model.fields import Place, integer, number, table, vector
 from slam5g.model.scenario import Scenario
 
@@ -47,7 +48,7 @@ BOLTZMANN = 1.380649e-23
 REFERENCE_TEMPERATURE = 290.0
 #: kT at 290 K [dBm/Hz] (-173.98).
 THERMAL_DBM_HZ = 10.0 * math.log10(BOLTZMANN * REFERENCE_TEMPERATURE * 1e3)
-#: The noise PSD presets [dBm/Hz] (docs/phy.md §Link budget): ``table1`` puts the LOS of the paper
+#: The noise PSD presets [dBm/Hz] (docs/phy.md §Configuration): ``table1`` puts the LOS of the paper
 #: scenario near the integrated SNR that Table I's BS row implies (about 55 dB); ``paper-printed``
 #: is the paper's printed 4.0049e-9 mW/Hz, which is kT in mW/GHz, 90 dB above thermal.
 NOISE_PRESETS = {

@@ -32,7 +32,6 @@ from slam5g.model.measurements import (
     write_measurements,
 )
 from slam5g.model.scenario import SCENARIO_FORMAT, parse_scenario
-from slam5g.model.simulate import SIMULATOR_STREAM, seed_stream, simulate
 
 EXIT_FILE_ERROR = 1
 EXIT_USAGE = 2
@@ -70,7 +69,13 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario)
     if args.steps is not None:
         scenario = scenario.truncated(args.steps)
-    m = simulate(scenario, seed_stream(args.seed, SIMULATOR_STREAM))
+    from slam5g.pipeline import simulate_measurements
+
+    if args.plot and not 1 <= args.plot_step <= scenario.steps:
+        raise UsageError(f"--plot-step is {args.plot_step}, expected 1..{scenario.steps}")
+    m, kept = simulate_measurements(
+        scenario, args.seed, args.channel, progress=sys.stderr.isatty(), keep_step=args.plot_step
+    )
     write_measurements(m, args.out)
     n_clusters = sum(len(s.clusters) for s in m.steps)
     print(
@@ -82,6 +87,13 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
         picture = plot_scenario(scenario, m, args.plot_step, args.plot)
         print(f"{picture}: scenario picture, step {args.plot_step}")
+        if kept is not None:
+            from slam5g.phy.config import phy_config
+            from slam5g.plots import plot_phy_step
+
+            power = Path(args.plot).with_name(Path(args.plot).stem + "-phy.png")
+            plot_phy_step(kept, phy_config(scenario), power)
+            print(f"{power}: delay-angle power of step {args.plot_step}, estimated paths by cluster")
     return 0
 
 
@@ -113,6 +125,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         seed=args.seed,
         estimator=read_estimator(args.estimator) if args.estimator else None,
         known_blockage=args.known_blockage,
+        channel=args.channel,
     )
     metrics = run(request, progress=sys.stderr.isatty())
     print(f"{args.out}: results of scenario {request.scenario.name!r}, seed {args.seed}")
@@ -271,6 +284,13 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--seed", type=_non_negative, default=0, help="random seed (default 0)")
     sim.add_argument("--steps", type=_positive, help="truncate the scenario to its first K steps")
     sim.add_argument("--out", required=True, help="measurement JSON file to write")
+    sim.add_argument(
+        "--channel",
+        default="table",
+        choices=("table", "phy"),
+        help="table: clusters drawn from the likelihood table (default); phy: the physical layer's "
+        "signal and channel-parameter estimator",
+    )
     sim.add_argument("--plot", metavar="PNG", help="also draw the scenario and one step's paths")
     sim.add_argument(
         "--plot-step", type=_positive, default=1, metavar="K", help="step drawn by --plot (default 1)"
@@ -319,6 +339,12 @@ def build_parser() -> argparse.ArgumentParser:
         "--known-blockage",
         action="store_true",
         help="tell the filter the scenario's LOS-blockage schedule (an oracle; by default it is not told)",
+    )
+    run.add_argument(
+        "--channel",
+        default="table",
+        choices=("table", "phy"),
+        help="simulated measurements from the likelihood table (default) or the physical layer",
     )
     run.add_argument("--steps", type=_positive, help="truncate to the first K steps")
     run.add_argument("--seed", type=_non_negative, default=0, help="random seed (default 0)")

@@ -21,6 +21,8 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
+from tqdm import tqdm
+
 from slam5g import __version__
 from slam5g.backend.bound import filter_bound, known_vehicle_bound
 from slam5g.backend.estimate import Bound, Estimate, attach_truth
@@ -61,6 +63,7 @@ class RunRequest:
     seed: int = 0
     estimator: EstimatorConfig | None = None
     known_blockage: bool = False
+    channel: str = "table"
 
     @property
     def estimator_config(self) -> EstimatorConfig:
@@ -72,14 +75,49 @@ class RunRequest:
         return config
 
 
-def load_measurements(request: RunRequest) -> Measurements:
+#: Where simulated measurements come from: the Table I generator, or the physical layer.
+CHANNELS = ("table", "phy")
+
+
+def simulate_measurements(
+    scenario: Scenario,
+    seed: int,
+    channel: str = "table",
+    progress: bool = False,
+    keep_step: int | None = None,
+) -> tuple[Measurements, Any]:
+    """A scenario's measurements on the simulator stream of ``seed``: drawn from the likelihood
+    table (``table``, docs/likelihood.md §Simulating clusters) or made by the physical layer's
+    channel and estimator (``phy``, docs/phy.md §Measurements); both share the true trajectory.
+    Also returns, for the physical layer, its record of step ``keep_step`` (else None)."""
+    rng = seed_stream(seed, SIMULATOR_STREAM)
+    if channel == "table":
+        return simulate(scenario, rng), None
+    if channel != "phy":
+        raise UsageError(f"--channel: found {channel!r}, expected one of {', '.join(CHANNELS)}")
+    from slam5g.phy.config import phy_config
+    from slam5g.phy.simulate import simulate_phy
+
+    kept = []
+
+    def on_step(step: Any) -> None:
+        bar.update()
+        if step.k == keep_step:
+            kept.append(step)
+
+    with tqdm(total=scenario.steps, desc="phy", unit="step", disable=not progress, leave=False) as bar:
+        m = simulate_phy(scenario, phy_config(scenario), rng, on_step)
+    return m, (kept[0] if kept else None)
+
+
+def load_measurements(request: RunRequest, progress: bool = False) -> Measurements:
     """Simulated (simulator stream of the seed) or read measurements, truncated to ``steps``;
     their time step and BS must be those of the estimator configuration."""
     scenario = request.scenario
     if request.measurements is None:
         if request.steps is not None:
             scenario = scenario.truncated(request.steps)
-        m = simulate(scenario, seed_stream(request.seed, SIMULATOR_STREAM))
+        m, _ = simulate_measurements(scenario, request.seed, request.channel, progress)
         name = f"scenario {scenario.name!r}"
     else:
         m = read_measurements(request.measurements)
@@ -103,6 +141,7 @@ def run_filter(
         "seed": request.seed,
         "steps": len(measurements.steps),
         "measurements": str(request.measurements) if request.measurements else "simulated",
+        "channel": None if request.measurements else request.channel,
         "estimator_stream": ESTIMATOR_STREAM[likelihood],
         "known_blockage": [list(r) for r in estimator.known_los_blocked],
         "estimator": estimator_to_dict(estimator),  # what the estimators assumed, whole
@@ -256,7 +295,7 @@ def run(request: RunRequest, progress: bool = False) -> list[dict[str, Any]]:
             "--known-blockage: the estimator configuration given with --estimator has its own "
             f"known_los_blocked {[list(r) for r in request.estimator.known_los_blocked]}; use one of them"
         )
-    measurements = load_measurements(request)
+    measurements = load_measurements(request, progress)
     if request.associations == "truth" and (measurements.truth is None or not labelled(measurements)):
         raise UsageError(
             "--associations truth needs the measurements' truth and a source label on every cluster"

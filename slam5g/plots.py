@@ -316,3 +316,77 @@ def plot_final_errors(estimates: list, path: str | Path) -> Path:
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return Path(path)
+
+
+def plot_phy_step(step, phy, path: str | Path) -> Path:
+    """The delay–angle power picture of one physical-layer step, with the estimated paths over it.
+
+    The observed channel H̃ (N, N_R, N_T) is taken to the delay domain (inverse DFT over the
+    subcarriers, bins of c / (N Δf)) and to the UE's beamspace (a zero-padded 2-D DFT over its
+    array axes, i.e. spatial frequencies ν); the power, summed over the BS's elements, is shown
+    against the delay (modulo c / Δf) and the AOA azimuth of each ν (the maximum over the ν of
+    an azimuth bin).  Estimated paths are marked by their cluster's label; the true paths' delay
+    and azimuth are the small grey dots.
+    """
+    h = np.asarray(step.observation)
+    n = h.shape[0]
+    rows, cols = phy.ue_array.rows, phy.ue_array.cols
+    delay = np.fft.ifft(h, axis=0)  # bin i ~ delay i * c / (N Δf) modulo c / Δf
+    pad = 32
+    beams = np.fft.fft2(delay.reshape(n, rows, cols, -1), s=(pad, pad), axes=(1, 2))
+    power = np.sum(np.abs(beams) ** 2, axis=-1)  # (N, pad, pad)
+    # a[(i, j)] = exp(j2π s (i' ν_1 + j' ν_2)) peaks in DFT bin q where q / pad = s ν (mod 1)
+    nu_axis = np.fft.fftfreq(pad) / phy.ue_array.spacing
+    n1, n2 = np.meshgrid(nu_axis, nu_axis, indexing="ij")
+    visible = n1**2 + n2**2 <= 1.0
+    a = np.asarray(phy.ue_array.axes, dtype=float)
+    direction = n1[..., None] * a[0] + n2[..., None] * a[1]
+    az = np.arctan2(direction[..., 1], direction[..., 0])
+    az_bins = np.linspace(-np.pi, np.pi, 121)
+    which = np.clip(np.digitize(az, az_bins) - 1, 0, len(az_bins) - 2)
+    image = np.full((n, len(az_bins) - 1), np.nan)
+    for b in range(len(az_bins) - 1):
+        cells = visible & (which == b)
+        if np.any(cells):
+            image[:, b] = power[:, cells].max(axis=1)
+    empty = np.all(np.isnan(image), axis=0)  # azimuths that no ν grid point falls in
+    if np.any(empty) and not np.all(empty):
+        centres = 0.5 * (az_bins[1:] + az_bins[:-1])
+        nearest = np.flatnonzero(~empty)[
+            np.argmin(np.abs(centres[empty, None] - centres[None, ~empty]), axis=1)
+        ]
+        image[:, empty] = image[:, nearest]
+    period = phy.unambiguous_delay
+    fig, ax = plt.subplots(figsize=(9, 5.5))
+    db = 10 * np.log10(image / np.nanmax(image))
+    mesh = ax.imshow(
+        db,
+        origin="lower",
+        aspect="auto",
+        extent=(-np.pi, np.pi, 0.0, period),
+        vmin=-50,
+        vmax=0,
+        cmap="viridis",
+    )
+    fig.colorbar(mesh, ax=ax, label="power [dB, relative]")
+    ax.scatter(step.paths.aoa_az, np.mod(step.paths.toa, period), s=2, c="0.85", label="true paths")
+    for z, label in zip(step.clusters.z, step.labels, strict=True):
+        kind = label.split(":")[0]
+        colour = TYPE_COLOURS.get(kind, CLUTTER_COLOUR)
+        ax.plot(z[:, 1], np.mod(z[:, 0], period), "o", mfc="none", mec=colour, ms=7)
+        ax.annotate(
+            label,
+            (z[0, 1], np.mod(z[0, 0], period)),
+            color=colour,
+            fontsize=8,
+            xytext=(4, 4),
+            textcoords="offset points",
+        )
+    ax.set_xlabel("AOA azimuth (vehicle frame) [rad]")
+    ax.set_ylabel(f"delay modulo {period:.1f} m [m]")
+    ax.set_title(f"step {step.k}: observed power, estimated paths by cluster label")
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

@@ -1,0 +1,104 @@
+"""Truth labels of estimated clusters: the energy association of docs/phy.md §Labels.
+
+An estimated path l collects, from each true source i (the BS, a landmark), the energy of that
+source's paths inside l's resolution cell:
+
+.. math::
+    E_i(l) = \\sum_{p \\in i} |g_p|^2\\, K_\\tau(\\hat\\tau_l - \\tau_p)\\,
+             K_R(\\hat\\nu_{R,l} - \\nu_{R,p})\\, K_T(\\hat\\nu_{T,l} - \\nu_{T,p}),
+
+with K the normalised Fejér kernels of the subcarrier grid and of each array axis
+(K(0) = 1; the first zeros one resolution cell away):
+K_τ(Δ) = |Σ_n e^{-j2π n' Δf Δ / c}|² / N² and, per axis with M elements and spacing s,
+K(Δν) = |Σ_i e^{j2π s i' Δν}|² / M².  A cluster is labelled with the source that holds the
+largest share of Σ_{l ∈ cluster} E_i(l); a cluster whose best source brings less than
+``min_snr`` of integrated SNR into its cells (E · N N_R N_T / σ²) is clutter.
+
+These labels are truth: they go to metrics and bounds only, never to an estimator.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from slam5g.model.geometry import unit_vector
+from slam5g.phy.array import spatial_frequencies
+from slam5g.phy.clusters import Clusters
+from slam5g.phy.config import SPEED_OF_LIGHT, ArrayConfig, PhyConfig
+from slam5g.phy.estimator import EstimatedPaths
+from slam5g.phy.paths import BS_SOURCE, PathSet
+
+Array = NDArray[np.float64]
+
+CLUTTER = "clutter"
+
+
+@dataclass(frozen=True)
+class LabelParams:
+    """min_snr : the integrated SNR [linear] a source must bring into a cluster's cells for the
+    cluster to be that source's rather than clutter."""
+
+    min_snr: float = 10.0
+
+    def __post_init__(self) -> None:
+        if not (np.isfinite(self.min_snr) and self.min_snr > 0):
+            raise ValueError(f"LabelParams: min_snr {self.min_snr}, expected a number > 0")
+
+
+def fejer(x: Array, count: int) -> Array:
+    """|Σ_{i'} e^{j2π i' x}|² / count² over centred indices i' (count of them), = 1 at x = 0.
+
+    ``x`` is the phase step in cycles; the kernel is periodic with period 1.
+    """
+    x = np.asarray(x, dtype=float)
+    den = count * np.sin(np.pi * x)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        k = np.where(np.abs(den) > 1e-12, (np.sin(np.pi * count * x) / den) ** 2, 1.0)
+    return k
+
+
+def _array_kernel(array: ArrayConfig, dnu: Array) -> Array:
+    """Product over the two axes of the array's Fejér kernels for frequency offsets (..., 2)."""
+    return fejer(array.spacing * dnu[..., 0], array.rows) * fejer(array.spacing * dnu[..., 1], array.cols)
+
+
+def cell_energy(estimated: EstimatedPaths, truth: PathSet, phy: PhyConfig) -> Array:
+    """(K, L) |g_p|² K_τ K_R K_T of every true path p in the cell of every estimated path l."""
+    nu_r = spatial_frequencies(phy.ue_array, unit_vector(truth.aoa_az, truth.aoa_el)[0])
+    nu_t = spatial_frequencies(phy.bs_array, unit_vector(truth.aod_az, truth.aod_el)[0])
+    step = phy.subcarrier_spacing / SPEED_OF_LIGHT  # cycles per metre of delay and subcarrier
+    k_tau = fejer((estimated.toa[:, None] - truth.toa[None, :]) * step, phy.subcarriers)
+    k_r = _array_kernel(phy.ue_array, estimated.nu_rx[:, None, :] - nu_r[None, :, :])
+    k_t = _array_kernel(phy.bs_array, estimated.nu_tx[:, None, :] - nu_t[None, :, :])
+    return truth.power[None, :] * k_tau * k_r * k_t
+
+
+def cluster_labels(
+    clusters: Clusters,
+    estimated: EstimatedPaths,
+    truth: PathSet,
+    landmarks: list[tuple[str, Array]],
+    phy: PhyConfig,
+    params: LabelParams | None = None,
+) -> list[str]:
+    """The ``source`` label of each cluster: "BS", "TYPE:j" (landmark j of ``landmarks``, the
+    scenario's order) or "clutter" (module docstring)."""
+    params = params or LabelParams()
+    if not len(clusters):
+        return []
+    sources = np.unique(truth.source)
+    energy = cell_energy(estimated, truth, phy)  # (K, L)
+    per_source = np.stack([energy[:, truth.source == s].sum(axis=1) for s in sources], axis=-1)  # (K, S)
+    scale = phy.subcarriers * phy.ue_array.elements * phy.bs_array.elements / phy.noise_variance
+    labels = []
+    for rows in clusters.index:
+        totals = per_source[rows].sum(axis=0) if len(sources) else np.zeros(0)
+        if not len(totals) or totals.max() * scale < params.min_snr:
+            labels.append(CLUTTER)
+            continue
+        source = int(sources[int(np.argmax(totals))])
+        labels.append("BS" if source == BS_SOURCE else f"{landmarks[source][0]}:{source}")
+    return labels

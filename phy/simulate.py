@@ -1,0 +1,94 @@
+"""Measurements through the physical layer: paths → observed channel → estimated paths →
+clusters, written as ordinary ``slam5g-measurements/1`` data (docs/phy.md §Measurements).
+
+Per step k at the true state s_k: the geometric path set (:func:`~slam5g.phy.geometric.
+geometric_paths`), its channel tensor and the noisy observation of the averaged beam sweep
+(:mod:`~slam5g.phy.signal`), the cascade ESPRIT estimate (:func:`~slam5g.phy.estimator.
+estimate_paths`), the clusters (:func:`~slam5g.phy.clusters.cluster_paths`), and their truth
+labels (:func:`~slam5g.phy.labels.cluster_labels`).  Detection and clutter are what the
+estimator makes of the signal: the scenario's ``detection_probability`` and clutter model
+are not used here (they stay the table generator's and the estimators' assumptions); its
+``los_blocked`` schedule removes the LOS path.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+from threadpoolctl import threadpool_limits
+
+from slam5g.model.measurements import Cluster, Measurements, Step, Truth
+from slam5g.model.scenario import Scenario
+from slam5g.model.simulate import true_trajectory
+from slam5g.phy.clusters import ClusterParams, Clusters, cluster_paths
+from slam5g.phy.config import PhyConfig
+from slam5g.phy.estimator import EstimatedPaths, estimate_paths
+from slam5g.phy.geometric import geometric_paths
+from slam5g.phy.labels import LabelParams, cluster_labels
+from slam5g.phy.paths import PathSet
+from slam5g.phy.signal import channel_tensor, observe
+
+
+@dataclass(frozen=True, eq=False)
+class PhyStep:
+    """Everything one step of the physical layer produced: the true paths, the observation, the
+    estimated paths, their clusters and labels (for plots and calibration)."""
+
+    k: int
+    paths: PathSet
+    observation: np.ndarray
+    estimated: EstimatedPaths
+    clusters: Clusters
+    labels: tuple[str, ...]
+
+    def step(self) -> Step:
+        """The step as measurement data: each cluster's paths (sorted by TOA) and its label."""
+        return Step(
+            self.k, tuple(Cluster(z, label) for z, label in zip(self.clusters.z, self.labels, strict=True))
+        )
+
+
+def phy_step(
+    scenario: Scenario,
+    phy: PhyConfig,
+    k: int,
+    state: np.ndarray,
+    rng: np.random.Generator,
+    clustering: ClusterParams | None = None,
+    labelling: LabelParams | None = None,
+) -> PhyStep:
+    """One step of the physical layer at the true state (7,) of step k (1-based)."""
+    paths = geometric_paths(scenario, phy, k, state, rng)
+    observation = observe(channel_tensor(paths, phy), phy, rng)
+    estimated = estimate_paths(observation, phy)
+    clusters = cluster_paths(estimated, clustering)
+    labels = cluster_labels(clusters, estimated, paths, scenario.landmarks(), phy, labelling)
+    return PhyStep(k, paths, observation, estimated, clusters, tuple(labels))
+
+
+def simulate_phy(
+    scenario: Scenario,
+    phy: PhyConfig,
+    rng: np.random.Generator,
+    on_step: Callable[[PhyStep], None] | None = None,
+) -> Measurements:
+    """Measurements of a scenario through the physical layer, with truth and labels.
+
+    ``rng`` should be the simulator stream of the seed (``seed_stream(seed, 0)``): the true
+    trajectory is drawn first, as by the table generator, so both channels of a seed share it.
+    ``on_step`` is called with each finished step (progress, or keeping one for a picture).
+    """
+    states = true_trajectory(scenario, rng)
+    steps = []
+    # the estimator's many small dense products run several times faster on one BLAS thread
+    # than on threads that compete for the machine's cores
+    with threadpool_limits(limits=1, user_api="blas"):
+        for k in range(1, scenario.steps + 1):
+            done = phy_step(scenario, phy, k, states[k - 1], rng)
+            steps.append(done.step())
+            if on_step is not None:
+                on_step(done)
+    truth = Truth(states, tuple((kind, x) for kind, x in scenario.landmarks()))
+    return Measurements(scenario.dt, scenario.bs, tuple(steps), truth)

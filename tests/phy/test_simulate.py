@@ -1,0 +1,89 @@
+"""Measurements through the physical layer: the paper scenario's first step, and the command
+line from a simulated file to the estimators (docs/phy.md §Measurements)."""
+
+from __future__ import annotations
+
+import json
+from collections import Counter
+
+import numpy as np
+import pytest
+from threadpoolctl import threadpool_limits
+
+from slam5g.catalog import load_scenario
+from slam5g.cli import main
+from slam5g.model.channel import channel
+from slam5g.model.geometry import wrap_channel
+from slam5g.model.measurements import parse_source, read_measurements
+from slam5g.model.simulate import seed_stream
+from slam5g.phy.config import SPEED_OF_LIGHT, phy_config
+from slam5g.phy.simulate import phy_step
+
+PAPER = load_scenario("paper")
+
+
+@pytest.fixture(scope="module")
+def first_step():
+    with threadpool_limits(limits=1, user_api="blas"):
+        return phy_step(
+            PAPER, phy_config(PAPER), 1, np.asarray(PAPER.vehicle.initial_state), seed_stream(0, 0)
+        )
+
+
+def test_the_first_step_of_the_paper_scenario_has_a_cluster_per_source(first_step):
+    """Seed 0, the table1 noise preset: one cluster for the BS and for each of the four walls,
+    labelled by energy; the BS and the smooth wall give one path each, the rough walls several."""
+    labels = Counter(first_step.labels)
+    assert labels == Counter({"BS": 1, "SM:0": 1, "MR:1": 1, "MR:3": 1, "VR:2": 1})
+    size = dict(zip(first_step.labels, (len(z) for z in first_step.clusters.z), strict=True))
+    assert size["BS"] == size["SM:0"] == 1 and min(size["MR:1"], size["MR:3"], size["VR:2"]) >= 2
+    for z in first_step.clusters.z:
+        assert np.all(np.diff(z[:, 0]) >= 0)  # sorted by TOA: path 0 is z⁰
+
+
+def test_first_paths_against_the_model(first_step):
+    """The specular single-path sources within 3 Table-I standard deviations of h in delay (and
+    the smooth wall in every component); a rough wall's first path within half a delay
+    resolution cell c / (2B) before its specular delay (unresolved diffuse paths pull the
+    estimate) and less than a cluster's delay extent behind it (VR reflects nothing
+    specularly, R = 0: its first detected path is diffuse)."""
+    half_cell = 0.5 * SPEED_OF_LIGHT / phy_config(PAPER).bandwidth
+    state = np.asarray(PAPER.vehicle.initial_state)
+    landmarks = PAPER.landmarks()
+    for z, label in zip(first_step.clusters.z, first_step.labels, strict=True):
+        kind, j = parse_source(label)
+        x = PAPER.bs if kind == "BS" else landmarks[j][1]
+        row = PAPER.likelihood[kind]
+        h, _, _ = channel(kind, x, state, PAPER.bs)
+        r = wrap_channel(z[0] - h - row.bias) / row.std
+        if kind == "BS":
+            assert abs(r[0]) <= 3
+        elif kind == "SM":
+            assert np.all(np.abs(r) <= 3)
+        else:
+            assert -half_cell <= z[0, 0] - h[0] <= 60.0
+
+
+def test_a_phy_measurement_file_runs_end_to_end(tmp_path, capsys):
+    m = tmp_path / "m.json"
+    assert main(["simulate", "paper", "--channel", "phy", "--steps", "3", "--out", str(m)]) == 0
+    assert main(["check", str(m)]) == 0
+    data = read_measurements(m)
+    assert len(data.steps) == 3 and data.truth is not None
+    assert all(c.source is not None for s in data.steps for c in s.clusters)
+    out = tmp_path / "out"
+    argv = [
+        "run",
+        "--measurements",
+        str(m),
+        "--particles",
+        "30",
+        "--likelihood",
+        "all-paths",
+        "--out",
+        str(out),
+    ]
+    assert main(argv) == 0
+    metrics = json.loads((out / "metrics.json").read_text())["results"]
+    assert {r["backend"] for r in metrics} == {"filter", "smoother"}
+    assert metrics[0]["vehicle"]["position_mae"] < 0.5
