@@ -14,6 +14,7 @@ import warnings
 
 import numpy as np
 from numpy.typing import NDArray
+
 from slam5g.backend.estimate import Bound
 from slam5g.model.channel import channel, scatter_channel
 from slam5g.model.environment import incidence_point, scatterer_visible, surface_plane, surface_visible

@@ -12,6 +12,7 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
+
 from slam5g.frontend.hypotheses import Hypothesis
 from slam5g.model.measurements import Truth
 

@@ -16,6 +16,8 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
+from tqdm import tqdm
+
 from slam5g.backend.estimate import (
     Estimate,
     FilterRun,
@@ -33,7 +35,6 @@ from slam5g.frontend.sensor import StepClusters
 from slam5g.model.estimator import EstimatorConfig
 from slam5g.model.fields import UsageError
 from slam5g.model.measurements import Measurements
-from tqdm import tqdm
 
 Array = NDArray[np.float64]
 

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 from numpy.typing import NDArray
+
 from slam5g.frontend.hypotheses import Hypothesis, Track
 from slam5g.model.fields import UsageError
 from slam5g.model.inverse import scatter_point, virtual_anchor_from_path

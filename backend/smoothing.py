@@ -28,6 +28,7 @@ from typing import Any
 import gtsam
 import numpy as np
 from numpy.typing import NDArray
+
 from slam5g.backend.estimate import (
     Bound,
     Estimate,

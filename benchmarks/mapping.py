@@ -21,9 +21,9 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
-from slam5g.model.simulate import SIMULATOR_STREAM
 
 import slam5g
+from slam5g.model.simulate import SIMULATOR_STREAM
 
 ROOT = Path(__file__).resolve().parents[1]
 TEST_SCENARIOS = ROOT / "tests" / "data" / "scenarios"

@@ -28,9 +28,8 @@ import numpy as np
 
 def run_config(args: tuple[int, str, int, int, float]) -> dict:
     particles, variant, seed, steps, min_type_weight = args
-    from slam5g.model.simulate import SIMULATOR_STREAM
-
     import slam5g
+    from slam5g.model.simulate import SIMULATOR_STREAM
     from slam5g.pipeline import ESTIMATOR_STREAM
 
     scenario = slam5g.load_scenario("paper").truncated(steps)

@@ -18,10 +18,10 @@ import time
 from pathlib import Path
 
 import numpy as np
-from slam5g.backend.smoothing import batch, online
-from slam5g.model.simulate import SIMULATOR_STREAM
 
 import slam5g
+from slam5g.backend.smoothing import batch, online
+from slam5g.model.simulate import SIMULATOR_STREAM
 from slam5g.pipeline import ESTIMATOR_STREAM
 
 

@@ -29,10 +29,10 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
-from slam5g.backend.hypothesis import from_truth
-from slam5g.model.simulate import SIMULATOR_STREAM
 
 import slam5g
+from slam5g.backend.hypothesis import from_truth
+from slam5g.model.simulate import SIMULATOR_STREAM
 from slam5g.pipeline import ESTIMATOR_STREAM, smoother_bound
 from slam5g.report import interval
 

@@ -16,9 +16,9 @@ import argparse
 from pathlib import Path
 
 import numpy as np
-from slam5g.model.simulate import SIMULATOR_STREAM
 
 import slam5g
+from slam5g.model.simulate import SIMULATOR_STREAM
 from slam5g.plots import plot_gospa_overall, plot_gospa_per_type
 
 VARIANTS = ("all-paths", "specular")

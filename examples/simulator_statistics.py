@@ -18,13 +18,13 @@ import argparse
 from pathlib import Path
 
 import numpy as np
+
+import slam5g
 from slam5g.model.channel import channel
 from slam5g.model.geometry import wrap_channel
 from slam5g.model.inverse import diffuse_distance
 from slam5g.model.measurements import parse_source
 from slam5g.model.simulate import SIMULATOR_STREAM
-
-import slam5g
 
 
 def gather(

@@ -39,10 +39,10 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
-from slam5g.model.simulate import SIMULATOR_STREAM
 
 import slam5g
 from slam5g.metrics import FIRST_SCORED_STEP
+from slam5g.model.simulate import SIMULATOR_STREAM
 from slam5g.pipeline import ESTIMATOR_STREAM
 from slam5g.report import interval
 

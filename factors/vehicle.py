@@ -9,6 +9,7 @@ from __future__ import annotations
 import gtsam
 import numpy as np
 from numpy.typing import ArrayLike
+
 from slam5g.factors.adapter import custom_factor
 from slam5g.model.geometry import wrap
 from slam5g.model.vehicle import transition

@@ -25,6 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 from scipy.special import logsumexp
+
 from slam5g.frontend.params import PmbmParams
 from slam5g.frontend.sensor import AOD_ROWS, StepClusters, cluster_sums, condition, detection_probability
 from slam5g.model.inverse import scatter_point, virtual_anchor_from_path

@@ -16,6 +16,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numpy.typing import NDArray
 from scipy.special import logsumexp
+
 from slam5g.model.fields import UsageError
 
 if TYPE_CHECKING:

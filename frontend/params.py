@@ -9,6 +9,7 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
+
 from slam5g.model.estimator import EstimatorConfig
 from slam5g.model.likelihood import ClutterModel, LikelihoodModel, Variant
 

@@ -27,6 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
+
 from slam5g.frontend.assignment import kbest_iter
 from slam5g.frontend.bernoulli import AssociationLog, Bernoullis
 from slam5g.frontend.birth import newborn_gaussians, newborns

@@ -17,6 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
+
 from slam5g.frontend.params import PmbmParams
 from slam5g.frontend.sensor import StepClusters
 from slam5g.model.channel import channel

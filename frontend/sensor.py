@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+
 from slam5g.frontend.gaussian import RowSums, inverse, row_sums, update
 from slam5g.model.channel import channel
 from slam5g.model.environment import scatterer_visible, surface_visible

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+
 from slam5g.model.environment import incidence_point
 from slam5g.model.geometry import az_el, norm_and_gradient, wrap
 from slam5g.model.vehicle import CLOCK_BIAS, HEADING

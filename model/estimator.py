@@ -37,6 +37,7 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
+
 from slam5g.model.documents import load_toml, write_atomic
 from slam5g.model.environment import LANDMARK_TYPES
 from slam5g.model.fields import Place, entry, format_field, integer, number, sequence, table, text, vector

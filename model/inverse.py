@@ -12,6 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+
 from slam5g.model.environment import surface_plane
 from slam5g.model.geometry import unit_vector
 from slam5g.model.vehicle import CLOCK_BIAS, HEADING

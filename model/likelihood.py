@@ -19,6 +19,7 @@ from typing import Literal
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+
 from slam5g.model.channel import channel
 from slam5g.model.geometry import wrap_channel
 from slam5g.model.inverse import diffuse_distance

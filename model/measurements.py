@@ -24,6 +24,7 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
+
 from slam5g.model.channel import CHANNEL_FIELDS
 from slam5g.model.documents import load_json, write_atomic
 from slam5g.model.environment import LANDMARK_TYPES

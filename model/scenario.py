@@ -52,6 +52,7 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
+
 from slam5g.model.documents import load_toml
 from slam5g.model.environment import SURFACE_TYPES, Scatterer, Surface, surface_plane
 from slam5g.model.estimator import TABLE_FIELDS, EstimatorConfig, explicit_fields, parse_fields

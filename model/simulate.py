@@ -27,6 +27,7 @@ from types import MappingProxyType
 
 import numpy as np
 from numpy.typing import NDArray
+
 from slam5g.model.channel import channel, scatter_channel
 from slam5g.model.environment import incidence_point, scatterer_visible, surface_plane, surface_visible
 from slam5g.model.geometry import wrap

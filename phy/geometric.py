@@ -38,6 +38,7 @@ from types import MappingProxyType
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.special import ndtr, ndtri, roots_legendre
+
 from slam5g.model.channel import los_channel, scatter_channel, surface_channel
 from slam5g.model.environment import (
     Surface,

@@ -10,11 +10,11 @@ import sys
 from pathlib import Path
 
 import pytest
+
+from slam5g.catalog import load_scenario
 from slam5g.model.estimator import write_estimator
 from slam5g.model.measurements import write_measurements
 from slam5g.model.simulate import seed_stream, simulate
-
-from slam5g.catalog import load_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
 README = (ROOT / "README.md").read_text()

@@ -8,15 +8,15 @@ CI-sized subset of its seeds (marked ``ci``; ``.ci/run`` runs ``pytest -m "slow 
 
 import numpy as np
 import pytest
+
 from slam5g.backend.filtering import filter_known_vehicle, filter_slam
 from slam5g.backend.hypothesis import from_truth
 from slam5g.backend.smoothing import GraphModel, cramer_rao, smooth
+from slam5g.catalog import load_scenario
 from slam5g.frontend.params import PmbmParams
 from slam5g.frontend.particles import ParticleParams
-from slam5g.model.simulate import SIMULATOR_STREAM, seed_stream, simulate
-
-from slam5g.catalog import load_scenario
 from slam5g.metrics import evaluate
+from slam5g.model.simulate import SIMULATOR_STREAM, seed_stream, simulate
 from slam5g.pipeline import ESTIMATOR_STREAM
 
 pytestmark = pytest.mark.slow

@@ -1,10 +1,11 @@
 import numpy as np
+from support import BS, STATE
+
 from slam5g.backend.bound import landmark_information, landmark_std, vehicle_bound
 from slam5g.model.channel import los_channel, surface_channel
 from slam5g.model.likelihood import TABLE_I
 from slam5g.model.measurements import Cluster, Measurements, Step, Truth
 from slam5g.model.vehicle import trajectory, transition
-from support import BS, STATE
 
 Q = np.array([0.2, 0.2, 1e-3, 0.2])
 PRIOR = np.array([0.3, 0.3, 0.03, 0.3])

@@ -7,6 +7,7 @@ import gtsam
 import numpy as np
 import pytest
 from scipy.stats import chi2
+
 from slam5g.backend.filtering import filter_slam
 from slam5g.backend.hypothesis import from_truth
 from slam5g.backend.smoothing import (
@@ -18,6 +19,7 @@ from slam5g.backend.smoothing import (
     online,
     state_key,
 )
+from slam5g.catalog import load_scenario
 from slam5g.frontend.hypotheses import Selection, from_filter, select
 from slam5g.frontend.params import PmbmParams
 from slam5g.frontend.particles import ParticleParams
@@ -26,8 +28,6 @@ from slam5g.model.geometry import wrap
 from slam5g.model.measurements import Cluster, Measurements, Step, parse_source
 from slam5g.model.simulate import seed_stream, simulate
 from slam5g.model.vehicle import ESTIMATED
-
-from slam5g.catalog import load_scenario
 
 SCENARIO = load_scenario("paper").truncated(10)
 
@@ -240,6 +240,7 @@ def test_the_selected_hypotheses_are_the_heaviest_distinct_pairs():
     """Replayed to the last step before its resampling, on ambiguous data (p_D 0.6, 20 clutter
     clusters a step), against a brute-force grouping of every pair by its associations."""
     from scipy.special import logsumexp
+
     from slam5g.backend.filtering import step_clusters
     from slam5g.frontend.hypotheses import best_pair, ranked_pairs
     from slam5g.frontend.particles import ParticleSlam

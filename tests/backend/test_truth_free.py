@@ -8,15 +8,15 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+
 from slam5g.backend.estimate import Estimate
 from slam5g.backend.filtering import filter_known_vehicle, filter_slam
 from slam5g.backend.smoothing import GraphModel, smooth
+from slam5g.catalog import load_scenario
 from slam5g.frontend.params import PmbmParams
 from slam5g.frontend.particles import ParticleParams
 from slam5g.model.measurements import Cluster, Measurements, Step, Truth
 from slam5g.model.simulate import SIMULATOR_STREAM, seed_stream, simulate
-
-from slam5g.catalog import load_scenario
 
 SCENARIO = load_scenario("paper").truncated(8)
 

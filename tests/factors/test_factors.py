@@ -3,6 +3,8 @@
 import gtsam
 import numpy as np
 import pytest
+from support import BS, STATE, random_geometry
+
 from slam5g.factors import (
     FactorShapeError,
     channel_factor,
@@ -16,7 +18,6 @@ from slam5g.model.channel import channel, los_channel, scatter_channel
 from slam5g.model.environment import incidence_point, surface_plane
 from slam5g.model.likelihood import TABLE_I
 from slam5g.model.vehicle import transition
-from support import BS, STATE, random_geometry
 
 X = STATE[[0, 1, 3, 6]]
 VA = np.array([0.0, 200.0, 40.0])

@@ -2,6 +2,7 @@ import itertools
 
 import numpy as np
 import pytest
+
 import slam5g.frontend.assignment as assignment_module
 from slam5g.frontend.assignment import blocks, kbest
 

@@ -1,5 +1,6 @@
 import numpy as np
 from scipy import stats
+
 from slam5g.frontend.gaussian import mahalanobis, row_sums, update
 
 

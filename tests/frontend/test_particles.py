@@ -8,6 +8,9 @@ from dataclasses import replace
 import numpy as np
 import pytest
 from scipy import stats
+from support import BS, STATE
+
+from slam5g.catalog import load_scenario
 from slam5g.frontend.params import PmbmParams
 from slam5g.frontend.particles import (
     ParticleParams,
@@ -22,9 +25,6 @@ from slam5g.frontend.sensor import StepClusters
 from slam5g.model.channel import los_channel, surface_channel
 from slam5g.model.likelihood import TABLE_I, ClutterModel
 from slam5g.model.simulate import seed_stream, simulate
-from support import BS, STATE
-
-from slam5g.catalog import load_scenario
 
 
 def test_one_particle_at_the_truth_is_the_mapping_filter():

@@ -6,6 +6,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 from scipy import stats
+from support import BS, STATE, reference_diffuse_distance
+
 from slam5g.frontend.params import PmbmParams
 from slam5g.frontend.pmbm import PmbmFilter
 from slam5g.frontend.sensor import StepClusters
@@ -14,7 +16,6 @@ from slam5g.model.channel import los_channel, surface_channel
 from slam5g.model.inverse import virtual_anchor_from_path
 from slam5g.model.likelihood import TABLE_I, ClutterModel
 from slam5g.model.simulate import diffuse_paths
-from support import BS, STATE, reference_diffuse_distance
 
 CLUTTER = ClutterModel(1.0, (0.0, 600.0))
 C = 1.0 / (600 * 4 * np.pi**4)  # clutter intensity

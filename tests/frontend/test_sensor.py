@@ -2,12 +2,13 @@
 
 import numpy as np
 import pytest
+from support import BS, STATE
+
 from slam5g.frontend.sensor import StepClusters, _regression, cluster_sums, condition
 from slam5g.model.channel import surface_channel
 from slam5g.model.inverse import diffuse_distance
 from slam5g.model.likelihood import TABLE_I
 from slam5g.model.simulate import diffuse_paths
-from support import BS, STATE
 
 VA = np.array([0.0, 200.0, 40.0])
 

@@ -6,6 +6,7 @@ import math
 from collections.abc import Callable
 
 import numpy as np
+
 from slam5g.model.environment import virtual_anchor_from_plane
 
 # The paper scenario's geometry, used by many tests.

@@ -1,14 +1,5 @@
 import numpy as np
 import pytest
-from slam5g.model.channel import channel, los_channel, scatter_channel, surface_channel
-from slam5g.model.environment import (
-    incidence_point,
-    signed_distance,
-    surface_plane,
-    surface_visible,
-    virtual_anchor_from_plane,
-)
-from slam5g.model.geometry import wrap_channel
 from support import (
     BS,
     ESTIMATED,
@@ -20,6 +11,16 @@ from support import (
     reference_scatter,
     reference_surface,
 )
+
+from slam5g.model.channel import channel, los_channel, scatter_channel, surface_channel
+from slam5g.model.environment import (
+    incidence_point,
+    signed_distance,
+    surface_plane,
+    surface_visible,
+    virtual_anchor_from_plane,
+)
+from slam5g.model.geometry import wrap_channel
 
 
 def test_virtual_anchor_plane_round_trip(rng):

@@ -8,6 +8,8 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+
+from slam5g.catalog import load_scenario
 from slam5g.model.estimator import (
     EstimatorConfig,
     estimator_to_dict,
@@ -18,8 +20,6 @@ from slam5g.model.estimator import (
 from slam5g.model.fields import FormatError
 from slam5g.model.scenario import parse_scenario, scenario_to_dict
 from slam5g.model.vehicle import ESTIMATED
-
-from slam5g.catalog import load_scenario
 
 
 def paper_document() -> dict:

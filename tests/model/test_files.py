@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
 from slam5g.model.environment import Scatterer
 from slam5g.model.fields import FormatError
 from slam5g.model.likelihood import TABLE_I

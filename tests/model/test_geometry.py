@@ -1,6 +1,7 @@
 import numpy as np
-from slam5g.model.geometry import az_el, unit_vector, wrap, wrap_channel
 from support import numerical_jacobian
+
+from slam5g.model.geometry import az_el, unit_vector, wrap, wrap_channel
 
 
 def test_wrap_range_and_identity(rng):

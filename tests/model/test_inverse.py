@@ -1,9 +1,10 @@
 import numpy as np
 import pytest
+from support import ESTIMATED, in_state, numerical_jacobian, random_geometry, reference_diffuse_distance
+
 from slam5g.model.channel import scatter_channel, surface_channel
 from slam5g.model.environment import incidence_point, surface_plane
 from slam5g.model.inverse import diffuse_distance, scatter_point, virtual_anchor_from_path
-from support import ESTIMATED, in_state, numerical_jacobian, random_geometry, reference_diffuse_distance
 
 
 def test_scatter_point_inverts_channel(rng):

@@ -3,6 +3,8 @@ import math
 import numpy as np
 import pytest
 from scipy import stats
+from support import BS, STATE, reference_diffuse_distance, reference_surface
+
 from slam5g.model.channel import scatter_channel, surface_channel
 from slam5g.model.environment import incidence_point
 from slam5g.model.likelihood import (
@@ -12,7 +14,6 @@ from slam5g.model.likelihood import (
     clutter_log_likelihood,
     landmark_log_likelihood,
 )
-from support import BS, STATE, reference_diffuse_distance, reference_surface
 
 VA = np.array([0.0, 200.0, 40.0])
 

@@ -7,12 +7,12 @@ from pathlib import Path
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+
 from slam5g.model.fields import FormatError
 from slam5g.model.likelihood_file import parse_likelihood
 from slam5g.model.measurements import measurements_to_dict, parse_measurements, read_measurements
 from slam5g.model.scenario import parse_scenario, read_scenario
 from slam5g.model.simulate import seed_stream, simulate
-
 from slam5g.results import parse_result
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -27,7 +27,6 @@ def _result_doc():
     from slam5g.backend.filtering import filter_known_vehicle
     from slam5g.frontend.params import PmbmParams
     from slam5g.model.measurements import parse_measurements
-
     from slam5g.results import estimate_to_dict
 
     m = parse_measurements(MEASUREMENTS, "m.json")

@@ -7,13 +7,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 from scipy import stats
+from support import reference_diffuse_distance, reference_los, reference_scatter, reference_surface
+
 from slam5g.model.environment import scatterer_visible, signed_distance
 from slam5g.model.geometry import wrap_channel
 from slam5g.model.likelihood import TABLE_I
 from slam5g.model.measurements import parse_source
 from slam5g.model.scenario import read_scenario
 from slam5g.model.simulate import SimulatorParams, diffuse_paths, seed_stream, simulate
-from support import reference_diffuse_distance, reference_los, reference_scatter, reference_surface
 
 ROOT = Path(__file__).resolve().parents[2]
 SCENARIOS = {

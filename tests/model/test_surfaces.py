@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
 from slam5g.model.environment import Surface
 from slam5g.model.fields import FormatError
 from slam5g.model.scenario import parse_scenario, read_scenario, scenario_to_dict, write_scenario

@@ -1,7 +1,8 @@
 import numpy as np
 import pytest
-from slam5g.model.vehicle import trajectory, transition
 from support import ESTIMATED, STATE, in_state, numerical_jacobian
+
+from slam5g.model.vehicle import trajectory, transition
 
 
 def test_transition_matches_closed_form(rng):

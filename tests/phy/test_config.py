@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 import pytest
+
 from slam5g.model.fields import FormatError, Place
 from slam5g.phy.config import NOISE_PRESETS, ArrayConfig, PhyConfig, parse_phy
 

@@ -10,6 +10,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 from scipy import stats
+
+from slam5g.catalog import load_scenario
 from slam5g.model.channel import los_channel, scatter_channel, surface_channel
 from slam5g.model.environment import incidence_point, signed_distance
 from slam5g.model.vehicle import trajectory
@@ -27,8 +29,6 @@ from slam5g.phy.geometric import (
     scattering_pattern,
 )
 from slam5g.phy.paths import BS_SOURCE, DIFFUSE, LOS, SCATTERED, SPECULAR, PathSet
-
-from slam5g.catalog import load_scenario
 
 PAPER = load_scenario("paper")
 KIM = load_scenario("kim2020")

@@ -5,10 +5,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from slam5g.model.measurements import read_measurements
 
 from slam5g.catalog import load_scenario, shipped_names
 from slam5g.cli import main
+from slam5g.model.measurements import read_measurements
 
 ROOT = Path(__file__).resolve().parents[2]
 

@@ -4,8 +4,8 @@ import itertools
 
 import numpy as np
 import pytest
-from slam5g.backend.estimate import MapEntry
 
+from slam5g.backend.estimate import MapEntry
 from slam5g.metrics import map_metrics, type_accuracy
 
 TRUTH = [("SM", np.array([200.0, 0, 40])), ("MR", np.array([0.0, 200, 40])), ("SP", np.array([65.0, 65, 10]))]

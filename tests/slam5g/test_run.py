@@ -5,9 +5,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from slam5g.model.measurements import read_measurements
 
 from slam5g.cli import main
+from slam5g.model.measurements import read_measurements
 from slam5g.results import estimate_to_dict, parse_result, read_result
 
 ROOT = Path(__file__).resolve().parents[2]
