@@ -1,5 +1,5 @@
-"""Cramér–Rao bounds at the ground truth with the true associations (docs/bounds.md §Filter bound, §Landmark
-information).
+"""Cramér–Rao bounds at the ground truth with the true associations (docs/bounds.md §Batch
+bound, §Filter bound, §Landmark information); the pipeline computes them, never an estimator.
 
 The information a cluster from a landmark carries about its position, at the true vehicle state:
 the first path gives Hᵀ R⁻¹ H (H = ∂h/∂x_LM, R the first-path noise of the type), and in the
@@ -12,17 +12,20 @@ from __future__ import annotations
 
 import warnings
 
+import gtsam
 import numpy as np
 from numpy.typing import NDArray
 
 from slam5g.backend.estimate import Bound
+from slam5g.backend.hypothesis import from_truth
+from slam5g.backend.smoothing import GraphModel, build_graph, landmark_key, state_key
 from slam5g.model.channel import channel, scatter_channel
 from slam5g.model.environment import incidence_point, scatterer_visible, surface_plane, surface_visible
 from slam5g.model.estimator import EstimatorConfig
 from slam5g.model.inverse import diffuse_distance
 from slam5g.model.likelihood import LikelihoodModel, Variant
 from slam5g.model.measurements import Measurements, parse_source
-from slam5g.model.vehicle import transition
+from slam5g.model.vehicle import ESTIMATED, transition
 
 Array = NDArray[np.float64]
 
@@ -157,3 +160,42 @@ def known_vehicle_bound(measurements: Measurements, likelihood: LikelihoodModel,
     bound of :func:`landmark_information`."""
     vehicle = np.zeros((len(measurements.steps), 4))
     return Bound(vehicle, landmark_std(landmark_information(measurements, likelihood, variant)))
+
+
+def labelled(m: Measurements) -> bool:
+    """Whether every cluster carries a source label (the bound needs them all)."""
+    return all(c.source is not None for s in m.steps for c in s.clusters)
+
+
+def cramer_rao(model: GraphModel, m: Measurements) -> Bound:
+    """The bound of the batch problem: the graph at the truth with the true associations, the
+    inverse of its information matrix (GTSAM's marginals at the truth).
+
+    It is the Bayesian bound of the model the graph assumes: a first state drawn from the prior
+    and a trajectory driven by the process noise Q.  When the truth does follow that model it is
+    the error covariance of the batch MAP (a Monte Carlo test checks its NEES).  A scenario whose
+    true trajectory has no process noise (``truth_process_noise = false``, as in the paper) is
+    luckier than the bound assumes wherever the LOS is missed and the motion factors carry the
+    state, so there the smoother's error lies below the bound (docs/bounds.md §Model of the
+    bounds; the README has the measured ratio).
+    """
+    if m.truth is None or not labelled(m):
+        raise ValueError("cramer_rao: the bound needs the measurements' truth and every source label")
+    hyp = from_truth(m, model.likelihood)
+    graph, _, landmarks = build_graph(model, hyp, m)
+    truth = gtsam.Values()
+    for k, state in enumerate(m.truth.trajectory, start=1):
+        truth.insert(state_key(k), np.asarray(state[ESTIMATED], dtype=float))
+    for t in hyp.tracks:
+        index = int(t.label.split(":")[1])
+        truth.insert(landmark_key(landmarks[t.label]), np.asarray(m.truth.landmarks[index][1], dtype=float))
+    marg = gtsam.Marginals(graph, truth)
+    vehicle = np.array(
+        [np.sqrt(np.diag(marg.marginalCovariance(state_key(k)))) for k in range(1, len(m.steps) + 1)]
+    )
+    landmark = np.full((len(m.truth.landmarks), 3), np.inf)
+    for t in hyp.tracks:
+        landmark[int(t.label.split(":")[1])] = np.sqrt(
+            np.diag(marg.marginalCovariance(landmark_key(landmarks[t.label])))
+        )
+    return Bound(vehicle, landmark)

@@ -11,12 +11,12 @@ per cluster with a row per path, or one per path when robust); optionally robust
   and landmark (the result's ``final`` block);
 - **online**: iSAM2 following each step's best hypothesis (the result's ``steps`` block): the
   step's factors are added incrementally while that hypothesis continues the previous one (same
-  associations and types up to the previous step), and the graph is rebuilt when it does not;
-- **bound**: the same graph at the ground truth with the true associations; the inverse of its
-  information matrix, per step and per landmark.
+  associations and types up to the previous step), and the graph is rebuilt when it does not.
 
-Everything is built from plain data (:class:`~slam5g.backend.hypothesis.Hypothesis`, the measurements,
-:class:`GraphModel`), so graphs can be built inside worker processes.
+The bound of the batch problem (the same graph at the truth with the true associations) is
+:func:`slam5g.backend.bound.cramer_rao`: this module reads the measurements' paths only.
+Everything is built from plain data (:class:`~slam5g.frontend.hypotheses.Hypothesis`, the
+measurements, :class:`GraphModel`), so graphs can be built inside worker processes.
 """
 
 from __future__ import annotations
@@ -30,7 +30,6 @@ import numpy as np
 from numpy.typing import NDArray
 
 from slam5g.backend.estimate import (
-    Bound,
     Estimate,
     FinalEstimate,
     MapEntry,
@@ -39,7 +38,6 @@ from slam5g.backend.estimate import (
     StepEstimate,
 )
 from slam5g.backend.filtering import peak_memory_mb
-from slam5g.backend.hypothesis import from_truth
 from slam5g.factors import channel_factor, diffuse_factor, los_factor, motion_factor, prior_factor
 from slam5g.frontend.hypotheses import Hypothesis
 from slam5g.model.estimator import EstimatorConfig
@@ -294,40 +292,6 @@ def online(
     return out, rebuilds, tuple(marginal_times)
 
 
-def cramer_rao(model: GraphModel, m: Measurements) -> Bound:
-    """The bound of the batch problem: the graph at the truth with the true associations, the
-    inverse of its information matrix (GTSAM's marginals at the truth).
-
-    It is the Bayesian bound of the model the graph assumes: a first state drawn from the prior
-    and a trajectory driven by the process noise Q.  When the truth does follow that model it is
-    the error covariance of the batch MAP (a Monte Carlo test checks its NEES).  A scenario whose
-    true trajectory has no process noise (``truth_process_noise = false``, as in the paper) is
-    luckier than the bound assumes wherever the LOS is missed and the motion factors carry the
-    state, so there the smoother's error lies below the bound (docs/bounds.md §Model of the
-    bounds; the README has the measured ratio).
-    """
-    if m.truth is None or not labelled(m):
-        raise ValueError("cramer_rao: the bound needs the measurements' truth and every source label")
-    hyp = from_truth(m, model.likelihood)
-    graph, _, landmarks = build_graph(model, hyp, m)
-    truth = gtsam.Values()
-    for k, state in enumerate(m.truth.trajectory, start=1):
-        truth.insert(state_key(k), np.asarray(state[ESTIMATED], dtype=float))
-    for t in hyp.tracks:
-        index = int(t.label.split(":")[1])
-        truth.insert(landmark_key(landmarks[t.label]), np.asarray(m.truth.landmarks[index][1], dtype=float))
-    marg = gtsam.Marginals(graph, truth)
-    vehicle = np.array(
-        [np.sqrt(np.diag(marg.marginalCovariance(state_key(k)))) for k in range(1, len(m.steps) + 1)]
-    )
-    landmark = np.full((len(m.truth.landmarks), 3), np.inf)
-    for t in hyp.tracks:
-        landmark[int(t.label.split(":")[1])] = np.sqrt(
-            np.diag(marg.marginalCovariance(landmark_key(landmarks[t.label])))
-        )
-    return Bound(vehicle, landmark)
-
-
 def smooth(
     model: GraphModel,
     final: Hypothesis,
@@ -364,8 +328,3 @@ def smooth(
         rank=rank,
         smoother_run=info,
     )
-
-
-def labelled(m: Measurements) -> bool:
-    """Whether every cluster carries a source label (the bound needs them all)."""
-    return all(c.source is not None for s in m.steps for c in s.clusters)

@@ -24,11 +24,11 @@ from typing import Any
 from tqdm import tqdm
 
 from slam5g import __version__
-from slam5g.backend.bound import filter_bound, known_vehicle_bound
+from slam5g.backend.bound import cramer_rao, filter_bound, known_vehicle_bound, labelled
 from slam5g.backend.estimate import Bound, Estimate, attach_truth
 from slam5g.backend.filtering import check_measurements, filter_known_vehicle, filter_slam
 from slam5g.backend.hypothesis import from_truth
-from slam5g.backend.smoothing import GraphModel, cramer_rao, labelled, smooth
+from slam5g.backend.smoothing import GraphModel, smooth
 from slam5g.frontend.hypotheses import BEST, Selection
 from slam5g.frontend.params import PmbmParams
 from slam5g.frontend.particles import ParticleParams

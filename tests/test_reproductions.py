@@ -9,9 +9,10 @@ CI-sized subset of its seeds (marked ``ci``; ``.ci/run`` runs ``pytest -m "slow 
 import numpy as np
 import pytest
 
+from slam5g.backend.bound import cramer_rao
 from slam5g.backend.filtering import filter_known_vehicle, filter_slam
 from slam5g.backend.hypothesis import from_truth
-from slam5g.backend.smoothing import GraphModel, cramer_rao, smooth
+from slam5g.backend.smoothing import GraphModel, smooth
 from slam5g.catalog import load_scenario
 from slam5g.frontend.params import PmbmParams
 from slam5g.frontend.particles import ParticleParams

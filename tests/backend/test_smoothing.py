@@ -8,13 +8,13 @@ import numpy as np
 import pytest
 from scipy.stats import chi2
 
+from slam5g.backend.bound import cramer_rao
 from slam5g.backend.filtering import filter_slam
 from slam5g.backend.hypothesis import from_truth
 from slam5g.backend.smoothing import (
     GraphModel,
     batch,
     build_graph,
-    cramer_rao,
     landmark_key,
     online,
     state_key,
