@@ -6,14 +6,13 @@ from pathlib import Path
 
 import matplotlib
 
-from slam5g.model.fields import UsageError
-
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
 from slam5g.metrics import estimator_label
 from slam5g.model.environment import surface_plane
+from slam5g.model.fields import UsageError
 from slam5g.model.inverse import scatter_point
 from slam5g.model.measurements import Measurements, parse_source
 from slam5g.model.scenario import Scenario
