@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from slam5g.model.estimator import EstimatorConfig
+from slam5g.model.estimator import EstimatorConfig, in_step_ranges
 from slam5g.model.likelihood import ClutterModel, LikelihoodModel, Variant
 
 
@@ -134,7 +134,7 @@ class PmbmParams:
 
     def bs_detection_probability(self, k: int) -> float:
         """p_D of the BS at step k: 0 where the line of sight is known to be blocked."""
-        blocked = any(a <= k <= b for a, b in self.known_los_blocked)
+        blocked = in_step_ranges(k, self.known_los_blocked)
         return 0.0 if blocked else self.detection_probability
 
     def log_type_prior(self) -> NDArray[np.float64]:

@@ -157,18 +157,32 @@ class EstimatorConfig:
 
     def los_known_blocked(self, k: int) -> bool:
         """Whether the estimator is told that step k (1-based) has no line of sight."""
-        return any(a <= k <= b for a, b in self.known_los_blocked)
+        return in_step_ranges(k, self.known_los_blocked)
 
 
-def _blocked(value: Any, place: Place) -> tuple[tuple[int, int], ...]:
+def in_step_ranges(k: int, ranges: tuple[tuple[int, int], ...]) -> bool:
+    """Whether step k lies in one of the inclusive step ranges [a, b]."""
+    return any(a <= k <= b for a, b in ranges)
+
+
+def step_ranges(value: Any, place: Place, last: int | None = None) -> tuple[tuple[int, int], ...]:
+    """A list of inclusive step ranges [a, b], 1 <= a <= b (<= ``last`` when given), validated."""
     out = []
     for i, item in enumerate(sequence(value, place)):
         where = place.at(i)
         pair = sequence(item, where, length=2)
-        a = integer(pair[0], where.at(0), low=1)
-        b = integer(pair[1], where.at(1), low=a)
+        a = integer(pair[0], where.at(0), low=1, high=last)
+        b = integer(pair[1], where.at(1), low=a, high=last)
         out.append((a, b))
     return tuple(out)
+
+
+def toa_range(value: Any, place: Place) -> tuple[float, float]:
+    """A clutter box's TOA range [min, max] with max > min [m], validated."""
+    low, high = vector(value, place, 2)
+    if high <= low:
+        place.fail(value, "[min, max] with max > min")
+    return (float(low), float(high))
 
 
 def parse_fields(data: Any, place: Place, base: EstimatorConfig, allowed: tuple[str, ...]) -> EstimatorConfig:
@@ -205,15 +219,12 @@ def parse_fields(data: Any, place: Place, base: EstimatorConfig, allowed: tuple[
     rate = base.clutter.rate
     if "clutter_rate" in data:
         rate = number(data["clutter_rate"], place.at("clutter_rate"), low=0)
-    toa_range = base.clutter.toa_range
-    if "toa_range" in data:
-        low, high = vector(data["toa_range"], place.at("toa_range"), 2)
-        if high <= low:
-            place.at("toa_range").fail(data["toa_range"], "[min, max] with max > min")
-        toa_range = (float(low), float(high))
-    if rate > 0 and toa_range is None:
+    box = (
+        toa_range(data["toa_range"], place.at("toa_range")) if "toa_range" in data else base.clutter.toa_range
+    )
+    if rate > 0 and box is None:
         place.at("toa_range").fail(None, "a TOA range [min, max] when clutter_rate > 0")
-    fields["clutter"] = ClutterModel(rate, toa_range)
+    fields["clutter"] = ClutterModel(rate, box)
     if "visibility_radius" in data:
         fields["visibility_radius"] = number(
             data["visibility_radius"], place.at("visibility_radius"), low=0, low_open=True
@@ -230,7 +241,7 @@ def parse_fields(data: Any, place: Place, base: EstimatorConfig, allowed: tuple[
             place.at("visibility_radius").fail(None, "a visibility radius when the types include SP")
         fields["types"] = kinds
     if "known_los_blocked" in data:
-        fields["known_los_blocked"] = _blocked(data["known_los_blocked"], place.at("known_los_blocked"))
+        fields["known_los_blocked"] = step_ranges(data["known_los_blocked"], place.at("known_los_blocked"))
     if "likelihood" in data:
         fields["likelihood"] = parse_likelihood_tables(
             data["likelihood"], place.at("likelihood"), base.likelihood

@@ -55,7 +55,15 @@ from numpy.typing import NDArray
 
 from slam5g.model.documents import load_toml
 from slam5g.model.environment import SURFACE_TYPES, Scatterer, Surface, surface_plane
-from slam5g.model.estimator import TABLE_FIELDS, EstimatorConfig, explicit_fields, parse_fields
+from slam5g.model.estimator import (
+    TABLE_FIELDS,
+    EstimatorConfig,
+    explicit_fields,
+    in_step_ranges,
+    parse_fields,
+    step_ranges,
+    toa_range,
+)
 from slam5g.model.fields import (
     Place,
     UsageError,
@@ -139,7 +147,7 @@ class Sensor:
 
     def los_visible(self, k: int) -> bool:
         """Whether the BS is visible at step k (1-based)."""
-        return not any(a <= k <= b for a, b in self.los_blocked)
+        return not in_step_ranges(k, self.los_blocked)
 
 
 @dataclass(frozen=True)
@@ -253,12 +261,9 @@ def _parse_sensor(value: Any, place: Place, steps: int, has_scatterers: bool) ->
         low_open=True,
     )
     rate = number(entry(data, "clutter_rate", place, 0.0), place.at("clutter_rate"), low=0)
-    toa_range = None
+    box = None
     if "toa_range" in data:
-        low, high = vector(data["toa_range"], place.at("toa_range"), 2)
-        if high <= low:
-            place.at("toa_range").fail(data["toa_range"], "[min, max] with max > min")
-        toa_range = (float(low), float(high))
+        box = toa_range(data["toa_range"], place.at("toa_range"))
     elif rate > 0:
         place.at("toa_range").fail(None, "a TOA range [min, max] when clutter_rate > 0")
     radius = None
@@ -266,14 +271,8 @@ def _parse_sensor(value: Any, place: Place, steps: int, has_scatterers: bool) ->
         radius = number(data["visibility_radius"], place.at("visibility_radius"), low=0, low_open=True)
     elif has_scatterers:
         place.at("visibility_radius").fail(None, "a visibility radius when the scenario has scatterers")
-    blocked = []
-    for i, item in enumerate(sequence(entry(data, "los_blocked", place, []), place.at("los_blocked"))):
-        where = place.at("los_blocked").at(i)
-        pair = sequence(item, where, length=2)
-        a = integer(pair[0], where.at(0), low=1, high=steps)
-        b = integer(pair[1], where.at(1), low=a, high=steps)
-        blocked.append((a, b))
-    return Sensor(p_d, ClutterModel(rate, toa_range), radius, tuple(blocked))
+    blocked = step_ranges(entry(data, "los_blocked", place, []), place.at("los_blocked"), steps)
+    return Sensor(p_d, ClutterModel(rate, box), radius, blocked)
 
 
 def _parse_roughness(value: Any, place: Place) -> tuple[float, float, float]:
