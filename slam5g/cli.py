@@ -197,6 +197,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         _list(args.backend, ("filter", "smoother"), "--backend"),
         args.known_vehicle,
         args.steps,
+        args.channel,
     )
     out = Path(args.out)
     try:
@@ -369,6 +370,12 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--particles", default="2000", help="comma-separated particle counts (default 2000)")
     sw.add_argument("--known-vehicle", action="store_true", help="mapping with the true vehicle states")
     sw.add_argument("--steps", type=_positive, help="truncate to the first K steps")
+    sw.add_argument(
+        "--channel",
+        default="table",
+        choices=("table", "phy"),
+        help="simulated measurements from the likelihood table (default) or the physical layer",
+    )
     sw.add_argument("--workers", type=_positive, default=2, help="local cluster workers (default 2)")
     sw.add_argument("--scheduler", metavar="ADDRESS", help="a running Dask scheduler, e.g. tcp://host:8786")
     sw.add_argument("--out", required=True, help="output folder")

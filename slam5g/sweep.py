@@ -1,12 +1,13 @@
 """``slam5g sweep``: Monte-Carlo trials on Dask that never lose finished work (docs/files.md §Commands).
 
-A trial is (scenario, seed, likelihood, particles, known vehicle); it simulates the seed's
-measurements, runs the filter and (when asked) the smoother, and writes
-``DIR/trials/<trial>/result-<backend>-<likelihood>.json`` for every requested backend, each
-atomically (a temporary file renamed into place).  A rerun skips a trial whose result files all
-read back valid and redoes one with a missing or corrupt file; a trial that raises writes its
-traceback to ``error.txt`` in its folder, and the others go on.  Trials carry the scenario as
-plain data (its TOML document), so workers on other machines need only the installed library.
+A trial is (scenario, seed, likelihood, particles, known vehicle, channel); it simulates the
+seed's measurements (from the likelihood table or through the physical layer), runs the filter and
+(when asked) the smoother, and writes ``DIR/trials/<trial>/result-<backend>-<likelihood>.json``
+for every requested backend, each atomically (a temporary file renamed into place). A rerun skips
+a trial whose result files all read back valid and redoes one with a missing or corrupt file; a
+trial that raises writes its traceback to ``error.txt`` in its folder, and the others go on.
+Trials carry the scenario as plain data (its TOML document), so workers on other machines need
+only the installed library.
 """
 
 from __future__ import annotations
@@ -41,6 +42,7 @@ class Trial:
     known_vehicle: bool
     backends: tuple[str, ...]
     steps: int | None = None
+    channel: str = "table"
 
     @property
     def name(self) -> str:
@@ -48,7 +50,8 @@ class Trial:
         safe = re.sub(r"[^A-Za-z0-9_.-]+", "_", self.scenario_name)
         vehicle = "known-vehicle" if self.known_vehicle else f"n{self.particles}"
         steps = f"-k{self.steps}" if self.steps is not None else ""
-        return f"{safe}-{self.likelihood}-{vehicle}{steps}-seed{self.seed}"
+        channel = "" if self.channel == "table" else f"-{self.channel}"
+        return f"{safe}{channel}-{self.likelihood}-{vehicle}{steps}-seed{self.seed}"
 
     def result_files(self, out: Path) -> list[Path]:
         folder = out / TRIALS / self.name
@@ -65,11 +68,12 @@ def make_trials(
     backends: tuple[str, ...],
     known_vehicle: bool,
     steps: int | None,
+    channel: str = "table",
 ) -> list[Trial]:
     doc = scenario_to_dict(scenario)
     counts = (1,) if known_vehicle else tuple(particles)
     return [
-        Trial(scenario_name, doc, seed, lik, n, known_vehicle, backends, steps)
+        Trial(scenario_name, doc, seed, lik, n, known_vehicle, backends, steps, channel)
         for lik in likelihoods
         for n in counts
         for seed in seeds
@@ -129,6 +133,7 @@ def run_trial(trial: Trial, out: str) -> dict[str, Any]:
             known_vehicle=trial.known_vehicle,
             steps=trial.steps,
             seed=trial.seed,
+            channel=trial.channel,
         )
         measurements = load_measurements(request)
         filtered = run_filter(request, measurements, trial.likelihood)

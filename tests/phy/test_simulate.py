@@ -17,6 +17,8 @@ from slam5g.model.geometry import wrap_channel
 from slam5g.model.measurements import parse_source, read_measurements
 from slam5g.model.simulate import seed_stream
 from slam5g.phy.config import SPEED_OF_LIGHT, phy_config
+from slam5g.phy.crb import single_path_crb
+from slam5g.phy.paths import LOS, SPECULAR
 from slam5g.phy.simulate import phy_step
 
 PAPER = load_scenario("paper")
@@ -42,24 +44,31 @@ def test_the_first_step_of_the_paper_scenario_has_a_cluster_per_source(first_ste
 
 
 def test_first_paths_against_the_model(first_step):
-    """The specular single-path sources within 3 Table-I standard deviations of h in delay (and
-    the smooth wall in every component); a rough wall's first path within half a delay
-    resolution cell c / (2B) before its specular delay (unresolved diffuse paths pull the
-    estimate) and less than a cluster's delay extent behind it (VR reflects nothing
+    """The single-path sources (BS, SM) within 3 standard deviations of h in every component,
+    the standard deviation being Table I's or, where larger, the path's single-path CRB: under the
+    table1 preset the LOS angle bound is 1.7-2.7 times Table I's 1e-4 rad, which no unbiased
+    estimator can beat (docs/phy.md §Against Table I).  A rough wall's first path lies within
+    half a delay resolution cell c / (2B) before its specular delay (unresolved diffuse paths
+    pull the estimate) and less than a cluster's delay extent behind it (VR reflects nothing
     specularly, R = 0: its first detected path is diffuse)."""
-    half_cell = 0.5 * SPEED_OF_LIGHT / phy_config(PAPER).bandwidth
+    phy = phy_config(PAPER)
+    half_cell = 0.5 * SPEED_OF_LIGHT / phy.bandwidth
     state = np.asarray(PAPER.vehicle.initial_state)
     landmarks = PAPER.landmarks()
+    paths = first_step.paths
     for z, label in zip(first_step.clusters.z, first_step.labels, strict=True):
         kind, j = parse_source(label)
         x = PAPER.bs if kind == "BS" else landmarks[j][1]
         row = PAPER.likelihood[kind]
         h, _, _ = channel(kind, x, state, PAPER.bs)
-        r = wrap_channel(z[0] - h - row.bias) / row.std
-        if kind == "BS":
-            assert abs(r[0]) <= 3
-        elif kind == "SM":
-            assert np.all(np.abs(r) <= 3)
+        if kind in ("BS", "SM"):
+            own = (paths.kind == LOS) if kind == "BS" else (paths.kind == SPECULAR) & (paths.source == j)
+            (i,) = np.flatnonzero(own)
+            bound = single_path_crb(
+                phy, paths.gain[i], paths.aoa_az[i], paths.aoa_el[i], paths.aod_az[i], paths.aod_el[i]
+            ).std_z
+            r = wrap_channel(z[0] - h - row.bias) / np.maximum(row.std, bound)
+            assert np.all(np.abs(r) <= 3), (label, r)
         else:
             assert -half_cell <= z[0, 0] - h[0] <= 60.0
 

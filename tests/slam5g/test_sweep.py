@@ -12,7 +12,7 @@ from slam5g.catalog import load_scenario
 from slam5g.cli import main
 from slam5g.report import report
 from slam5g.results import read_result
-from slam5g.sweep import ERROR_FILE, TRIALS, make_trials, parse_seeds, run_sweep
+from slam5g.sweep import ERROR_FILE, TRIALS, make_trials, parse_seeds, run_sweep, run_trial
 
 SCENARIO = load_scenario("paper")
 
@@ -135,3 +135,14 @@ def test_a_sweep_on_a_running_scheduler(tmp_path):
         )
         assert summary["done"] == 2 and cluster.scheduler_address.startswith("tcp://127.0.0.1")
     assert len(result_files(tmp_path)) == 2
+
+
+def test_a_trial_through_the_physical_layer(tmp_path):
+    """``sweep --channel phy``: the trial simulates through the physical layer, and its folder
+    name keeps it apart from the table channel's trial of the same seed."""
+    (trial,) = make_trials("paper", SCENARIO, [0], ("all-paths",), [10], ("filter",), False, 2, "phy")
+    (table,) = make_trials("paper", SCENARIO, [0], ("all-paths",), [10], ("filter",), False, 2)
+    assert trial.name == "paper-phy-all-paths-n10-k2-seed0" != table.name
+    assert run_trial(trial, str(tmp_path)) == {"trial": trial.name, "ok": True}
+    (path,) = trial.result_files(tmp_path)
+    assert read_result(path).config["channel"] == "phy"
