@@ -12,18 +12,30 @@ The same tables appear in a scenario and in a standalone ``slam5g-likelihood/1``
     diffuse_mean = 0.435
     diffuse_std = 0.3
 
-A table may give only some fields of a row; the others keep Table I's values.
+A table may give only some fields of a row; the others keep Table I's values.  A table that
+``slam5g calibrate`` wrote also says where it came from (docs/calibration.md §Provenance)::
+
+    [calibration]
+    scenario = "paper"
+    channel = "phy"                 # or "table"
+    seeds = "0:20"
+    positions = 0                   # random vehicle positions per seed beside the trajectory
+    phy = "8f5e5dc8708181bf"        # fingerprint of the radio configuration (phy channel only)
+    report = "calibration-report.json"
+    version = "0.1.0"
+    estimate = "moments"            # or "robust": median and 1.4826 MAD
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from slam5g.model.channel import CHANNEL_FIELDS
 from slam5g.model.documents import load_toml
 from slam5g.model.environment import LANDMARK_TYPES
-from slam5g.model.fields import Place, format_field, integer, number, table, vector
+from slam5g.model.fields import Place, entry, format_field, integer, number, table, text, vector
 from slam5g.model.likelihood import TABLE_I, LikelihoodModel, TypeLikelihood
 
 LIKELIHOOD_FORMAT = "slam5g-likelihood/1"
@@ -91,14 +103,91 @@ def overrides_to_tables(model: LikelihoodModel, base: LikelihoodModel = TABLE_I)
     return {t: row.to_table() for t, row in model.rows.items() if base.rows.get(t) != row}
 
 
-def parse_likelihood(data: Any, file: str) -> LikelihoodModel:
-    """A parsed ``slam5g-likelihood/1`` document."""
+PROVENANCE_FIELDS = ("scenario", "channel", "seeds", "positions", "phy", "report", "version", "estimate")
+
+
+@dataclass(frozen=True)
+class Provenance:
+    """Where a calibrated table came from (its ``[calibration]`` table).
+
+    Attributes
+    ----------
+    scenario : the scenario's name.
+    channel : ``table`` or ``phy``.
+    seeds : the seeds, ``A:B``.
+    positions : random vehicle positions per seed beside the trajectory.
+    phy : the fingerprint of the radio configuration (``phy`` channel), else None.
+    report : the calibration report's file name, beside the table.
+    version : the slam5g version that calibrated it.
+    estimate : how the Gaussians were fitted: ``moments`` (mean, std) or ``robust`` (median,
+        1.4826 MAD).
+    """
+
+    scenario: str
+    channel: str
+    seeds: str
+    positions: int
+    phy: str | None
+    report: str
+    version: str
+    estimate: str = "moments"
+
+    def to_table(self) -> dict[str, Any]:
+        out = {k: getattr(self, k) for k in PROVENANCE_FIELDS}
+        return {k: v for k, v in out.items() if v is not None}
+
+
+def parse_provenance(value: Any, place: Place) -> Provenance:
+    """The ``[calibration]`` table, validated."""
+    data = table(value, place, PROVENANCE_FIELDS)
+    channel = text(entry(data, "channel", place), place.at("channel"), ("table", "phy"))
+    phy = None
+    if channel == "phy":
+        phy = text(entry(data, "phy", place), place.at("phy"))
+        if len(phy) != 16 or any(c not in "0123456789abcdef" for c in phy):
+            place.at("phy").fail(phy, "16 hexadecimal digits (a radio configuration's fingerprint)")
+    elif "phy" in data:
+        place.at("phy").fail(data["phy"], "no radio fingerprint for the table channel")
+    return Provenance(
+        scenario=text(entry(data, "scenario", place), place.at("scenario")),
+        channel=channel,
+        seeds=text(entry(data, "seeds", place), place.at("seeds")),
+        positions=integer(entry(data, "positions", place), place.at("positions"), low=0),
+        phy=phy,
+        report=text(entry(data, "report", place), place.at("report")),
+        version=text(entry(data, "version", place), place.at("version")),
+        estimate=text(data.get("estimate", "moments"), place.at("estimate"), ("moments", "robust")),
+    )
+
+
+def parse_likelihood_file(data: Any, file: str) -> tuple[LikelihoodModel, Provenance | None]:
+    """A parsed ``slam5g-likelihood/1`` document: its rows over Table I, and its provenance when
+    it was calibrated."""
     top = Place(file)
     format_field(data, top, LIKELIHOOD_FORMAT)
-    table(data, top, ("format", "likelihood"))
-    return parse_likelihood_tables(data.get("likelihood", {}), top.at("likelihood"))
+    table(data, top, ("format", "likelihood", "calibration"))
+    model = parse_likelihood_tables(data.get("likelihood", {}), top.at("likelihood"))
+    provenance = (
+        parse_provenance(data["calibration"], top.at("calibration")) if "calibration" in data else None
+    )
+    return model, provenance
 
 
-def read_likelihood(path: str | Path) -> LikelihoodModel:
+def parse_likelihood(data: Any, file: str) -> LikelihoodModel:
+    """The rows of a parsed ``slam5g-likelihood/1`` document over Table I."""
+    return parse_likelihood_file(data, file)[0]
+
+
+@dataclass(frozen=True, eq=False)
+class LikelihoodTable:
+    """A likelihood file in memory: its rows over Table I, its provenance (None when it was not
+    calibrated) and the file's name."""
+
+    model: LikelihoodModel
+    provenance: Provenance | None
+    file: str
+
+
+def read_likelihood(path: str | Path) -> LikelihoodTable:
     """Read a ``slam5g-likelihood/1`` file."""
-    return parse_likelihood(load_toml(path), str(path))
+    return LikelihoodTable(*parse_likelihood_file(load_toml(path), str(path)), str(path))

@@ -7,8 +7,12 @@
                                       "source": "VR:2"}, ...]}, ...],
      "truth": {"trajectory": [[x, y, z, heading, speed, turn_rate, clock_bias], ...],
                "landmarks": [{"type": "SM", "virtual_anchor": [x, y, z]}, ...,
-                             {"type": "SP", "position": [x, y, z]}]}}
+                             {"type": "SP", "position": [x, y, z]}]},
+     "channel": {"kind": "phy", "phy": {...}}}
 
+``channel`` (optional) says what made the clusters: the physical layer records its radio
+configuration there (``slam5g.phy.config.phy_record``, read back by ``parse_phy``), so that a
+likelihood table calibrated on another radio can be noticed (docs/calibration.md §Provenance).
 The reader wraps azimuths into (-pi, pi] and sorts each cluster's paths by TOA (path 0 is then the
 shortest delay, docs/conventions.md §Clusters); everything else that is not as specified is an error.
 """
@@ -85,6 +89,7 @@ class Measurements:
     base_station: Array
     steps: tuple[Step, ...]
     truth: Truth | None = None
+    channel: dict[str, Any] | None = None
 
     def truncated(self, steps: int) -> Measurements:
         """The first ``steps`` steps."""
@@ -151,7 +156,7 @@ def parse_measurements(data: Any, file: str) -> Measurements:
     """A parsed ``slam5g-measurements/1`` document, validated (docs/files.md §Measurements)."""
     top = Place(file)
     format_field(data, top, MEASUREMENTS_FORMAT)
-    table(data, top, ("format", "dt", "base_station", "steps", "truth"))
+    table(data, top, ("format", "dt", "base_station", "steps", "truth", "channel"))
     dt = number(entry(data, "dt", top), top.at("dt"), low=0, low_open=True)
     bs = vector(entry(data, "base_station", top), top.at("base_station"), 3)
     raw_steps = sequence(entry(data, "steps", top), top.at("steps"), min_length=1)
@@ -171,7 +176,24 @@ def parse_measurements(data: Any, file: str) -> Measurements:
                 _check_source(source, at.at("source"), truth)
             clusters.append(Cluster(_parse_paths(entry(cl, "paths", at), at), source))
         steps.append(Step(i + 1, tuple(clusters)))
-    return Measurements(dt, bs, tuple(steps), truth)
+    channel = _parse_channel(data["channel"], top.at("channel")) if "channel" in data else None
+    return Measurements(dt, bs, tuple(steps), truth, channel)
+
+
+#: What can make measurements, as a file's ``channel.kind`` records it.
+CHANNEL_KINDS = ("table", "phy")
+
+
+def _parse_channel(value: Any, place: Place) -> dict[str, Any]:
+    """``{"kind": "phy", "phy": {...}}``: the kind checked here, the radio record (a table) by
+    the physical layer when it is used."""
+    record = table(value, place, ("kind", "phy"))
+    kind = text(entry(record, "kind", place), place.at("kind"), CHANNEL_KINDS)
+    if kind == "phy":
+        table(entry(record, "phy", place), place.at("phy"))
+    elif "phy" in record:
+        place.at("phy").fail(record["phy"], "no radio record for the table channel")
+    return dict(record)
 
 
 def read_measurements(path: str | Path) -> Measurements:
@@ -198,6 +220,8 @@ def measurements_to_dict(m: Measurements) -> dict[str, Any]:
     }
     if m.truth is not None:
         doc["truth"] = truth_to_dict(m.truth)
+    if m.channel is not None:
+        doc["channel"] = m.channel
     return doc
 
 

@@ -29,8 +29,10 @@ digital.  The observation is the averaged channel tensor (docs/phy.md §Signal).
 
 from __future__ import annotations
 
+import hashlib
+import json
 import math
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from typing import Any
 
 import numpy as np
@@ -264,3 +266,21 @@ def parse_phy(value: Any, place: Place) -> PhyConfig:
         bs_array=_parse_array(data.get("bs_array", {}), place.at("bs_array"), base.bs_array),
         ue_array=_parse_array(data.get("ue_array", {}), place.at("ue_array"), base.ue_array),
     )
+
+
+def phy_record(phy: PhyConfig) -> dict[str, Any]:
+    """The configuration as plain data: every field, the noise preset resolved to its number
+    [dBm/Hz]; :func:`parse_phy` reads it back equal."""
+    record = asdict(phy)
+    for key in ("bs_array", "ue_array"):
+        record[key]["axes"] = [list(a) for a in record[key]["axes"]]
+        record[key]["boresight"] = list(record[key]["boresight"])
+    return record
+
+
+def phy_fingerprint(phy: PhyConfig) -> str:
+    """16 hex digits of the SHA-256 of :func:`phy_record` (sorted keys, JSON): what a measurement
+    file made by the physical layer and a table calibrated on it record, so that a run can tell
+    when the two came from different radios (docs/calibration.md §Provenance)."""
+    text = json.dumps(phy_record(phy), sort_keys=True, allow_nan=False)
+    return hashlib.sha256(text.encode()).hexdigest()[:16]

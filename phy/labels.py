@@ -12,7 +12,9 @@ with K the normalised Fejér kernels of the subcarrier grid and of each array ax
 K_τ(Δ) = |Σ_n e^{-j2π n' Δf Δ / c}|² / N² and, per axis with M elements and spacing s,
 K(Δν) = |Σ_i e^{j2π s i' Δν}|² / M².  A cluster is labelled with the source that holds the
 largest share of Σ_{l ∈ cluster} E_i(l); a cluster whose best source brings less than
-``min_snr`` of integrated SNR into its cells (E · N N_R N_T / σ²) is clutter.
+``min_snr`` of integrated SNR into its cells (E · N N_R N_T / σ²) is clutter.  A cluster's
+*purity* is its source's share of Σ_i E_i over all sources: below ``min_purity`` the cluster
+merges sources (calibration counts it apart, docs/calibration.md §Records).
 
 These labels are truth: they go to metrics and bounds only, never to an estimator.
 """
@@ -39,13 +41,18 @@ CLUTTER = "clutter"
 @dataclass(frozen=True)
 class LabelParams:
     """min_snr : the integrated SNR [linear] a source must bring into a cluster's cells for the
-    cluster to be that source's rather than clutter."""
+    cluster to be that source's rather than clutter.
+    min_purity : the share of a cluster's energy its source must hold for the cluster to be that
+    source's alone (below it, the cluster merges sources)."""
 
     min_snr: float = 10.0
+    min_purity: float = 0.9
 
     def __post_init__(self) -> None:
         if not (np.isfinite(self.min_snr) and self.min_snr > 0):
             raise ValueError(f"LabelParams: min_snr {self.min_snr}, expected a number > 0")
+        if not 0.5 <= self.min_purity <= 1.0:
+            raise ValueError(f"LabelParams: min_purity {self.min_purity}, expected a share in [0.5, 1]")
 
 
 def fejer(x: Array, count: int) -> Array:
@@ -83,22 +90,24 @@ def cluster_labels(
     landmarks: list[tuple[str, Array]],
     phy: PhyConfig,
     params: LabelParams | None = None,
-) -> list[str]:
+) -> tuple[list[str], list[float]]:
     """The ``source`` label of each cluster: "BS", "TYPE:j" (landmark j of ``landmarks``, the
-    scenario's order) or "clutter" (module docstring)."""
+    scenario's order) or "clutter", and its purity (module docstring; 1 for clutter)."""
     params = params or LabelParams()
     if not len(clusters):
-        return []
+        return [], []
     sources = np.unique(truth.source)
     energy = cell_energy(estimated, truth, phy)  # (K, L)
     per_source = np.stack([energy[:, truth.source == s].sum(axis=1) for s in sources], axis=-1)  # (K, S)
     scale = phy.subcarriers * phy.ue_array.elements * phy.bs_array.elements / phy.noise_variance
-    labels = []
+    labels, purity = [], []
     for rows in clusters.index:
         totals = per_source[rows].sum(axis=0) if len(sources) else np.zeros(0)
         if not len(totals) or totals.max() * scale < params.min_snr:
             labels.append(CLUTTER)
+            purity.append(1.0)
             continue
         source = int(sources[int(np.argmax(totals))])
         labels.append("BS" if source == BS_SOURCE else f"{landmarks[source][0]}:{source}")
-    return labels
+        purity.append(float(totals.max() / totals.sum()))
+    return labels, purity

@@ -23,7 +23,7 @@ from slam5g.model.measurements import Cluster, Measurements, Step, Truth
 from slam5g.model.scenario import Scenario
 from slam5g.model.simulate import true_trajectory
 from slam5g.phy.clusters import ClusterParams, Clusters, cluster_paths
-from slam5g.phy.config import PhyConfig
+from slam5g.phy.config import PhyConfig, phy_record
 from slam5g.phy.estimator import EstimatedPaths, estimate_paths
 from slam5g.phy.geometric import geometric_paths
 from slam5g.phy.labels import LabelParams, cluster_labels
@@ -34,7 +34,7 @@ from slam5g.phy.signal import channel_tensor, observe
 @dataclass(frozen=True, eq=False)
 class PhyStep:
     """Everything one step of the physical layer produced: the true paths, the observation, the
-    estimated paths, their clusters and labels (for plots and calibration)."""
+    estimated paths, their clusters, labels and purities (for plots and calibration)."""
 
     k: int
     paths: PathSet
@@ -42,6 +42,7 @@ class PhyStep:
     estimated: EstimatedPaths
     clusters: Clusters
     labels: tuple[str, ...]
+    purity: tuple[float, ...]
 
     def step(self) -> Step:
         """The step as measurement data: each cluster's paths (sorted by TOA) and its label."""
@@ -64,8 +65,8 @@ def phy_step(
     observation = observe(channel_tensor(paths, phy), phy, rng)
     estimated = estimate_paths(observation, phy)
     clusters = cluster_paths(estimated, clustering)
-    labels = cluster_labels(clusters, estimated, paths, scenario.landmarks(), phy, labelling)
-    return PhyStep(k, paths, observation, estimated, clusters, tuple(labels))
+    labels, purity = cluster_labels(clusters, estimated, paths, scenario.landmarks(), phy, labelling)
+    return PhyStep(k, paths, observation, estimated, clusters, tuple(labels), tuple(purity))
 
 
 def simulate_phy(
@@ -74,7 +75,8 @@ def simulate_phy(
     rng: np.random.Generator,
     on_step: Callable[[PhyStep], None] | None = None,
 ) -> Measurements:
-    """Measurements of a scenario through the physical layer, with truth and labels.
+    """Measurements of a scenario through the physical layer, with truth, labels and the radio
+    configuration (the ``channel`` block of the measurement file).
 
     ``rng`` should be the simulator stream of the seed (``seed_stream(seed, 0)``): the true
     trajectory is drawn first, as by the table generator, so both channels of a seed share it.
@@ -91,4 +93,6 @@ def simulate_phy(
             if on_step is not None:
                 on_step(done)
     truth = Truth(states, tuple((kind, x) for kind, x in scenario.landmarks()))
-    return Measurements(scenario.dt, scenario.bs, tuple(steps), truth)
+    return Measurements(
+        scenario.dt, scenario.bs, tuple(steps), truth, {"kind": "phy", "phy": phy_record(phy)}
+    )

@@ -18,12 +18,12 @@ from pathlib import Path
 from typing import TextIO
 
 from slam5g import __version__
-from slam5g.catalog import checked, load_scenario, shipped_names
+from slam5g.catalog import checked, load_likelihood_table, load_scenario, shipped_names
 from slam5g.frontend.pmbm import FilterError
 from slam5g.model.documents import load_document
 from slam5g.model.estimator import ESTIMATOR_FORMAT, parse_estimator
 from slam5g.model.fields import FormatError, Place, UsageError, text
-from slam5g.model.likelihood_file import LIKELIHOOD_FORMAT, parse_likelihood
+from slam5g.model.likelihood_file import LIKELIHOOD_FORMAT, parse_likelihood_file
 from slam5g.model.measurements import (
     MEASUREMENTS_FORMAT,
     Measurements,
@@ -126,6 +126,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         estimator=read_estimator(args.estimator) if args.estimator else None,
         known_blockage=args.known_blockage,
         channel=args.channel,
+        likelihood_table=load_likelihood_table(args.likelihood_table) if args.likelihood_table else None,
     )
     metrics = run(request, progress=sys.stderr.isatty())
     print(f"{args.out}: results of scenario {request.scenario.name!r}, seed {args.seed}")
@@ -198,6 +199,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         args.known_vehicle,
         args.steps,
         args.channel,
+        args.likelihood_table,
     )
     out = Path(args.out)
     try:
@@ -215,6 +217,52 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     for failure in summary["failed"]:
         print(f"  failed: {failure['trial']}: {failure['error']}", file=sys.stderr)
     return 1 if summary["failed"] else 0
+
+
+def cmd_calibrate(args: argparse.Namespace) -> int:
+    from slam5g.calibrate import CalibrationRequest, run_calibrate, summary_table
+    from slam5g.sweep import parse_seeds
+
+    table = Path(args.out)
+    if table.suffix != ".toml" or not table.stem:
+        raise UsageError(f"--out: found {args.out!r}, expected a TOML file name (TABLE.toml)")
+    request = CalibrationRequest(
+        scenario_name=Path(args.scenario).stem if args.scenario.endswith(".toml") else args.scenario,
+        scenario=load_scenario(args.scenario),
+        seeds=parse_seeds(args.seeds),
+        channel=args.channel,
+        positions=args.positions,
+        table=table,
+        report=Path(args.report) if args.report else table.with_name("calibration-report.json"),
+        work=Path(args.work) if args.work else table.with_name(f"{table.stem}-runs"),
+        workers=args.workers,
+        scheduler=args.scheduler,
+        resamples=args.resamples,
+        estimate=args.estimate,
+    )
+    table.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        result, summary = run_calibrate(request, progress=sys.stderr.isatty())
+    except KeyboardInterrupt:
+        print(
+            f"slam5g calibrate: interrupted; finished runs are kept in {request.work}, rerun to continue",
+            file=sys.stderr,
+        )
+        return 130
+    stale = f", {summary['stale']} redone (their records were of another scenario or version)"
+    print(
+        f"{request.work}: {summary['trials']} runs, {summary['done']} run, {summary['skipped']} already "
+        f"finished{stale if summary['stale'] else ''}, {len(summary['failed'])} failed"
+    )
+    for failure in summary["failed"]:
+        print(f"  failed: {failure['trial']}: {failure['error']}", file=sys.stderr)
+    if result is None:
+        print("slam5g calibrate: no table written (a run failed)", file=sys.stderr)
+        return 1
+    print(f"{table}: {request.channel} channel, {result.runs} runs, {result.steps} steps")
+    print(f"{request.report}: the fits with their intervals")
+    print(summary_table(result))
+    return 0
 
 
 def cmd_report(args: argparse.Namespace) -> int:
@@ -249,15 +297,23 @@ def describe_file(path: str) -> str:
         e = parse_estimator(data, path)
         return f"{path}: valid {kind}: types {', '.join(e.types)}, p_D {e.detection_probability:g}"
     if kind == LIKELIHOOD_FORMAT:
-        model = parse_likelihood(data, path)
-        return f"{path}: valid {kind}: rows {', '.join(model.rows)}"
+        model, made = parse_likelihood_file(data, path)
+        origin = ""
+        if made is not None:
+            radio = f", radio {made.phy}" if made.phy else ""
+            origin = f", calibrated on {made.scenario!r} ({made.channel} channel{radio}, seeds {made.seeds})"
+        return f"{path}: valid {kind}: rows {', '.join(model.rows)}{origin}"
     if kind == RESULT_FORMAT:
         r = parse_result(data, path)
         return f"{path}: valid {kind}: {r.backend}, {r.likelihood}, {len(r.steps)} steps"
     m = parse_measurements(data, path)
     truth = "with truth" if m.truth is not None else "without truth"
     clusters = sum(len(s.clusters) for s in m.steps)
-    return f"{path}: valid {kind}: {len(m.steps)} steps, {clusters} clusters, {truth}"
+    from slam5g.pipeline import measurement_radio
+
+    radio = measurement_radio(m, path, None)
+    made = f", from radio {radio[4:]} (physical layer)" if radio and radio.startswith("phy:") else ""
+    return f"{path}: valid {kind}: {len(m.steps)} steps, {clusters} clusters, {truth}{made}"
 
 
 def cmd_check(args: argparse.Namespace) -> int:
@@ -269,6 +325,14 @@ def cmd_check(args: argparse.Namespace) -> int:
             print(f"slam5g check: {e}", file=sys.stderr)
             status = EXIT_FILE_ERROR
     return status
+
+
+def _add_dask_options(parser: argparse.ArgumentParser) -> None:
+    """Where the trials run: a local cluster of W workers, or a running scheduler."""
+    parser.add_argument("--workers", type=_positive, default=2, help="local cluster workers (default 2)")
+    parser.add_argument(
+        "--scheduler", metavar="ADDRESS", help="a running Dask scheduler, e.g. tcp://host:8786"
+    )
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -347,6 +411,12 @@ def build_parser() -> argparse.ArgumentParser:
         choices=("table", "phy"),
         help="simulated measurements from the likelihood table (default) or the physical layer",
     )
+    run.add_argument(
+        "--likelihood-table",
+        metavar="F",
+        help="a slam5g-likelihood/1 file or a shipped table's name (paper): the estimators' likelihood "
+        "(rows it does not give: Table I)",
+    )
     run.add_argument("--steps", type=_positive, help="truncate to the first K steps")
     run.add_argument("--seed", type=_non_negative, default=0, help="random seed (default 0)")
     run.add_argument("--out", default="slam5g-out", help="output folder (default slam5g-out)")
@@ -376,10 +446,44 @@ def build_parser() -> argparse.ArgumentParser:
         choices=("table", "phy"),
         help="simulated measurements from the likelihood table (default) or the physical layer",
     )
-    sw.add_argument("--workers", type=_positive, default=2, help="local cluster workers (default 2)")
-    sw.add_argument("--scheduler", metavar="ADDRESS", help="a running Dask scheduler, e.g. tcp://host:8786")
+    sw.add_argument(
+        "--likelihood-table",
+        metavar="F",
+        help="a slam5g-likelihood/1 file: the estimators' likelihood (rows it does not give: Table I)",
+    )
+    _add_dask_options(sw)
     sw.add_argument("--out", required=True, help="output folder")
     sw.set_defaults(run=cmd_sweep)
+
+    cal = sub.add_parser("calibrate", help="fit a likelihood table to labelled channel-estimator output")
+    cal.add_argument("scenario", nargs="?", default="paper", metavar="SCENARIO", help=scenario_help)
+    cal.add_argument("--seeds", required=True, help="seeds A:B (half-open), at least two")
+    cal.add_argument(
+        "--positions", type=_non_negative, default=0, help="random vehicle positions per seed (default 0)"
+    )
+    cal.add_argument(
+        "--channel",
+        default="phy",
+        choices=("phy", "table"),
+        help="phy: the physical layer (default); table: the Table I generator (the round trip)",
+    )
+    cal.add_argument("--out", required=True, metavar="TABLE.toml", help="likelihood table to write")
+    cal.add_argument(
+        "--report", metavar="F", help="report JSON (default calibration-report.json beside TABLE)"
+    )
+    cal.add_argument("--work", metavar="DIR", help="the runs' records (default TABLE-runs beside TABLE)")
+    cal.add_argument(
+        "--resamples", type=_positive, default=200, help="bootstrap resamples of the seeds (default 200)"
+    )
+    cal.add_argument(
+        "--estimate",
+        default="moments",
+        choices=("moments", "robust"),
+        help="the Gaussians' location and scale: mean and std (default, the paper's) or median and "
+        "1.4826 MAD (the core of heavy-tailed residuals)",
+    )
+    _add_dask_options(cal)
+    cal.set_defaults(run=cmd_calibrate)
 
     rep = sub.add_parser("report", help="aggregate a sweep into tables and figures")
     rep.add_argument("dir", metavar="DIR")

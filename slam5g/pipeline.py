@@ -35,6 +35,7 @@ from slam5g.frontend.particles import ParticleParams
 from slam5g.metrics import evaluate, summary_row, table_text
 from slam5g.model.estimator import EstimatorConfig, estimator_to_dict
 from slam5g.model.fields import UsageError
+from slam5g.model.likelihood_file import LikelihoodTable
 from slam5g.model.measurements import Measurements, read_measurements
 from slam5g.model.scenario import Scenario
 from slam5g.model.simulate import SIMULATOR_STREAM, seed_stream, simulate
@@ -64,12 +65,16 @@ class RunRequest:
     estimator: EstimatorConfig | None = None
     known_blockage: bool = False
     channel: str = "table"
+    likelihood_table: LikelihoodTable | None = None
 
     @property
     def estimator_config(self) -> EstimatorConfig:
         """What the estimators assume: ``estimator`` (a ``slam5g-estimator/1`` file) or the
-        scenario's, told the world's LOS-blockage schedule only with ``known_blockage``."""
+        scenario's, with the likelihood of ``likelihood_table`` when given (its rows over Table
+        I), told the world's LOS-blockage schedule only with ``known_blockage``."""
         config = self.estimator or self.scenario.estimator
+        if self.likelihood_table is not None:
+            config = replace(config, likelihood=self.likelihood_table.model)
         if self.known_blockage:
             config = replace(config, known_los_blocked=self.scenario.sensor.los_blocked)
         return config
@@ -125,7 +130,43 @@ def load_measurements(request: RunRequest, progress: bool = False) -> Measuremen
         m = m.truncated(request.steps) if request.steps is not None else m
     whose = "the estimator configuration's, --estimator" if request.estimator else "the scenario's"
     check_measurements(m, request.estimator_config, name, whose)
+    if request.likelihood_table is not None:
+        radio = measurement_radio(m, name, request.channel if request.measurements is None else None)
+        mismatch = radio_mismatch(request.likelihood_table, radio)
+        if mismatch:
+            warnings.warn(f"{name}: {mismatch}", stacklevel=2)
     return m
+
+
+def measurement_radio(m: Measurements, name: str, simulated: str | None) -> str | None:
+    """What made the measurements (``name``, for errors): ``table``, ``phy:<fingerprint>`` or
+    None (unknown: a file without a ``channel`` block).  ``simulated`` is the channel they were
+    just simulated with."""
+    channel = m.channel
+    if channel is None:
+        return simulated if simulated == "table" else None
+    if channel["kind"] == "table":
+        return "table"
+    from slam5g.model.fields import Place
+    from slam5g.phy.config import parse_phy, phy_fingerprint
+
+    return "phy:" + phy_fingerprint(parse_phy(channel["phy"], Place(name).at("channel").at("phy")))
+
+
+def radio_mismatch(table: LikelihoodTable, radio: str | None) -> str | None:
+    """Why ``table`` does not fit measurements made by ``radio``, or None
+    (docs/calibration.md §Provenance)."""
+    made = table.provenance
+    if made is None or radio is None:
+        return None
+    calibrated = "table" if made.channel == "table" else f"phy:{made.phy}"
+    if calibrated == radio:
+        return None
+    describe = {"table": "the Table I generator"}
+    return (
+        f"the likelihood table {table.file} was calibrated on {describe.get(calibrated, calibrated)}, "
+        f"these measurements come from {describe.get(radio, radio)}"
+    )
 
 
 def run_filter(
@@ -142,6 +183,7 @@ def run_filter(
         "steps": len(measurements.steps),
         "measurements": str(request.measurements) if request.measurements else "simulated",
         "channel": None if request.measurements else request.channel,
+        "likelihood_table": request.likelihood_table.file if request.likelihood_table else None,
         "estimator_stream": ESTIMATOR_STREAM[likelihood],
         "known_blockage": [list(r) for r in estimator.known_los_blocked],
         "estimator": estimator_to_dict(estimator),  # what the estimators assumed, whole

@@ -13,15 +13,18 @@ only the installed library.
 from __future__ import annotations
 
 import contextlib
+import hashlib
+import json
 import re
 import traceback
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from slam5g.model.documents import write_atomic
 from slam5g.model.fields import FormatError, UsageError
+from slam5g.model.likelihood_file import LikelihoodTable, parse_likelihood_file
 from slam5g.model.scenario import Scenario, parse_scenario, scenario_to_dict
 from slam5g.pipeline import RunRequest, load_measurements, run_filter, run_smoother
 from slam5g.results import read_result, result_name, write_result
@@ -43,6 +46,8 @@ class Trial:
     backends: tuple[str, ...]
     steps: int | None = None
     channel: str = "table"
+    likelihood_table: dict[str, Any] | None = None
+    likelihood_file: str | None = None
 
     @property
     def name(self) -> str:
@@ -51,7 +56,11 @@ class Trial:
         vehicle = "known-vehicle" if self.known_vehicle else f"n{self.particles}"
         steps = f"-k{self.steps}" if self.steps is not None else ""
         channel = "" if self.channel == "table" else f"-{self.channel}"
-        return f"{safe}{channel}-{self.likelihood}-{vehicle}{steps}-seed{self.seed}"
+        table = ""
+        if self.likelihood_table is not None:
+            text = json.dumps(self.likelihood_table, sort_keys=True, allow_nan=False)
+            table = f"-lt{hashlib.sha256(text.encode()).hexdigest()[:8]}"
+        return f"{safe}{channel}{table}-{self.likelihood}-{vehicle}{steps}-seed{self.seed}"
 
     def result_files(self, out: Path) -> list[Path]:
         folder = out / TRIALS / self.name
@@ -69,11 +78,22 @@ def make_trials(
     known_vehicle: bool,
     steps: int | None,
     channel: str = "table",
+    likelihood_file: str | None = None,
 ) -> list[Trial]:
+    """The trials of a sweep; ``likelihood_file`` (a ``slam5g-likelihood/1`` file or a shipped
+    table's name) travels as its document, read and validated here."""
     doc = scenario_to_dict(scenario)
     counts = (1,) if known_vehicle else tuple(particles)
+    table = None
+    if likelihood_file is not None:
+        from slam5g.catalog import likelihood_document
+
+        table, likelihood_file = likelihood_document(likelihood_file)
+        parse_likelihood_file(table, likelihood_file)
     return [
-        Trial(scenario_name, doc, seed, lik, n, known_vehicle, backends, steps, channel)
+        Trial(
+            scenario_name, doc, seed, lik, n, known_vehicle, backends, steps, channel, table, likelihood_file
+        )
         for lik in likelihoods
         for n in counts
         for seed in seeds
@@ -134,6 +154,12 @@ def run_trial(trial: Trial, out: str) -> dict[str, Any]:
             steps=trial.steps,
             seed=trial.seed,
             channel=trial.channel,
+            likelihood_table=None
+            if trial.likelihood_table is None
+            else LikelihoodTable(
+                *parse_likelihood_file(trial.likelihood_table, str(trial.likelihood_file)),
+                str(trial.likelihood_file),
+            ),
         )
         measurements = load_measurements(request)
         filtered = run_filter(request, measurements, trial.likelihood)
@@ -151,23 +177,29 @@ def run_trial(trial: Trial, out: str) -> dict[str, Any]:
 
 
 def run_sweep(
-    trials: list[Trial],
+    trials: Sequence[Any],
     out: Path,
     workers: int = 2,
     scheduler: str | None = None,
     progress: bool = False,
-    trial_function: Callable[[Trial, str], dict[str, Any]] = run_trial,
+    trial_function: Callable[[Any, str], dict[str, Any]] = run_trial,
     processes: bool = True,
+    finished: Callable[[Any, Path], bool] = is_finished,
 ) -> dict[str, Any]:
     """Run the unfinished trials on Dask: a local cluster of ``workers`` processes by default, or
-    the scheduler at ``scheduler``.  Returns counts of done, skipped and failed trials."""
+    the scheduler at ``scheduler``.  Returns counts of done, skipped and failed trials.
+
+    A trial is any object with a ``name`` (its folder under ``out/trials``) that
+    ``trial_function(trial, out)`` runs (returning ``{"trial", "ok"[, "error"]}``) and
+    ``finished(trial, out)`` recognises as done; the defaults are the SLAM trials above
+    (calibration runs use the same machinery, docs/calibration.md §Runs)."""
     from dask.distributed import Client, LocalCluster, as_completed
     from tqdm import tqdm
 
     out.mkdir(parents=True, exist_ok=True)
     (out / TRIALS).mkdir(exist_ok=True)
     clean_temporary(out)
-    todo = [t for t in trials if not is_finished(t, out)]
+    todo = [t for t in trials if not finished(t, out)]
     summary: dict[str, Any] = {
         "trials": len(trials),
         "skipped": len(trials) - len(todo),

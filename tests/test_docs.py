@@ -7,7 +7,7 @@ import re
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-PACKAGES = ("model", "frontend", "factors", "backend", "slam5g", "examples", "benchmarks")
+PACKAGES = ("model", "phy", "frontend", "factors", "backend", "slam5g", "examples", "benchmarks")
 CITATION = re.compile(r"docs/([a-z_]+\.md)(?:\s+§([^\s,;.)`\"]+(?:[ \n]+[^\s,;.)`\"§]+)*))?")
 
 

@@ -10,7 +10,7 @@ import pytest
 from slam5g.model.environment import Scatterer
 from slam5g.model.fields import FormatError
 from slam5g.model.likelihood import TABLE_I
-from slam5g.model.likelihood_file import parse_likelihood, read_likelihood
+from slam5g.model.likelihood_file import parse_likelihood, parse_likelihood_file, read_likelihood
 from slam5g.model.measurements import (
     measurements_to_dict,
     parse_measurements,
@@ -117,9 +117,31 @@ def test_likelihood_file(tmp_path):
         'format = "slam5g-likelihood/1"\n[likelihood.MR]\ngeometric_p = 0.4\n'
         "[likelihood.SM]\nfirst_path_std = [0.02, 0.003, 0.003, 0.003, 0.003]\n"
     )
-    model = read_likelihood(path)
+    model, provenance = read_likelihood(path).model, read_likelihood(path).provenance
     assert model["MR"].geometric_p == 0.4 and model["MR"].min_paths == 2
     assert model["SM"].first_path_std[0] == 0.02 and model["VR"] == TABLE_I["VR"]
+    assert provenance is None
+
+
+def test_a_calibrated_likelihood_file_says_where_it_came_from(tmp_path):
+    path = tmp_path / "l.toml"
+    head = 'format = "slam5g-likelihood/1"\n[likelihood.MR]\ngeometric_p = 0.4\n[calibration]\n'
+    fields = 'scenario = "paper"\nseeds = "0:20"\npositions = 0\nreport = "r.json"\nversion = "0.1"\n'
+    path.write_text(head + fields + 'channel = "phy"\nphy = "8f5e5dc8708181bf"\n')
+    provenance = read_likelihood(path).provenance
+    assert provenance.channel == "phy" and provenance.phy == "8f5e5dc8708181bf" and provenance.seeds == "0:20"
+    assert (
+        parse_likelihood_file({"format": "slam5g-likelihood/1", "calibration": provenance.to_table()}, "x")[1]
+        == provenance
+    )
+    for extra, message in (
+        ('channel = "phy"\nphy = "xyz"\n', "calibration, phy: found 'xyz', expected 16 hexadecimal digits"),
+        ('channel = "table"\nphy = "8f5e5dc8708181bf"\n', "expected no radio fingerprint for the table"),
+        ('channel = "sionna"\n', "calibration, channel: found 'sionna', expected one of table, phy"),
+    ):
+        path.write_text(head + fields + extra)
+        with pytest.raises(FormatError, match=message):
+            read_likelihood(path)
 
 
 def _scenario_doc():

@@ -13,10 +13,11 @@ from threadpoolctl import threadpool_limits
 from slam5g.catalog import load_scenario
 from slam5g.cli import main
 from slam5g.model.channel import channel
+from slam5g.model.fields import Place
 from slam5g.model.geometry import wrap_channel
 from slam5g.model.measurements import parse_source, read_measurements
 from slam5g.model.simulate import seed_stream
-from slam5g.phy.config import SPEED_OF_LIGHT, phy_config
+from slam5g.phy.config import SPEED_OF_LIGHT, parse_phy, phy_config, phy_fingerprint
 from slam5g.phy.crb import single_path_crb
 from slam5g.phy.paths import LOS, SPECULAR
 from slam5g.phy.simulate import phy_step
@@ -77,8 +78,10 @@ def test_a_phy_measurement_file_runs_end_to_end(tmp_path, capsys):
     m = tmp_path / "m.json"
     assert main(["simulate", "paper", "--channel", "phy", "--steps", "3", "--out", str(m)]) == 0
     assert main(["check", str(m)]) == 0
+    assert f"from radio {phy_fingerprint(phy_config(PAPER))} (physical layer)" in capsys.readouterr().out
     data = read_measurements(m)
     assert len(data.steps) == 3 and data.truth is not None
+    assert data.channel["kind"] == "phy" and parse_phy(data.channel["phy"], Place("m")) == phy_config(PAPER)
     assert all(c.source is not None for s in data.steps for c in s.clusters)
     out = tmp_path / "out"
     argv = [

@@ -146,3 +146,30 @@ def test_a_trial_through_the_physical_layer(tmp_path):
     assert run_trial(trial, str(tmp_path)) == {"trial": trial.name, "ok": True}
     (path,) = trial.result_files(tmp_path)
     assert read_result(path).config["channel"] == "phy"
+
+
+def test_a_trial_with_a_likelihood_table(tmp_path):
+    """``sweep --likelihood-table``: the table travels with the trial as data, names its folder
+    by its content, and is what the trial's estimators used."""
+    table = tmp_path / "l.toml"
+    table.write_text('format = "slam5g-likelihood/1"\n[likelihood.VR]\ngeometric_p = 0.5\n')
+    (trial,) = make_trials(
+        "paper", SCENARIO, [0], ("all-paths",), [10], ("filter",), False, 2, "table", str(table)
+    )
+    assert trial.name.startswith("paper-lt") and trial.name.endswith("-all-paths-n10-k2-seed0")
+    table.write_text('format = "slam5g-likelihood/1"\n[likelihood.VR]\ngeometric_p = 0.4\n')
+    (other,) = make_trials(
+        "paper", SCENARIO, [0], ("all-paths",), [10], ("filter",), False, 2, "table", str(table)
+    )
+    assert other.name != trial.name
+    assert run_trial(other, str(tmp_path)) == {"trial": other.name, "ok": True}
+    (path,) = other.result_files(tmp_path)
+    config = read_result(path).config
+    assert (
+        config["likelihood_table"] == str(table)
+        and config["estimator"]["likelihood"]["VR"]["geometric_p"] == 0.4
+    )
+    table.write_text('format = "slam5g-likelihood/1"\n[likelihood.VR]\ngeometric_p = 0\n')
+    assert (
+        main(["sweep", "--seeds", "0:1", "--likelihood-table", str(table), "--out", str(tmp_path / "s")]) == 1
+    )

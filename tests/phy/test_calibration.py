@@ -1,0 +1,268 @@
+"""Calibration: the fits against known distributions, the bootstrap's coverage, the Table I round
+trip, the command (resume, provenance, validation), and the physical layer's table
+(docs/calibration.md)."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from slam5g.calibrate import CalibrationRun, calibrate, labelled_steps, scenario_types
+from slam5g.catalog import load_scenario
+from slam5g.cli import main
+from slam5g.model.likelihood import TABLE_I
+from slam5g.model.likelihood_file import read_likelihood
+from slam5g.phy.fit import bootstrap_intervals, fit_diffuse, fit_first_path, fit_size
+from slam5g.phy.statistics import RunRecords, TypeRecords, run_records
+from slam5g.sweep import TRIALS
+
+PAPER = load_scenario("paper")
+
+
+def test_the_size_fit_recovers_a_geometric_and_rejects_what_is_not_one():
+    rng = np.random.default_rng(1)
+    size = 3 + rng.geometric(0.35, 4000) - 1
+    fit = fit_size(size)
+    assert fit.min_paths == 3 and fit.below == 0.0 and fit.maximum == size.max()
+    assert abs(fit.geometric_p - 0.35) < 3 * fit.se and fit.se == pytest.approx(
+        0.35 * math.sqrt(0.65 / 4000), rel=0.05
+    )
+    assert fit.p_value > 0.001 and fit.dof >= 3
+    # the 1 % floor: a stray one-path cluster in 300 does not set min_paths
+    fit = fit_size(np.r_[1, size[:299]])
+    assert fit.min_paths == 3 and fit.below == pytest.approx(1 / 300)
+    # a Poisson is not a geometric: the χ² says so
+    assert fit_size(2 + rng.poisson(3.0, 4000)).p_value < 1e-6
+    # one-path clusters only: p = 1 exactly, nothing to test
+    one = fit_size(np.ones(50, dtype=int))
+    assert (one.min_paths, one.geometric_p, one.se, one.dof, one.multipath) == (1, 1.0, 0.0, 0, 0.0)
+
+
+def test_the_gaussian_fits_recover_their_parameters():
+    rng = np.random.default_rng(2)
+    bias = np.array([0.3, -0.01, 0.02, 0.0, 0.005])
+    std = np.array([0.2, 0.01, 0.03, 0.02, 0.004])
+    r = bias + std * rng.normal(size=(3000, 5))
+    fit = fit_first_path(r)
+    assert np.all(np.abs(fit.bias - bias) < 3 * fit.bias_se)
+    assert np.all(np.abs(fit.std - std) < 3 * fit.std_se)
+    np.testing.assert_allclose(fit.robust_std, std, rtol=0.08)
+    np.testing.assert_allclose(np.sqrt(np.diag(fit.covariance)), fit.std)
+    d = rng.normal(-0.2, 0.7, 3000)
+    diffuse = fit_diffuse(d)
+    assert abs(diffuse.mean + 0.2) < 3 * diffuse.mean_se and abs(diffuse.std - 0.7) < 3 * diffuse.std_se
+    assert diffuse.ks < 0.03 and abs(diffuse.skewness) < 0.15
+    skewed = fit_diffuse(rng.exponential(0.5, 3000))
+    assert skewed.ks > 0.1 and skewed.skewness > 1.5
+
+
+def _run(rng, effect_std: float, n: int = 15) -> RunRecords:
+    """A run whose records share a run effect (as consecutive steps of one trajectory do)."""
+    mean = 1.0 + effect_std * rng.normal()
+    first = np.zeros((n, 5))
+    first[:, 0] = mean + 0.5 * rng.normal(size=n)
+    records = TypeRecords(np.ones(n, dtype=np.int64), first, np.zeros(0), n, n)
+    return RunRecords({"BS": records}, n, 0, 0)
+
+
+def test_a_bootstrap_over_runs_covers_the_truth_at_its_nominal_rate():
+    """Runs with a run effect: resampling whole runs gives 95 % intervals that cover the true
+    mean (1.0) at about 95 %; resampling the pooled records as if independent would not (the
+    effect's std 0.3 dominates the 0.5 / sqrt(15) within a run)."""
+    rng = np.random.default_rng(3)
+
+    def bias(sample: RunRecords) -> dict[str, float]:
+        return {"bias": float(sample.types["BS"].first[:, 0].mean())}
+
+    covered = naive = 0
+    trials = 150
+    for _ in range(trials):
+        runs = [_run(rng, 0.3) for _ in range(25)]
+        lo, hi = bootstrap_intervals(runs, bias, 150, rng)["bias"]
+        covered += lo <= 1.0 <= hi
+        pooled = np.concatenate([r.types["BS"].first[:, 0] for r in runs])
+        se = pooled.std(ddof=1) / math.sqrt(len(pooled))
+        naive += abs(pooled.mean() - 1.0) <= 1.96 * se
+    assert 0.88 <= covered / trials <= 0.99
+    assert naive / trials < 0.75
+
+
+def test_the_table_i_generator_comes_back_through_the_fit():
+    """The round trip without physics (≥ 400 clusters per type): every Table I field within 3
+    standard errors, p_D and the clutter rate as simulated."""
+    runs = [run_records(PAPER, labelled_steps(PAPER, "table", seed, 0)) for seed in range(20)]
+    result = calibrate(runs, 20, np.random.default_rng(0), scenario_types(PAPER))
+    for kind, fit in result.fits.items():
+        row = TABLE_I[kind]
+        assert fit.size.count >= 400 and fit.size.min_paths == row.min_paths, kind
+        assert abs(fit.size.geometric_p - row.geometric_p) <= 3 * fit.size.se + 1e-12, kind
+        assert np.all(np.abs(fit.first.bias - row.bias) <= 3 * fit.first.bias_se), kind
+        assert np.all(np.abs(fit.first.std - row.std) <= 3 * fit.first.std_se), kind
+        if row.multipath:
+            assert abs(fit.diffuse.mean - row.diffuse_mean) <= 3 * fit.diffuse.mean_se, kind
+            assert abs(fit.diffuse.std - row.diffuse_std) <= 3 * fit.diffuse.std_se, kind
+        n = fit.visible
+        assert abs(fit.detection - 0.9) <= 3 * math.sqrt(0.09 / n), kind
+    assert abs(result.clutter_rate - 1.0) <= 3 * math.sqrt(1.0 / result.steps)
+    assert result.split_rate == 0.0
+
+
+def test_records_count_splits_and_refuse_unlabelled_or_invisible_clusters():
+    (step, state, _), *_ = labelled_steps(PAPER, "table", 0, 0)
+    from dataclasses import replace
+
+    from slam5g.model.measurements import Cluster
+
+    mr = next(c for c in step.clusters if c.source and c.source.startswith("MR"))
+    split = replace(step, clusters=(*step.clusters, Cluster(mr.paths[:1], mr.source)))
+    records = run_records(PAPER, [(split, state)])
+    assert records.splits == 1 and len(records.types["MR"].size) == sum(
+        c.source.startswith("MR") for c in step.clusters
+    )
+    # a cluster that merges sources is counted, and left out of the fits
+    flags = [c is not mr for c in step.clusters]
+    merged = run_records(PAPER, [(step, state, flags)])
+    assert (
+        merged.types["MR"].merged == 1 and len(merged.types["MR"].size) == len(records.types["MR"].size) - 1
+    )
+    assert merged.types["MR"].detected == records.types["MR"].detected
+    with pytest.raises(ValueError, match="without a source label"):
+        run_records(PAPER, [(replace(step, clusters=(Cluster(mr.paths, None),)), state)])
+    far = np.array([0.0, 150.0, 0.0, 0.0, 22.22, 0.3, 300.0])  # beyond the MR wall at y = 100
+    with pytest.raises(ValueError, match="not visible then"):
+        run_records(PAPER, [(replace(step, clusters=(Cluster(mr.paths, "MR:1"),)), far)])
+
+
+def test_the_command_writes_a_table_that_run_uses_and_resumes(tmp_path, capsys):
+    table = tmp_path / "t.toml"
+    argv = [
+        "calibrate",
+        "paper",
+        "--seeds",
+        "0:3",
+        "--channel",
+        "table",
+        "--out",
+        str(table),
+        "--resamples",
+        "20",
+    ]
+    assert main(argv) == 0
+    out = capsys.readouterr().out
+    assert "3 runs, 3 run, 0 already finished, 0 failed" in out and "VR   geometric_p" in out
+    loaded = read_likelihood(table)
+    assert loaded.provenance.channel == "table" and loaded.provenance.seeds == "0:3"
+    report = json.loads((tmp_path / "calibration-report.json").read_text())
+    assert report["format"] == "slam5g-calibration-report/1" and report["types"]["MR"]["clusters"] > 50
+    assert report["types"]["VR"]["row"] == loaded.model["VR"].to_table()
+    assert main(["check", str(table)]) == 0
+    assert "calibrated on 'paper' (table channel, seeds 0:3)" in capsys.readouterr().out
+    # resume: a missing run is redone, a run of another identity too (and said), the rest kept
+    work = tmp_path / "t-runs" / TRIALS
+    run0 = CalibrationRun("paper", {}, 0, "table", 0)
+    (work / run0.name / "records.json").unlink()
+    records = work / CalibrationRun("paper", {}, 1, "table", 0).name / "records.json"
+    doc = json.loads(records.read_text())
+    records.write_text(json.dumps({**doc, "identity": "another"}))
+    assert main(argv) == 0
+    assert "3 runs, 2 run, 1 already finished, 1 redone" in capsys.readouterr().out
+    assert read_likelihood(table).model == loaded.model  # the same records again
+    # bad requests
+    assert main(["calibrate", "--seeds", "4", "--out", str(table)]) == 2
+    assert "expected at least 2" in capsys.readouterr().err
+    assert main(["calibrate", "--seeds", "0:2", "--out", str(tmp_path / "t.json")]) == 2
+    assert "expected a TOML file name" in capsys.readouterr().err
+
+
+def test_run_uses_the_likelihood_table_and_validates_it(tmp_path, capsys):
+    changed = tmp_path / "l.toml"
+    changed.write_text(
+        'format = "slam5g-likelihood/1"\n[likelihood.VR]\nfirst_path_std = [2.0, 0.2, 0.2, 0.2, 0.2]\n'
+    )
+    base = ["run", "--steps", "4", "--particles", "20", "--likelihood", "all-paths", "--backend", "filter"]
+
+    def final_map(out):
+        from slam5g.results import read_result
+
+        result = read_result(out / "result-filter-all-paths.json")
+        return result, [(e.type, e.position.tolist()) for e in result.steps[-1].map]
+
+    assert main([*base, "--out", str(tmp_path / "a")]) == 0
+    assert main([*base, "--likelihood-table", str(changed), "--out", str(tmp_path / "b")]) == 0
+    a, map_a = final_map(tmp_path / "a")
+    b, map_b = final_map(tmp_path / "b")
+    assert b.config["likelihood_table"] == str(changed) and a.config["likelihood_table"] is None
+    assert b.config["estimator"]["likelihood"]["VR"]["first_path_std"][0] == 2.0
+    assert map_a != map_b
+    capsys.readouterr()
+    changed.write_text('format = "slam5g-likelihood/1"\n[likelihood.VR]\ngeometric_p = 1.5\n')
+    assert main([*base, "--likelihood-table", str(changed), "--out", str(tmp_path / "c")]) == 1
+    assert "likelihood, VR, geometric_p: found 1.5" in capsys.readouterr().err
+
+
+def test_run_warns_when_the_table_was_calibrated_on_another_radio(tmp_path, capsys):
+    table = tmp_path / "t.toml"
+    table.write_text(
+        'format = "slam5g-likelihood/1"\n[calibration]\nscenario = "paper"\nchannel = "phy"\n'
+        'phy = "0123456789abcdef"\nseeds = "0:2"\npositions = 0\nreport = "r.json"\nversion = "0"\n'
+    )
+    argv = ["run", "--steps", "2", "--particles", "10", "--likelihood", "specular", "--backend", "filter"]
+    assert main([*argv, "--likelihood-table", str(table), "--out", str(tmp_path / "o")]) == 0
+    err = capsys.readouterr().err
+    assert "warning: scenario 'paper': the likelihood table" in err
+    assert "was calibrated on phy:0123456789abcdef, these measurements come from the Table I generator" in err
+
+
+@pytest.mark.slow
+@pytest.mark.ci
+def test_the_physical_layer_table_has_the_paper_qualitative_shape_ci():
+    """A CI-sized subset of the physical-layer calibration (3 seeds of 8 steps): the single-path
+    sources have one path, the cluster sizes and first-path delay biases order as the paper's
+    types, and d̂ is positive on average."""
+    scenario = PAPER.truncated(8)
+    runs = [run_records(scenario, labelled_steps(scenario, "phy", seed, 0)) for seed in range(3)]
+    _check_qualitative(calibrate(runs, 20, np.random.default_rng(0), scenario_types(scenario)), strict=False)
+
+
+@pytest.mark.slow
+def test_the_physical_layer_table_has_the_paper_qualitative_shape():
+    """PHY.md §3.3 on ≥ 400 clusters per type (20 seeds of the paper's trajectory)."""
+    runs = [run_records(PAPER, labelled_steps(PAPER, "phy", seed, 0)) for seed in range(20)]
+    result = calibrate(runs, 50, np.random.default_rng(0), scenario_types(PAPER))
+    assert min(f.size.count for f in result.fits.values()) >= 400
+    _check_qualitative(result, strict=True)
+
+
+def _check_qualitative(result, strict: bool) -> None:
+    fits, rows = result.fits, result.model
+    assert fits["BS"].size.multipath <= 0.1 and fits["SM"].size.multipath <= 0.1
+    size = {k: fits[k].size.mean for k in ("SM", "MR", "VR")}
+    assert size["VR"] > size["MR"] > size["SM"]
+    bias = {k: rows[k].first_path_bias[0] for k in ("SM", "MR", "VR")}
+    assert bias["SM"] < bias["MR"] < bias["VR"]
+    assert fits["MR"].diffuse.mean > 0 and fits["VR"].diffuse.mean > 0
+    if strict:
+        assert rows["MR"].min_paths in (2, 3) and rows["VR"].min_paths in (3, 4, 5)
+        assert 0.3 <= bias["VR"] <= 2.0
+        angles = {k: np.mean(rows[k].first_path_std[1:]) for k in ("BS", "SM", "MR", "VR")}
+        assert angles["BS"] < angles["SM"] < angles["MR"] < angles["VR"]
+        # within 2x of Table I, or of the LOS path's CRB where that is larger (docs/phy.md §Against
+        # Table I: no estimator meets Table I's elevation stds under the table1 preset)
+        assert np.all(np.asarray(rows["BS"].first_path_std) <= 2 * np.maximum(TABLE_I["BS"].std, _los_crb()))
+
+
+def _los_crb() -> np.ndarray:
+    """The single-path CRB std of the LOS at the paper's circle (the same at every step)."""
+    from slam5g.model.simulate import seed_stream
+    from slam5g.phy.config import phy_config
+    from slam5g.phy.crb import single_path_crb
+    from slam5g.phy.geometric import geometric_paths
+    from slam5g.phy.paths import LOS
+
+    phy = phy_config(PAPER)
+    p = geometric_paths(PAPER, phy, 1, np.asarray(PAPER.vehicle.initial_state), seed_stream(0, 0))
+    (i,) = np.flatnonzero(p.kind == LOS)
+    return single_path_crb(phy, p.gain[i], p.aoa_az[i], p.aoa_el[i], p.aod_az[i], p.aod_el[i]).std_z
