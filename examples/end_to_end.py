@@ -2,11 +2,12 @@
 with Table I (docs/calibration.md §End to end).
 
 Per seed, the physical layer makes the measurements once (docs/phy.md §Measurements; kept in
-``OUT/trials/seed<S>/measurements.json``), then for each likelihood table (the calibrated one,
-``--table``, and the paper's Table I) and each likelihood (all paths, specular only): the PMBM
-map filter along the true trajectory (the paper's mapping experiment), the particle SLAM filter
-and the GTSAM smoother of its best hypothesis.  Trials run on Dask and resume (a seed whose
-metrics are there is skipped).  The report, ``OUT/end-to-end.md``, gives per configuration:
+``OUT/trials/seed<S>/measurements.json``), then for each likelihood table (the calibrated ones,
+``--table``, by default the shipped ``paper`` and ``paper-robust``, and the paper's Table I) and
+each likelihood (all paths, specular only): the PMBM map filter along the true trajectory (the
+paper's mapping experiment), the particle SLAM filter and the GTSAM smoother of its best
+hypothesis. Trials run on Dask and resume (a seed whose metrics are there is skipped). The report,
+``OUT/end-to-end.md``, gives per configuration:
 
 - the paper's mapping claim: the fraction of seeds with the VR and one MR wall mapped by step 2
   and the other MR by step 4 (with all paths; the paper: later with the specular path only), and
@@ -16,8 +17,8 @@ metrics are there is skipped).  The report, ``OUT/end-to-end.md``, gives per con
 - the mean landmark NEES of the final map (3 dof: 3 expected), each true wall against the
   estimate of its type nearest to it within 10 m.
 
-    python examples/end_to_end.py [--seeds 0:10] [--particles 500]
-        [--table slam5g/scenarios/paper-calibrated.toml] [--steps K] [--workers 2] [--out end-to-end]
+    python examples/end_to_end.py [--seeds 0:10] [--particles 500] [--table NAME_OR_FILE ...]
+        [--steps K] [--workers 2] [--out end-to-end]
 """
 
 from __future__ import annotations
@@ -31,15 +32,14 @@ from typing import Any
 import numpy as np
 
 from slam5g.backend.estimate import Estimate
-from slam5g.catalog import load_scenario
+from slam5g.catalog import load_likelihood_table, load_scenario
 from slam5g.metrics import evaluate
 from slam5g.model.documents import load_json, write_atomic
-from slam5g.model.likelihood_file import read_likelihood
 from slam5g.model.measurements import read_measurements, write_measurements
 from slam5g.pipeline import RunRequest, run_filter, run_smoother, simulate_measurements
 from slam5g.sweep import TRIALS, parse_seeds, run_sweep
 
-SHIPPED = Path(__file__).resolve().parents[1] / "slam5g" / "scenarios" / "paper-calibrated.toml"
+TABLES = ("paper", "paper-robust")
 LIKELIHOODS = ("all-paths", "specular")
 
 
@@ -86,7 +86,8 @@ def run_seed(trial: dict[str, Any], out: str) -> dict[str, Any]:
             m, _ = simulate_measurements(scenario, trial["seed"], "phy")
             write_measurements(m, path)
         m = read_measurements(path)
-        tables = {"calibrated": read_likelihood(trial["table"]), "table-i": None}
+        tables = {Path(t).stem: load_likelihood_table(t) for t in trial["tables"]}
+        tables["table-i"] = None
         results: dict[str, Any] = {}
         for name, table in tables.items():
             for lik in LIKELIHOODS:
@@ -194,15 +195,22 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", default="0:10")
     parser.add_argument("--particles", type=int, default=500)
-    parser.add_argument("--table", default=str(SHIPPED), help="the calibrated likelihood table")
+    parser.add_argument(
+        "--table",
+        action="append",
+        help="a calibrated likelihood table (file or shipped name), repeatable; default: "
+        + ", ".join(TABLES),
+    )
     parser.add_argument("--steps", type=int)
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--out", default="end-to-end")
     args = parser.parse_args()
     out = Path(args.out)
-    read_likelihood(args.table)  # validated before anything runs
+    tables = args.table or list(TABLES)
+    for t in tables:
+        load_likelihood_table(t)  # validated before anything runs
     trials = [
-        Trial(name=f"seed{s}", seed=s, particles=args.particles, table=args.table, steps=args.steps)
+        Trial(name=f"seed{s}", seed=s, particles=args.particles, tables=tables, steps=args.steps)
         for s in parse_seeds(args.seeds)
     ]
     done = run_sweep(trials, out, args.workers, progress=True, trial_function=run_seed, finished=finished)
@@ -213,9 +221,8 @@ def main() -> None:
     walls = [f"{t}:{j}" for j, (t, _) in enumerate(scenario.landmarks())]
     text = (
         f"# End to end on the physical layer: {len(per_seed)} seeds, {args.particles} particles\n\n"
-        f"Calibrated table: `{args.table}`. Intervals: mean ± 1.96 standard errors over seeds.\n\n"
-        + report(per_seed, walls)
-        + "\n"
+        f"Calibrated tables: {', '.join(f'`{t}`' for t in tables)}. Intervals: mean ± 1.96 standard "
+        "errors over seeds.\n\n" + report(per_seed, walls) + "\n"
     )
     (out / "end-to-end.md").write_text(text)
     print(text)

@@ -13,6 +13,7 @@ import pytest
 from slam5g.calibrate import CalibrationRun, calibrate, labelled_steps, scenario_types
 from slam5g.catalog import load_scenario
 from slam5g.cli import main
+from slam5g.model.fields import FormatError
 from slam5g.model.likelihood import TABLE_I
 from slam5g.model.likelihood_file import read_likelihood
 from slam5g.phy.fit import bootstrap_intervals, fit_diffuse, fit_first_path, fit_size
@@ -221,37 +222,61 @@ def test_run_warns_when_the_table_was_calibrated_on_another_radio(tmp_path, caps
 def test_the_physical_layer_table_has_the_paper_qualitative_shape_ci():
     """A CI-sized subset of the physical-layer calibration (3 seeds of 8 steps): the single-path
     sources have one path, the cluster sizes and first-path delay biases order as the paper's
-    types, and d̂ is positive on average."""
+    types (the sign of d̂ needs the full sample: on these 24 steps VR's median is -0.04 m)."""
     scenario = PAPER.truncated(8)
     runs = [run_records(scenario, labelled_steps(scenario, "phy", seed, 0)) for seed in range(3)]
-    _check_qualitative(calibrate(runs, 20, np.random.default_rng(0), scenario_types(scenario)), strict=False)
+    result = calibrate(runs, 20, np.random.default_rng(0), scenario_types(scenario), "robust")
+    _check_qualitative(result, diffuse_sign=False)
+
+
+@pytest.fixture(scope="module")
+def phy_calibration():
+    """PHY.md §3.3's sample: 20 seeds of the paper's trajectory (≥ 400 clusters per type)."""
+    runs = [run_records(PAPER, labelled_steps(PAPER, "phy", seed, 0)) for seed in range(20)]
+    return {
+        e: calibrate(runs, 50, np.random.default_rng(0), scenario_types(PAPER), e)
+        for e in ("moments", "robust")
+    }
 
 
 @pytest.mark.slow
-def test_the_physical_layer_table_has_the_paper_qualitative_shape():
-    """PHY.md §3.3 on ≥ 400 clusters per type (20 seeds of the paper's trajectory)."""
-    runs = [run_records(PAPER, labelled_steps(PAPER, "phy", seed, 0)) for seed in range(20)]
-    result = calibrate(runs, 50, np.random.default_rng(0), scenario_types(PAPER))
-    assert min(f.size.count for f in result.fits.values()) >= 400
-    _check_qualitative(result, strict=True)
+def test_the_physical_layer_table_has_the_paper_qualitative_shape(phy_calibration):
+    """The qualitative checks of PHY.md §3.3 that the layer meets (docs/calibration.md §The
+    paper scenario's table), on the robust table: the Gaussian core, as Table I is one."""
+    robust = phy_calibration["robust"]
+    assert min(f.size.count for f in robust.fits.values()) >= 400
+    _check_qualitative(robust)
+    rows = robust.model
+    angles = {k: np.mean(rows[k].first_path_std[1:]) for k in ("BS", "SM", "MR", "VR")}
+    assert angles["BS"] < angles["SM"] < angles["MR"] < angles["VR"]
+    # within 2x of Table I, or of the LOS path's CRB where that is larger (docs/phy.md §Against
+    # Table I: no estimator meets Table I's elevation stds under the table1 preset)
+    assert np.all(np.asarray(rows["BS"].first_path_std) <= 2 * np.maximum(TABLE_I["BS"].std, _los_crb()))
 
 
-def _check_qualitative(result, strict: bool) -> None:
+@pytest.mark.slow
+@pytest.mark.xfail(
+    strict=True,
+    reason="finding (docs/calibration.md §The paper scenario's table): the estimator resolves a "
+    "single path of a rough wall in more than 1 % of its clusters (min_paths 1, not MR 2-3 and VR "
+    "3-5), and the VR first path lies 2-3 m behind its specular delay, not within [0.3, 2] m",
+)
+def test_the_physical_layer_table_has_the_paper_size_floors_and_vr_bias(phy_calibration):
+    for estimate, result in phy_calibration.items():
+        rows = result.model
+        assert rows["MR"].min_paths in (2, 3) and rows["VR"].min_paths in (3, 4, 5), estimate
+        assert 0.3 <= rows["VR"].first_path_bias[0] <= 2.0, estimate
+
+
+def _check_qualitative(result, diffuse_sign: bool = True) -> None:
     fits, rows = result.fits, result.model
     assert fits["BS"].size.multipath <= 0.1 and fits["SM"].size.multipath <= 0.1
     size = {k: fits[k].size.mean for k in ("SM", "MR", "VR")}
     assert size["VR"] > size["MR"] > size["SM"]
     bias = {k: rows[k].first_path_bias[0] for k in ("SM", "MR", "VR")}
     assert bias["SM"] < bias["MR"] < bias["VR"]
-    assert fits["MR"].diffuse.mean > 0 and fits["VR"].diffuse.mean > 0
-    if strict:
-        assert rows["MR"].min_paths in (2, 3) and rows["VR"].min_paths in (3, 4, 5)
-        assert 0.3 <= bias["VR"] <= 2.0
-        angles = {k: np.mean(rows[k].first_path_std[1:]) for k in ("BS", "SM", "MR", "VR")}
-        assert angles["BS"] < angles["SM"] < angles["MR"] < angles["VR"]
-        # within 2x of Table I, or of the LOS path's CRB where that is larger (docs/phy.md §Against
-        # Table I: no estimator meets Table I's elevation stds under the table1 preset)
-        assert np.all(np.asarray(rows["BS"].first_path_std) <= 2 * np.maximum(TABLE_I["BS"].std, _los_crb()))
+    if diffuse_sign:
+        assert rows["MR"].diffuse_mean > 0 and rows["VR"].diffuse_mean > 0
 
 
 def _los_crb() -> np.ndarray:
@@ -266,3 +291,23 @@ def _los_crb() -> np.ndarray:
     p = geometric_paths(PAPER, phy, 1, np.asarray(PAPER.vehicle.initial_state), seed_stream(0, 0))
     (i,) = np.flatnonzero(p.kind == LOS)
     return single_path_crb(phy, p.gain[i], p.aoa_az[i], p.aoa_el[i], p.aod_az[i], p.aod_el[i]).std_z
+
+
+def test_the_shipped_tables_are_the_paper_scenarios_radio():
+    """The calibrated tables shipped beside the paper scenario (docs/calibration.md §The paper
+    scenario's table) read back valid, came from its radio, and `run` takes them by name with
+    no warning on measurements from that radio."""
+    from slam5g.catalog import load_likelihood_table, shipped_tables
+    from slam5g.phy.config import phy_config, phy_fingerprint
+
+    assert {"paper", "paper-robust"} <= set(shipped_tables())
+    for name, estimate in (("paper", "moments"), ("paper-robust", "robust")):
+        table = load_likelihood_table(name)
+        made = table.provenance
+        assert (made.scenario, made.channel, made.estimate) == ("paper", "phy", estimate)
+        assert made.phy == phy_fingerprint(phy_config(PAPER))
+        assert set(table.model.rows) >= {"BS", "SM", "MR", "VR"} and table.model["VR"] != TABLE_I["VR"]
+    with pytest.raises(
+        FormatError, match="--likelihood-table: found 'kim2020', expected a TOML file or one of"
+    ):
+        load_likelihood_table("kim2020")

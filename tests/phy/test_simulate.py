@@ -92,10 +92,14 @@ def test_a_phy_measurement_file_runs_end_to_end(tmp_path, capsys):
         "30",
         "--likelihood",
         "all-paths",
+        "--likelihood-table",
+        "paper",  # calibrated on this radio: no warning
         "--out",
         str(out),
     ]
+    capsys.readouterr()
     assert main(argv) == 0
+    assert "warning" not in capsys.readouterr().err
     metrics = json.loads((out / "metrics.json").read_text())["results"]
     assert {r["backend"] for r in metrics} == {"filter", "smoother"}
     assert metrics[0]["vehicle"]["position_mae"] < 0.5
