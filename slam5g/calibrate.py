@@ -209,7 +209,10 @@ def calibrate(
                 f"calibrate: {len(records.size)} clusters of type {kind} in {len(runs)} runs, expected at "
                 "least 2 (more seeds, or --positions)"
             )
-        fits[kind] = fit_type(records)
+        try:
+            fits[kind] = fit_type(records)
+        except ValueError as e:  # too few records of some kind (e.g. no diffuse paths)
+            raise UsageError(f"calibrate: type {kind}: {e} (more seeds, or --positions)") from None
     rows = {k: f.row(one_path=k in ONE_PATH, estimate=estimate) for k, f in fits.items()}
 
     def quantities(sample: RunRecords) -> dict[str, float]:
