@@ -21,12 +21,14 @@ Array = NDArray[np.float64]
 
 @dataclass(frozen=True, eq=False)
 class MapEntry:
-    """An estimated landmark: type, position (VA or scatter point) [m], covariance, existence."""
+    """An estimated landmark: type, position (VA or scatter point) [m], covariance, existence;
+    the hybrid smoother adds the posterior P(type | Z) over the types it considered."""
 
     type: str
     position: Array
     cov: Array
     existence: float
+    type_posterior: dict[str, float] | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -121,7 +123,7 @@ class Estimate:
 
     Attributes
     ----------
-    backend : "filter" or "smoother".
+    backend : "filter", "smoother" or "smoother-hybrid".
     likelihood : "all-paths" or "specular".
     config : what produced it (scenario, seed, options, version), written to the result file.
     steps, final, runtime : the online and final estimates and the cost.

@@ -98,11 +98,9 @@ class GraphModel:
         )
 
 
-def step_factors(
-    model: GraphModel, hyp: Hypothesis, m: Measurements, k: int, landmarks: dict[str, int]
-) -> list:
-    """The factors that step k adds: its motion factor (k > 1, the prior at k = 1), its LOS
-    factor and every detection of the step's landmarks."""
+def vehicle_factors(model: GraphModel, hyp: Hypothesis, m: Measurements, k: int) -> list:
+    """The vehicle factors that step k adds: its motion factor (k > 1, the prior at k = 1) and its
+    LOS factor."""
     bs = np.asarray(model.base_station)
     inputs = model.known_inputs
     height = float(inputs[Z])
@@ -134,42 +132,59 @@ def step_factors(
                     robust=model.robust,
                 )
             )
-    for track in hyp.tracks:
-        row = model.likelihood[track.type]
-        for step, j in track.history:
-            if step != k:
-                continue
-            paths = clusters[j].paths
-            key = landmark_key(landmarks[track.label])
+    return out
+
+
+def detection_factors(model: GraphModel, k: int, key: int, paths: Array, surface_type: str) -> list:
+    """The factors of one detection of the landmark ``key`` at step k as a landmark of type
+    ``surface_type``: the channel factor of its first path and, all-paths and a rough type, the
+    diffuse-distance factor of its other paths (one per path when robust)."""
+    bs = np.asarray(model.base_station)
+    height = float(model.known_inputs[Z])
+    out = [
+        channel_factor(
+            state_key(k),
+            key,
+            paths[0],
+            surface_type,
+            bs,
+            vehicle_height=height,
+            likelihood=model.likelihood,
+            robust=model.robust,
+        )
+    ]
+    if model.variant == "all-paths" and model.likelihood[surface_type].multipath and len(paths) > 1:
+        # one factor for the cluster's diffuse paths; one per path when robust (the kernel then
+        # weighs each path on its own)
+        groups = [paths[1:]] if model.robust is None else list(paths[1:])
+        for z in groups:
             out.append(
-                channel_factor(
+                diffuse_factor(
                     state_key(k),
                     key,
-                    paths[0],
-                    track.type,
+                    z,
+                    surface_type,
                     bs,
                     vehicle_height=height,
                     likelihood=model.likelihood,
                     robust=model.robust,
                 )
             )
-            if model.variant == "all-paths" and row.multipath and len(paths) > 1:
-                # one factor for the cluster's diffuse paths; one per path when robust (the
-                # kernel then weighs each path on its own)
-                groups = [paths[1:]] if model.robust is None else list(paths[1:])
-                for z in groups:
-                    out.append(
-                        diffuse_factor(
-                            state_key(k),
-                            key,
-                            z,
-                            track.type,
-                            bs,
-                            vehicle_height=height,
-                            likelihood=model.likelihood,
-                            robust=model.robust,
-                        )
-                    )
+    return out
+
+
+def step_factors(
+    model: GraphModel, hyp: Hypothesis, m: Measurements, k: int, landmarks: dict[str, int]
+) -> list:
+    """The factors that step k adds: its vehicle factors (:func:`vehicle_factors`) and every
+    detection of the step's landmarks (:func:`detection_factors`)."""
+    out = vehicle_factors(model, hyp, m, k)
+    clusters = m.steps[k - 1].clusters
+    for track in hyp.tracks:
+        for step, j in track.history:
+            if step == k:
+                key = landmark_key(landmarks[track.label])
+                out.extend(detection_factors(model, k, key, clusters[j].paths, track.type))
     return out
 
 

@@ -126,6 +126,8 @@ def cmd_run(args: argparse.Namespace) -> int:
         estimator=read_estimator(args.estimator) if args.estimator else None,
         known_blockage=args.known_blockage,
         channel=args.channel,
+        outliers=args.outliers,
+        max_leaves=args.max_leaves,
     )
     metrics = run(request, progress=sys.stderr.isatty())
     print(f"{args.out}: results of scenario {request.scenario.name!r}, seed {args.seed}")
@@ -194,7 +196,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         parse_seeds(args.seeds),
         _list(args.likelihood, ("all-paths", "specular"), "--likelihood"),
         particles,
-        _list(args.backend, ("filter", "smoother"), "--backend"),
+        _list(args.backend, ("filter", "smoother", "hybrid"), "--backend"),
         args.known_vehicle,
         args.steps,
     )
@@ -305,8 +307,20 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument(
         "--backend",
         default="both",
-        choices=("filter", "smoother", "both"),
-        help="estimator backend (default: every backend the library has)",
+        choices=("filter", "smoother", "hybrid", "both"),
+        help="estimator backend: the filter, the fixed-type smoother, the hybrid smoother "
+        "(result-smoother-hybrid-<likelihood>.json) or both (default: every backend the library has)",
+    )
+    run.add_argument(
+        "--outliers",
+        action="store_true",
+        help="hybrid smoother: give every cluster that could be clutter an outlier mode",
+    )
+    run.add_argument(
+        "--max-leaves",
+        type=_positive,
+        metavar="N",
+        help="hybrid smoother: prune the discrete posterior to N leaves (default: exact)",
     )
     run.add_argument("--likelihood", default="both", help="all-paths, specular or both (default both)")
     run.add_argument(

@@ -27,6 +27,7 @@ from slam5g import __version__
 from slam5g.backend.bound import cramer_rao, filter_bound, known_vehicle_bound, labelled
 from slam5g.backend.estimate import Bound, Estimate, attach_truth
 from slam5g.backend.filtering import check_measurements, filter_known_vehicle, filter_slam
+from slam5g.backend.hybrid import HybridModel, smooth_hybrid
 from slam5g.backend.hypothesis import from_truth
 from slam5g.backend.smoothing import GraphModel, smooth
 from slam5g.frontend.hypotheses import BEST, Selection
@@ -41,8 +42,8 @@ from slam5g.model.simulate import SIMULATOR_STREAM, seed_stream, simulate
 from slam5g.results import result_name, write_result
 
 ESTIMATOR_STREAM = {"all-paths": 1, "specular": 2}
-#: The backends this version of the library has.
-BACKENDS_AVAILABLE = ("filter", "smoother")
+#: The backends this version of the library has (``hybrid`` writes ``smoother-hybrid`` results).
+BACKENDS_AVAILABLE = ("filter", "smoother", "hybrid")
 
 
 @dataclass(frozen=True)
@@ -64,6 +65,8 @@ class RunRequest:
     estimator: EstimatorConfig | None = None
     known_blockage: bool = False
     channel: str = "table"
+    outliers: bool = False
+    max_leaves: int | None = None
 
     @property
     def estimator_config(self) -> EstimatorConfig:
@@ -190,7 +193,7 @@ def with_truth(
     if truth is None:
         return estimate
     estimator = estimator or scenario.estimator
-    if bound is None and estimate.backend == "smoother":
+    if bound is None and estimate.backend in ("smoother", "smoother-hybrid"):
         bound = smoother_bound(GraphModel.from_config(estimator, estimate.likelihood), measurements)
     elif bound is None and estimate.known_vehicle:
         bound = known_vehicle_bound(measurements, estimator.likelihood, estimate.likelihood)
@@ -266,6 +269,29 @@ def run_smoother(request: RunRequest, measurements: Measurements, filtered: Esti
     return out
 
 
+def run_hybrid(request: RunRequest, measurements: Measurements, filtered: Estimate) -> Estimate:
+    """The hybrid smoother (docs/hybrid.md) of the filter run's best hypothesis (or, with
+    ``associations = "truth"``, of the source labels' associations), its online block following
+    each step's best pair; with the truth and the batch bound attached."""
+    estimator = request.estimator_config
+    model = HybridModel.from_config(estimator, filtered.likelihood, request.outliers, request.max_leaves)
+    config = {**filtered.config, "associations": request.associations}
+    steps = len(measurements.steps)
+    if request.associations == "truth":
+        final = from_truth(measurements, estimator.likelihood, filtered.final.trajectory)
+        per_step: Any = [final] * steps
+    elif filtered.filter_run is None:
+        raise UsageError(
+            "the hybrid smoother needs a particle-filter run (a known-vehicle run has nothing to smooth)"
+        )
+    else:
+        final, per_step = filtered.filter_run.selected[0], filtered.filter_run.best
+    estimate = smooth_hybrid(model, final, per_step, measurements, config)
+    return with_truth(
+        estimate, measurements, request.scenario, estimator, smoother_bound(model.graph, measurements)
+    )
+
+
 def run(request: RunRequest, progress: bool = False) -> list[dict[str, Any]]:
     """Everything ``slam5g run`` does; returns the metrics of each result (when truth is known).
     ``progress`` shows a progress bar over the steps of each SLAM run.  The smoother refines the
@@ -274,12 +300,16 @@ def run(request: RunRequest, progress: bool = False) -> list[dict[str, Any]]:
     for backend in request.backends:
         if backend not in BACKENDS_AVAILABLE:
             raise UsageError(f"--backend: found {backend!r}, expected one of {', '.join(BACKENDS_AVAILABLE)}")
-    if request.known_vehicle and request.backends == ("smoother",):
+    smoothers = {"smoother", "hybrid"} & set(request.backends)
+    if request.known_vehicle and smoothers and "filter" not in request.backends:
+        name = "smoother" if "smoother" in smoothers else "hybrid"
         raise UsageError(
-            "--backend smoother needs an unknown vehicle: with --known-vehicle there is nothing to smooth"
+            f"--backend {name} needs an unknown vehicle: with --known-vehicle there is nothing to smooth"
         )
-    if request.associations == "truth" and "smoother" not in request.backends:
-        raise UsageError("--associations truth applies to the smoother: add --backend smoother or both")
+    if request.associations == "truth" and not smoothers:
+        raise UsageError(
+            "--associations truth applies to the smoothers: add --backend smoother, hybrid or both"
+        )
     if request.hypotheses != BEST:
         flag = f"--hypotheses {request.hypotheses}"
         if "smoother" not in request.backends:
@@ -311,6 +341,8 @@ def run(request: RunRequest, progress: bool = False) -> list[dict[str, Any]]:
             for stale in request.out.glob(f"result-smoother-{likelihood}-rank*.json"):
                 stale.unlink()  # ranks of an earlier run with more hypotheses
             runs.extend(run_smoother(request, measurements, filtered))
+        if "hybrid" in request.backends and not request.known_vehicle:
+            runs.append(run_hybrid(request, measurements, filtered))
         for estimate in runs:
             name = result_name(estimate.backend, likelihood, estimate.rank or 1)
             path = write_result(estimate, request.out / name)

@@ -33,7 +33,7 @@ from slam5g.model.likelihood import VARIANTS
 from slam5g.model.measurements import parse_truth, truth_to_dict
 
 RESULT_FORMAT = "slam5g-result/1"
-BACKENDS = ("filter", "smoother")
+BACKENDS = ("filter", "smoother", "smoother-hybrid")
 
 
 def result_name(backend: str, likelihood: str, rank: int = 1) -> str:
@@ -45,7 +45,13 @@ def result_name(backend: str, likelihood: str, rank: int = 1) -> str:
 
 def _map_to_list(entries: tuple[MapEntry, ...]) -> list[dict[str, Any]]:
     return [
-        {"type": e.type, "position": e.position.tolist(), "cov": e.cov.tolist(), "existence": e.existence}
+        {
+            "type": e.type,
+            "position": e.position.tolist(),
+            "cov": e.cov.tolist(),
+            "existence": e.existence,
+            **({"type_posterior": e.type_posterior} if e.type_posterior is not None else {}),
+        }
         for e in entries
     ]
 
@@ -99,13 +105,19 @@ def _parse_map(value: Any, place: Place) -> tuple[MapEntry, ...]:
     out = []
     for i, item in enumerate(sequence(value, place)):
         at = place.at(i)
-        data = table(item, at, ("type", "position", "cov", "existence"))
+        data = table(item, at, ("type", "position", "cov", "existence", "type_posterior"))
+        posterior = None
+        if "type_posterior" in data:
+            p_at = at.at("type_posterior")
+            raw = table(data["type_posterior"], p_at, LANDMARK_TYPES[1:])
+            posterior = {kind: number(p, p_at.at(kind), low=0, high=1) for kind, p in raw.items()}
         out.append(
             MapEntry(
                 text(entry(data, "type", at), at.at("type"), LANDMARK_TYPES[1:]),
                 vector(entry(data, "position", at), at.at("position"), 3),
                 matrix(entry(data, "cov", at), at.at("cov"), 3, 3),
                 number(entry(data, "existence", at), at.at("existence"), low=0, high=1),
+                posterior,
             )
         )
     return tuple(out)

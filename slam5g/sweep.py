@@ -22,10 +22,12 @@ from typing import Any
 from slam5g.model.documents import write_atomic
 from slam5g.model.fields import FormatError, UsageError
 from slam5g.model.scenario import Scenario, parse_scenario, scenario_to_dict
-from slam5g.pipeline import RunRequest, load_measurements, run_filter, run_smoother
+from slam5g.pipeline import RunRequest, load_measurements, run_filter, run_hybrid, run_smoother
 from slam5g.results import read_result, result_name, write_result
 
 TRIALS = "trials"
+#: The result files' backend name of a ``--backend`` name that differs from it.
+RESULT_BACKEND = {"hybrid": "smoother-hybrid"}
 ERROR_FILE = "error.txt"
 
 
@@ -53,7 +55,7 @@ class Trial:
     def result_files(self, out: Path) -> list[Path]:
         folder = out / TRIALS / self.name
         backends = ("filter",) if self.known_vehicle else self.backends
-        return [folder / result_name(b, self.likelihood) for b in backends]
+        return [folder / result_name(RESULT_BACKEND.get(b, b), self.likelihood) for b in backends]
 
 
 def make_trials(
@@ -137,6 +139,9 @@ def run_trial(trial: Trial, out: str) -> dict[str, Any]:
         if "smoother" in trial.backends and not trial.known_vehicle:
             (smoothed,) = run_smoother(request, measurements, filtered)  # the best pair only
             write_result(smoothed, folder / result_name("smoother", trial.likelihood))
+        if "hybrid" in trial.backends and not trial.known_vehicle:
+            hybrid = run_hybrid(request, measurements, filtered)
+            write_result(hybrid, folder / result_name(hybrid.backend, trial.likelihood))
         error.unlink(missing_ok=True)
         return {"trial": trial.name, "ok": True}
     except Exception:  # a failing trial is recorded, and the others go on
