@@ -1,20 +1,21 @@
 """The hybrid smoother: each landmark's type (and, optionally, each cluster's outlier mode) as a
-discrete variable of the factor graph (docs/hybrid.md).
+discrete variable of the factor graph (docs/hybrid.md §Hybrid graph).
 
-For a hypothesis' associations, landmark i gets a discrete variable T_i over the estimator's types.
-Each of its detections contributes a ``gtsam.HybridNonlinearFactor`` over T_i whose mode m is the
+For a hypothesis' associations, landmark i gets a discrete variable T_i over the estimator's types
+that its cluster sizes allow (:func:`type_domain`; none when one type is left).  Each of its
+detections contributes a ``gtsam.HybridNonlinearFactor`` over T_i whose mode m is the
 channel factor of type m (and, all-paths, a second one whose mode m is the diffuse-distance factor
 of type m): the factors of :func:`slam5g.backend.smoothing.detection_factors`, unchanged.  GTSAM
 adds each mode's Gaussian normalisation constant (``negLogConstant`` of its noise model) when it
 linearises, so a mode's error is -log of a normalised density.  The type prior π_m and the
 cluster-size likelihood Π_c p(|Z_c| | m) (all-paths) are one ``DecisionTreeFactor`` per landmark.
 
-Batch solve: Gauss–Newton on the hybrid graph — linearise, eliminate (continuous variables first,
-then the discrete ones: ``HybridOrdering``), take the MAP assignment and its continuous optimum,
-relinearise there — until the assignment stops changing and the step is small.  The continuous
-answer is then the fixed-type smoother's (:func:`slam5g.backend.smoothing.batch`) on the
-hypothesis with the MAP types, so where the types agree with the filter's the two are identical;
-the type posteriors P(T_i | Z) come from the hybrid elimination linearised at that optimum.
+Batch solve (:func:`solve`): the fixed-type batch (:func:`slam5g.backend.smoothing.batch`) of the
+current types, the hybrid graph linearised at its optimum and eliminated (continuous variables
+first: ``HybridOrdering``), its MAP types the next current ones, until they repeat; the competing
+modes are then relinearised at their own optima, so that the mode probabilities are Laplace
+evidences per type.  The continuous answer is the fixed-type smoother's on the hypothesis with
+the MAP types: where they are the filter's, the two are identical.
 
 Outlier mode (``outliers``): a cluster that could be clutter (one path, or any cluster in the
 specular variant) is an inlier with prior p_D and clutter with prior 1 - p_D (the PMBM's
@@ -301,7 +302,8 @@ def type_posteriors(
     joint = joint / joint.sum()
     out = {label: np.ones(1) for label in landmarks}
     for a, label in enumerate(variable):
-        out[label] = joint.sum(axis=tuple(b for b in range(len(variable)) if b != a))
+        # a sum of the normalised joint can exceed 1 by rounding
+        out[label] = np.minimum(joint.sum(axis=tuple(b for b in range(len(variable)) if b != a)), 1.0)
     return out
 
 
@@ -431,7 +433,9 @@ def impossible_sizes(model: HybridModel, hyp: Hypothesis, m: Measurements) -> se
     return out
 
 
-def solve(model: HybridModel, hyp: Hypothesis, m: Measurements, marginals: bool = True) -> HybridRun:
+def solve(
+    model: HybridModel, hyp: Hypothesis, m: Measurements, marginals: bool = True, per_mode: bool = True
+) -> HybridRun:
     """The batch hybrid solve: the MAP types (and outlier flags) of ``hyp``, the type posteriors,
     and the continuous estimate of that assignment (docs/hybrid.md §Batch).
 
@@ -443,7 +447,8 @@ def solve(model: HybridModel, hyp: Hypothesis, m: Measurements, marginals: bool 
     Laplace approximations at each mode's optimum.  The MAP types of the last elimination (and,
     with ``outliers``, the flags at the optimum) are the next iteration's; it stops when they
     repeat.  The first iteration uses the filter's types, so where they are right the continuous
-    estimate is the fixed-type smoother's.
+    estimate is the fixed-type smoother's.  Without ``per_mode`` every mode stays linearised at
+    the MAP assignment's optimum (cheaper; the online form).
     """
     types = {t.label: t.type for t in hyp.tracks}
     dropped = impossible_sizes(model, hyp, m) if model.outliers else set()
@@ -459,7 +464,7 @@ def solve(model: HybridModel, hyp: Hypothesis, m: Measurements, marginals: bool 
         values = _values(trajectory, entries, current, parts.landmarks)
         bayes_net = eliminate(model, parts.nonlinear().linearize(values))
         assignment = _assignment(bayes_net, parts)
-        if assignment == {t.label: t.type for t in current.tracks}:
+        if per_mode and assignment == {t.label: t.type for t in current.tracks}:
             shared = type_posteriors(bayes_net, parts.landmarks, parts.domains)
             values = tight_optimum(model, current, m, values)
             points = mode_points(model, parts, current, m, values, shared)
@@ -526,7 +531,7 @@ def smooth_hybrid(
             for k in range(1, len(trajectory) + 1)
         ]
     else:
-        steps = [online_step(model, hyp, m, k, marginals) for k, hyp in enumerate(per_step, start=1)]
+        steps = online(model, per_step, m, marginals)
     total = time.perf_counter() - start
     hybrid = {
         "types": list(model.types),
@@ -548,12 +553,19 @@ def smooth_hybrid(
     )
 
 
-def online_step(
-    model: HybridModel, hyp: Hypothesis, m: Measurements, k: int, marginals: bool
-) -> StepEstimate:
-    """The online estimate of step k: the hybrid solve of step k's hypothesis (data up to k),
-    its state of step k and its map; ``time_s`` is the whole solve."""
-    t0 = time.perf_counter()
-    run = solve(model, hyp, m, marginals)
-    elapsed = time.perf_counter() - t0
-    return StepEstimate(k, run.trajectory[-1], run.covs[-1], _entries(run.entries, run), elapsed)
+def online(
+    model: HybridModel, per_step: list[Hypothesis] | tuple[Hypothesis, ...], m: Measurements, marginals: bool
+) -> list[StepEstimate]:
+    """The online estimates: at step k the hybrid solve (without per-mode relinearisation) of step
+    k's hypothesis over the data up to k, its landmarks starting from the types the previous
+    step's solve gave them (docs/hybrid.md §Online); ``time_s`` is the whole solve."""
+    out = []
+    previous: dict[str, str] = {}
+    for k, hyp in enumerate(per_step, start=1):
+        t0 = time.perf_counter()
+        start = replace(hyp, tracks=tuple(replace(t, type=previous.get(t.label, t.type)) for t in hyp.tracks))
+        run = solve(model, start, m, marginals, per_mode=False)
+        previous = {t.label: t.type for t in run.hypothesis.tracks}
+        elapsed = time.perf_counter() - t0
+        out.append(StepEstimate(k, run.trajectory[-1], run.covs[-1], _entries(run.entries, run), elapsed))
+    return out

@@ -108,13 +108,13 @@ def _choice(value: str, choices: tuple[str, ...], flag: str) -> tuple[str, ...]:
 def cmd_run(args: argparse.Namespace) -> int:
     from slam5g.frontend.hypotheses import Selection
     from slam5g.model.estimator import read_estimator
-    from slam5g.pipeline import BACKENDS_AVAILABLE, RunRequest, run, summary
+    from slam5g.pipeline import BACKENDS_AVAILABLE, BACKENDS_DEFAULT, RunRequest, run, summary
 
     request = RunRequest(
         scenario=load_scenario(args.scenario),
         scenario_label=args.scenario,
         out=Path(args.out),
-        backends=BACKENDS_AVAILABLE if args.backend == "both" else (args.backend,),
+        backends={"both": BACKENDS_AVAILABLE, None: BACKENDS_DEFAULT}.get(args.backend, (args.backend,)),
         likelihoods=_choice(args.likelihood, ("all-paths", "specular"), "--likelihood"),
         measurements=Path(args.measurements) if args.measurements else None,
         particles=args.particles,
@@ -306,10 +306,11 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--measurements", metavar="F", help="read measurements instead of simulating them")
     run.add_argument(
         "--backend",
-        default="both",
+        default=None,
         choices=("filter", "smoother", "hybrid", "both"),
         help="estimator backend: the filter, the fixed-type smoother, the hybrid smoother "
-        "(result-smoother-hybrid-<likelihood>.json) or both (default: every backend the library has)",
+        "(result-smoother-hybrid-<likelihood>.json) or both (all three); default: the filter and "
+        "the fixed-type smoother",
     )
     run.add_argument(
         "--outliers",
@@ -379,7 +380,11 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("scenario", nargs="?", default="paper", metavar="SCENARIO", help=scenario_help)
     sw.add_argument("--seeds", required=True, help="seeds A:B (half-open) or one seed")
     sw.add_argument("--likelihood", default="all-paths,specular", help="comma-separated (default both)")
-    sw.add_argument("--backend", default="filter,smoother", help="comma-separated (default both)")
+    sw.add_argument(
+        "--backend",
+        default="filter,smoother",
+        help="comma-separated filter, smoother, hybrid (default filter,smoother)",
+    )
     sw.add_argument("--particles", default="2000", help="comma-separated particle counts (default 2000)")
     sw.add_argument("--known-vehicle", action="store_true", help="mapping with the true vehicle states")
     sw.add_argument("--steps", type=_positive, help="truncate to the first K steps")

@@ -44,6 +44,9 @@ from slam5g.results import result_name, write_result
 ESTIMATOR_STREAM = {"all-paths": 1, "specular": 2}
 #: The backends this version of the library has (``hybrid`` writes ``smoother-hybrid`` results).
 BACKENDS_AVAILABLE = ("filter", "smoother", "hybrid")
+#: What ``slam5g run`` runs unless told otherwise: the hybrid smoother's online block costs
+#: about as much as the filter (docs/hybrid.md §Cost), so it is asked for by name (or ``both``).
+BACKENDS_DEFAULT = ("filter", "smoother")
 
 
 @dataclass(frozen=True)
@@ -53,7 +56,7 @@ class RunRequest:
     scenario: Scenario
     scenario_label: str
     out: Path
-    backends: tuple[str, ...] = BACKENDS_AVAILABLE
+    backends: tuple[str, ...] = BACKENDS_DEFAULT
     likelihoods: tuple[str, ...] = ("all-paths", "specular")
     measurements: Path | None = None
     particles: int = 2000
@@ -67,6 +70,7 @@ class RunRequest:
     channel: str = "table"
     outliers: bool = False
     max_leaves: int | None = None
+    hybrid_online: bool = True
 
     @property
     def estimator_config(self) -> EstimatorConfig:
@@ -270,9 +274,10 @@ def run_smoother(request: RunRequest, measurements: Measurements, filtered: Esti
 
 
 def run_hybrid(request: RunRequest, measurements: Measurements, filtered: Estimate) -> Estimate:
-    """The hybrid smoother (docs/hybrid.md) of the filter run's best hypothesis (or, with
+    """The hybrid smoother (docs/hybrid.md §Batch) of the filter run's best hypothesis (or, with
     ``associations = "truth"``, of the source labels' associations), its online block following
-    each step's best pair; with the truth and the batch bound attached."""
+    each step's best pair (``hybrid_online``; otherwise the batch estimate stands in at every
+    step); with the truth and the batch bound attached."""
     estimator = request.estimator_config
     model = HybridModel.from_config(estimator, filtered.likelihood, request.outliers, request.max_leaves)
     config = {**filtered.config, "associations": request.associations}
@@ -286,7 +291,8 @@ def run_hybrid(request: RunRequest, measurements: Measurements, filtered: Estima
         )
     else:
         final, per_step = filtered.filter_run.selected[0], filtered.filter_run.best
-    estimate = smooth_hybrid(model, final, per_step, measurements, config)
+    config["hybrid_online"] = request.hybrid_online
+    estimate = smooth_hybrid(model, final, per_step if request.hybrid_online else None, measurements, config)
     return with_truth(
         estimate, measurements, request.scenario, estimator, smoother_bound(model.graph, measurements)
     )

@@ -43,6 +43,7 @@ class Trial:
     known_vehicle: bool
     backends: tuple[str, ...]
     steps: int | None = None
+    hybrid_online: bool = True  # False: the hybrid smoother's batch stands in at every step
 
     @property
     def name(self) -> str:
@@ -50,7 +51,8 @@ class Trial:
         safe = re.sub(r"[^A-Za-z0-9_.-]+", "_", self.scenario_name)
         vehicle = "known-vehicle" if self.known_vehicle else f"n{self.particles}"
         steps = f"-k{self.steps}" if self.steps is not None else ""
-        return f"{safe}-{self.likelihood}-{vehicle}{steps}-seed{self.seed}"
+        batch = "" if self.hybrid_online or "hybrid" not in self.backends else "-hybrid-batch"
+        return f"{safe}-{self.likelihood}-{vehicle}{steps}{batch}-seed{self.seed}"
 
     def result_files(self, out: Path) -> list[Path]:
         folder = out / TRIALS / self.name
@@ -131,6 +133,7 @@ def run_trial(trial: Trial, out: str) -> dict[str, Any]:
             known_vehicle=trial.known_vehicle,
             steps=trial.steps,
             seed=trial.seed,
+            hybrid_online=trial.hybrid_online,
         )
         measurements = load_measurements(request)
         filtered = run_filter(request, measurements, trial.likelihood)

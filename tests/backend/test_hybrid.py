@@ -132,6 +132,9 @@ def test_mode_probabilities_are_the_laplace_marginal_likelihoods_per_type(varian
     assert np.sum(expected > 1e-3) >= 2  # the types compete
     np.testing.assert_allclose(got, expected, atol=1e-6)
     assert posterior.sum() == pytest.approx(1.0, abs=1e-12)
+    # pruned to one leaf, the discrete posterior is the MAP type alone
+    pruned = solve(replace(model, max_leaves=1), hyp, m).posteriors["VR:2"]
+    np.testing.assert_array_equal(pruned, np.eye(len(model.types))[np.argmax(posterior)])
 
 
 @pytest.mark.parametrize("variant", ["all-paths", "specular"])

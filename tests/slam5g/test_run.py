@@ -307,3 +307,28 @@ def test_run_smooths_the_top_hypotheses_each_reported(tmp_path, capsys):
 def test_bad_hypothesis_selections_are_rejected(extra, message, tmp_path, capsys):
     assert main(["run", "--steps", "2", "--particles", "10", *extra, "--out", str(tmp_path)]) == 2
     assert message in capsys.readouterr().err
+
+
+def test_run_with_the_hybrid_smoother_and_compare(tmp_path, capsys):
+    """``--backend both`` runs the three backends; the hybrid result carries its type posteriors
+    and options, reads back, and ``compare`` shows it beside the filter and the smoother."""
+    out = tmp_path / "all"
+    args = ["run", "paper", "--particles", "30", "--steps", "6", "--likelihood", "specular", "--seed", "2"]
+    assert main([*args, "--backend", "both", "--max-leaves", "50", "--out", str(out)]) == 0
+    names = {p.name for p in out.iterdir()}
+    assert {f"result-{b}-specular.json" for b in ("filter", "smoother", "smoother-hybrid")} <= names
+    hybrid = read_result(out / "result-smoother-hybrid-specular.json")
+    assert hybrid.backend == "smoother-hybrid" and hybrid.bound is not None and len(hybrid.steps) == 6
+    assert hybrid.config["hybrid"]["max_leaves"] == 50 and hybrid.config["hybrid_online"] is True
+    for entry in hybrid.final.map:
+        assert set(entry.type_posterior) == {"SM", "MR", "VR"}
+        assert sum(entry.type_posterior.values()) == pytest.approx(1.0, abs=1e-9)
+        assert max(entry.type_posterior, key=entry.type_posterior.get) == entry.type
+    capsys.readouterr()
+    files = [str(out / f"result-{b}-specular.json") for b in ("filter", "smoother", "smoother-hybrid")]
+    assert main(["compare", *files, "--out", str(tmp_path / "cmp")]) == 0
+    table = capsys.readouterr().out
+    assert all(f"| {b} | specular |" in table for b in ("filter", "smoother", "smoother-hybrid"))
+    default = tmp_path / "default"
+    assert main([*args, "--out", str(default)]) == 0  # the default: filter and fixed-type smoother
+    assert not (default / "result-smoother-hybrid-specular.json").exists()
