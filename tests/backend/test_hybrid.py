@@ -170,3 +170,38 @@ def test_a_mis_associated_cluster_is_flagged_and_left_out(data, variant):
     if variant == "specular":  # all-paths rules the one-path cluster out of MR:1 by its size
         bent = solve(replace(model, outliers=False), wrong, data)
         assert np.linalg.norm(bent.entries[1].position - entries[1].position) > 0.1
+
+
+def truncated(hyp: Hypothesis, k: int) -> Hypothesis:
+    """The hypothesis over steps 1..k (what the filter's best pair of step k looks like)."""
+    tracks = tuple(
+        replace(t, history=tuple(h for h in t.history if h[0] <= k))
+        for t in hyp.tracks
+        if t.history[0][0] <= k
+    )
+    return replace(hyp, trajectory=hyp.trajectory[:k], tracks=tracks)
+
+
+def test_the_online_form_follows_each_steps_hypothesis_to_the_batch(data):
+    """Online, from the wrong types at every step: each step's estimate is that of the data up
+    to it (step 1: the prior and step 1's clusters), the types of the last steps are the true
+    ones, and the last step is the batch solve of the whole hypothesis."""
+    truth = from_truth(data, SCENARIO.likelihood, data.truth.trajectory + 0.05)
+    wrong = replace(truth, tracks=tuple(replace(t, type=WRONG[t.type]) for t in truth.tracks))
+    model = HybridModel.from_config(SCENARIO.estimator, "specular")
+    per_step = [truncated(wrong, k) for k in range(1, 11)]
+    estimate = smooth_hybrid(model, wrong, per_step, data)
+    assert [len(s.map) for s in estimate.steps] == [len(h.tracks) for h in per_step]
+    for step in estimate.steps[-3:]:
+        assert sorted(e.type for e in step.map) == sorted(t.type for t in truth.tracks)
+    last = estimate.steps[-1]
+    np.testing.assert_allclose(last.vehicle, estimate.final.trajectory[-1], atol=1e-9)
+    np.testing.assert_allclose(last.vehicle_cov, estimate.final.trajectory_cov[-1], atol=1e-12)
+    for a, b in zip(last.map, estimate.final.map, strict=True):
+        np.testing.assert_allclose(a.position, b.position, atol=1e-9)
+    # step 1 saw the prior and step 1's clusters only: the batch of step 1 with its types
+    one = truncated(truth, 1)
+    types = [e.type for e in estimate.steps[0].map]
+    one = replace(one, tracks=tuple(replace(t, type=kind) for t, kind in zip(one.tracks, types, strict=True)))
+    first, _, _, _ = batch(model.graph, one, data)
+    np.testing.assert_allclose(estimate.steps[0].vehicle, first[0], atol=1e-9)
