@@ -79,6 +79,8 @@ class HybridModel:
     outliers : give each cluster that could be clutter an outlier mode.
     max_leaves : prune the discrete posterior to this many leaves after each elimination
         (None: exact).
+    max_joint : the largest joint type space Π_i |D_i| eliminated at once; above it, each
+        landmark's type is eliminated with the others' fixed (docs/hybrid.md §Cost).
     iterations : at most this many fixed-type batches (each followed by a hybrid elimination)
         in a solve.
     """
@@ -89,6 +91,7 @@ class HybridModel:
     clutter: ClutterModel
     outliers: bool = False
     max_leaves: int | None = None
+    max_joint: int = 256
     iterations: int = 10
 
     def __post_init__(self) -> None:
@@ -191,11 +194,14 @@ class HybridParts:
         return graph
 
 
-def hybrid_parts(model: HybridModel, hyp: Hypothesis, m: Measurements) -> HybridParts:
+def hybrid_parts(
+    model: HybridModel, hyp: Hypothesis, m: Measurements, free: set[str] | None = None
+) -> HybridParts:
     """The hybrid graph of ``hyp``: the vehicle factors, the discrete factor π_m Π_c p(|Z_c| | m)
     of each landmark over its type domain (:func:`type_domain`), and per detection a hybrid
     factor over T_i whose modes are the channel factors of the domain's types and, when the
-    cluster has diffuse paths (all-paths), a second one over their diffuse-distance factors."""
+    cluster has diffuse paths (all-paths), a second one over their diffuse-distance factors.
+    With ``free``, the landmarks not in it keep their type in ``hyp`` (a one-type domain)."""
     continuous: list = []
     for k in range(1, len(hyp.trajectory) + 1):
         continuous.extend(vehicle_factors(model.graph, hyp, m, k))
@@ -206,6 +212,8 @@ def hybrid_parts(model: HybridModel, hyp: Hypothesis, m: Measurements) -> Hybrid
     for track in hyp.tracks:
         i = landmarks.setdefault(track.label, len(landmarks))
         domain, prior = type_domain(model, track, m)
+        if free is not None and track.label not in free:
+            domain, prior = (track.type,), np.ones(1)
         domains[track.label] = domain
         key = (type_key(i), len(domain))
         if len(domain) > 1:  # a one-type landmark gets no discrete variable (GTSAM needs two values)
@@ -433,6 +441,38 @@ def impossible_sizes(model: HybridModel, hyp: Hypothesis, m: Measurements) -> se
     return out
 
 
+def decide(
+    model: HybridModel,
+    hyp: Hypothesis,
+    m: Measurements,
+    values: gtsam.Values,
+    free: set[str] | None,
+    per_mode: bool,
+) -> tuple[dict[str, str], dict[str, Array], tuple[tuple[str, ...], ...]]:
+    """The MAP types and type posteriors (over their domains) of the landmarks in ``free`` (all
+    when None), the others' types kept, from the hybrid graph linearised at ``values`` (the
+    fixed-type optimum of ``hyp``; GTSAM's ``HybridNonlinearFactorGraph.linearize``).  When the
+    MAP types are those of ``hyp`` and ``per_mode``, the competing modes are relinearised at
+    their own optima (:func:`mode_points`, :func:`linearize_per_mode`) and the graph eliminated
+    again.  Also returns the free landmarks' domains."""
+    parts = hybrid_parts(model, hyp, m, free)
+    bayes_net = eliminate(model, parts.nonlinear().linearize(values))
+    assignment = _assignment(bayes_net, parts)
+    if per_mode and assignment == {t.label: t.type for t in hyp.tracks}:
+        shared = type_posteriors(bayes_net, parts.landmarks, parts.domains)
+        tight = tight_optimum(model, hyp, m, values)
+        points = mode_points(model, parts, hyp, m, tight, shared)
+        bayes_net = eliminate(model, linearize_per_mode(parts, tight, points))
+        assignment = _assignment(bayes_net, parts)
+    posteriors = type_posteriors(bayes_net, parts.landmarks, parts.domains)
+    labels = list(parts.landmarks) if free is None else [label for label in parts.landmarks if label in free]
+    return (
+        {label: assignment[label] for label in labels},
+        {label: posteriors[label] for label in labels},
+        tuple((label, *parts.domains[label]) for label in labels),
+    )
+
+
 def solve(
     model: HybridModel, hyp: Hypothesis, m: Measurements, marginals: bool = True, per_mode: bool = True
 ) -> HybridRun:
@@ -440,15 +480,12 @@ def solve(
     and the continuous estimate of that assignment (docs/hybrid.md §Batch).
 
     Each iteration runs the fixed-type batch (:func:`~slam5g.backend.smoothing.batch`) of the
-    current types and flags, linearises the hybrid graph at its optimum (GTSAM's
-    ``HybridNonlinearFactorGraph.linearize``) and eliminates it.  When its MAP types are the
-    current ones, the competing modes are relinearised at their own optima (:func:`mode_points`,
-    :func:`linearize_per_mode`) and the graph eliminated again: the mode probabilities are then
-    Laplace approximations at each mode's optimum.  The MAP types of the last elimination (and,
-    with ``outliers``, the flags at the optimum) are the next iteration's; it stops when they
-    repeat.  The first iteration uses the filter's types, so where they are right the continuous
-    estimate is the fixed-type smoother's.  Without ``per_mode`` every mode stays linearised at
-    the MAP assignment's optimum (cheaper; the online form).
+    current types and flags and decides the types at its optimum (:func:`decide`): all jointly,
+    or, when the joint type space exceeds ``max_joint``, each landmark's with the others' fixed.
+    The MAP types (and, with ``outliers``, the flags at the optimum) are the next iteration's; it
+    stops when they repeat.  The first iteration uses the filter's types, so where they are right
+    the continuous estimate is the fixed-type smoother's.  Without ``per_mode`` every mode stays
+    linearised at the current types' optimum (cheaper; the online form).
     """
     types = {t.label: t.type for t in hyp.tracks}
     dropped = impossible_sizes(model, hyp, m) if model.outliers else set()
@@ -460,33 +497,38 @@ def solve(
         trajectory, covs, entries, info = batch(model.graph, current, m, marginals)
         if not current.tracks:
             return HybridRun(current, model.types, {}, (), iterations, trajectory, covs, entries, info)
-        parts = hybrid_parts(model, current, m)
-        values = _values(trajectory, entries, current, parts.landmarks)
-        bayes_net = eliminate(model, parts.nonlinear().linearize(values))
-        assignment = _assignment(bayes_net, parts)
-        if per_mode and assignment == {t.label: t.type for t in current.tracks}:
-            shared = type_posteriors(bayes_net, parts.landmarks, parts.domains)
-            values = tight_optimum(model, current, m, values)
-            points = mode_points(model, parts, current, m, values, shared)
-            bayes_net = eliminate(model, linearize_per_mode(parts, values, points))
-            assignment = _assignment(bayes_net, parts)
+        landmarks = {t.label: i for i, t in enumerate(current.tracks)}
+        values = _values(trajectory, entries, current, landmarks)
+        own = {t.label: type_domain(model, t, m)[0] for t in current.tracks}
+        blocks: list[set[str] | None] = [None]
+        assignment: dict[str, str] = {}
+        posteriors: dict[str, Array] = {}
+        domains: dict[str, tuple[str, ...]] = {}
+        if math.prod(len(d) for d in own.values()) > model.max_joint:
+            blocks = [{label} for label, d in own.items() if len(d) > 1]
+            for label in (label for label, d in own.items() if len(d) == 1):  # decided by the sizes
+                assignment[label], posteriors[label], domains[label] = own[label][0], np.ones(1), own[label]
+        for free in blocks:
+            a, p, d = decide(model, current, m, values, free, per_mode)
+            assignment.update(a)
+            posteriors.update(p)
+            domains.update({row[0]: row[1:] for row in d})
         flags = dropped
         if model.outliers:
             present = _retyped(hyp, assignment, set())
-            present = replace(present, tracks=tuple(t for t in present.tracks if t.label in parts.landmarks))
-            gone = {d for d in dropped if d[0] not in parts.landmarks}  # a dropped landmark stays dropped
-            flags = flag_outliers(model, present, m, values, parts.landmarks) | gone
+            present = replace(present, tracks=tuple(t for t in present.tracks if t.label in landmarks))
+            gone = {d for d in dropped if d[0] not in landmarks}  # a dropped landmark stays dropped
+            flags = flag_outliers(model, present, m, values, landmarks) | gone
         state = ({**types, **assignment}, flags)
         unchanged = assignment == {t.label: t.type for t in current.tracks} and flags == dropped
         if unchanged or state in seen or iterations >= model.iterations:
             break
         seen.append(state)
         types, dropped = state
-    posteriors = type_posteriors(bayes_net, parts.landmarks, parts.domains)
     return HybridRun(
         current,
         model.types,
-        {label: _over(model.types, parts.domains[label], posteriors[label]) for label in parts.landmarks},
+        {label: _over(model.types, domains[label], posteriors[label]) for label in landmarks},
         tuple(sorted(dropped)),
         iterations,
         trajectory,

@@ -6,9 +6,9 @@
    Printed: the median times, their ratio and the hybrid solve's iterations.
 2. Growth: the hypothesis of the true associations of ``paper`` (4 walls) and ``kim2020`` (4
    walls + 4 scatterers), keeping its first L landmarks, L = 1 … all; printed per L: the
-   landmarks with a discrete type variable, the size of the joint type space and the median
-   hybrid and fixed-type times; joint spaces above ``--max-joint`` are listed, not solved
-   (elimination is exponential in the landmarks that share the trajectory, docs/hybrid.md §Cost).
+   landmarks with a discrete type variable, the size of the joint type space, whether the types
+   are eliminated jointly or (above the model's ``max_joint``) one landmark at a time, and the
+   median hybrid and fixed-type times (docs/hybrid.md §Cost).
 
 ``--steps K`` runs the first K steps only; ``--out DIR`` writes the lines to ``DIR/hybrid.md``.
 
@@ -52,7 +52,6 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=1)
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--steps", type=int, default=None, help="the first STEPS steps only (default: all)")
-    parser.add_argument("--max-joint", type=int, default=1024, help="skip larger joint type spaces")
     parser.add_argument("--out", type=Path, default=None, help="also write the lines to OUT/hybrid.md")
     args = parser.parse_args()
     if args.repeats < 1:
@@ -97,15 +96,13 @@ def main() -> None:
             for n in range(1, len(truth.tracks) + 1):
                 hyp = replace(truth, tracks=truth.tracks[:n])
                 sizes = [len(type_domain(model, t, m)[0]) for t in hyp.tracks]
-                head = (
-                    f"  {variant} L={n} ({hyp.tracks[-1].label}): {sum(s > 1 for s in sizes)} discrete, "
-                    f"{int(np.prod(sizes))} joint types"
-                )
-                if np.prod(sizes) > args.max_joint:
-                    say(f"{head}; not solved (above --max-joint {args.max_joint})")
-                    continue
+                joint = int(np.prod(sizes))
+                how = "jointly" if joint <= model.max_joint else "one at a time"
                 hybrid, fixed, _ = timed(model, hyp, m, args.repeats)
-                say(f"{head}; hybrid {hybrid:.3f} s, fixed-type {fixed:.3f} s")
+                say(
+                    f"  {variant} L={n} ({hyp.tracks[-1].label}): {sum(s > 1 for s in sizes)} discrete, "
+                    f"{joint} joint types ({how}); hybrid {hybrid:.3f} s, fixed-type {fixed:.3f} s"
+                )
     if args.out is not None:
         args.out.mkdir(parents=True, exist_ok=True)
         (args.out / "hybrid.md").write_text("\n".join(lines) + "\n")

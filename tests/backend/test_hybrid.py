@@ -28,14 +28,15 @@ def data():
     return simulate(SCENARIO, seed_stream(3, 0))
 
 
-@pytest.mark.parametrize("variant", ["all-paths", "specular"])
-def test_wrong_filter_types_are_overturned_to_the_fixed_type_optimum(data, variant):
+@pytest.mark.parametrize(("variant", "max_joint"), [("all-paths", 256), ("specular", 256), ("specular", 1)])
+def test_wrong_filter_types_are_overturned_to_the_fixed_type_optimum(data, variant, max_joint):
     """Two landmarks (MR:1 and VR:2) handed over with the wrong types: the hybrid smoother
-    returns the true types, and its estimate is the fixed-type smoother's given them."""
+    returns the true types, and its estimate is the fixed-type smoother's given them (types
+    decided jointly, or one landmark at a time when the joint space exceeds ``max_joint``)."""
     truth = from_truth(data, SCENARIO.likelihood, data.truth.trajectory + 0.05)
     right = replace(truth, tracks=tuple(t for t in truth.tracks if t.label in ("MR:1", "VR:2")))
     wrong = replace(right, tracks=tuple(replace(t, type=WRONG[t.type]) for t in right.tracks))
-    model = HybridModel.from_config(SCENARIO.estimator, variant)
+    model = replace(HybridModel.from_config(SCENARIO.estimator, variant), max_joint=max_joint)
     estimate = smooth_hybrid(model, wrong, None, data)
     assert [e.type for e in estimate.final.map] == ["MR", "VR"]
     reference = smooth(model.graph, right, None, data)
