@@ -110,7 +110,7 @@ def plot_scenario(scenario: Scenario, measurements: Measurements, step: int, pat
 
 
 STYLE = {"all-paths": "-", "specular": "--"}
-BACKEND_COLOUR = {"filter": "tab:blue", "smoother": "tab:green"}
+BACKEND_COLOUR = {"filter": "tab:blue", "smoother": "tab:green", "smoother-hybrid": "tab:purple"}
 
 
 #: The most panels of ``map.png``: lower-ranked smoother hypotheses beyond it are left out.

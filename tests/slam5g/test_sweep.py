@@ -135,3 +135,14 @@ def test_a_sweep_on_a_running_scheduler(tmp_path):
         )
         assert summary["done"] == 2 and cluster.scheduler_address.startswith("tcp://127.0.0.1")
     assert len(result_files(tmp_path)) == 2
+
+
+def test_a_sweep_with_the_hybrid_smoother(tmp_path):
+    """``--backend hybrid`` writes result-smoother-hybrid-<likelihood>.json per trial, which
+    counts as finished on a rerun and appears in the report."""
+    todo = trials(seeds=range(1), backends=("filter", "hybrid"), likelihoods=("specular",))
+    assert run_sweep(todo, tmp_path, workers=1, processes=False)["done"] == 1
+    names = [p.name for p in result_files(tmp_path)]
+    assert names == ["result-filter-specular.json", "result-smoother-hybrid-specular.json"]
+    assert run_sweep(todo, tmp_path, workers=1, processes=False)["skipped"] == 1
+    assert "smoother-hybrid, specular, 15 particles" in report(tmp_path)
