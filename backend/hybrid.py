@@ -398,27 +398,28 @@ def _assignment(bayes_net: gtsam.HybridBayesNet, parts: HybridParts) -> dict[str
     }
 
 
+def competing(parts: HybridParts, hyp: Hypothesis, posteriors: dict[str, Array]) -> list[tuple[str, str]]:
+    """The (landmark, type) modes other than ``hyp``'s types whose posterior reaches
+    ``MODE_FLOOR``."""
+    return [
+        (t.label, kind)
+        for t in hyp.tracks
+        for kind, p in zip(parts.domains[t.label], posteriors[t.label], strict=True)
+        if len(parts.domains[t.label]) > 1 and kind != t.type and p >= MODE_FLOOR
+    ]
+
+
 def mode_points(
-    model: HybridModel,
-    parts: HybridParts,
-    hyp: Hypothesis,
-    m: Measurements,
-    optimum: gtsam.Values,
-    posteriors: dict[str, Array],
+    model: HybridModel, hyp: Hypothesis, m: Measurements, optimum: gtsam.Values, modes: list[tuple[str, str]]
 ) -> dict[tuple[str, str], gtsam.Values]:
-    """The optimum of every other competing mode: for landmark i and a type m other than its
-    type in ``hyp`` whose posterior reaches ``MODE_FLOOR``, the fixed-type batch with T_i = m and
-    the other landmarks' types of ``hyp``, started at ``optimum`` (that of ``hyp``)."""
+    """The optimum of each mode (landmark i, type m): the fixed-type batch with T_i = m and the
+    other landmarks' types of ``hyp``, started at ``optimum`` (that of ``hyp``)."""
     points = {}
-    for t in hyp.tracks:
-        domain = parts.domains[t.label]
-        for kind, p in zip(domain, posteriors[t.label], strict=True):
-            if len(domain) < 2 or kind == t.type or p < MODE_FLOOR:
-                continue
-            retyped = replace(
-                hyp, tracks=tuple(replace(u, type=kind) if u.label == t.label else u for u in hyp.tracks)
-            )
-            points[(t.label, kind)] = tight_optimum(model, retyped, m, optimum)
+    for label, kind in modes:
+        retyped = replace(
+            hyp, tracks=tuple(replace(u, type=kind) if u.label == label else u for u in hyp.tracks)
+        )
+        points[(label, kind)] = tight_optimum(model, retyped, m, optimum)
     return points
 
 
@@ -452,19 +453,21 @@ def decide(
     """The MAP types and type posteriors (over their domains) of the landmarks in ``free`` (all
     when None), the others' types kept, from the hybrid graph linearised at ``values`` (the
     fixed-type optimum of ``hyp``; GTSAM's ``HybridNonlinearFactorGraph.linearize``).  When the
-    MAP types are those of ``hyp`` and ``per_mode``, the competing modes are relinearised at
-    their own optima (:func:`mode_points`, :func:`linearize_per_mode`) and the graph eliminated
-    again.  Also returns the free landmarks' domains."""
+    MAP types are those of ``hyp`` and ``per_mode``, the competing modes (:func:`competing`) are
+    relinearised at their own optima (:func:`mode_points`, :func:`linearize_per_mode`) and the
+    graph eliminated again.  Also returns the free landmarks' domains."""
     parts = hybrid_parts(model, hyp, m, free)
     bayes_net = eliminate(model, parts.nonlinear().linearize(values))
     assignment = _assignment(bayes_net, parts)
-    if per_mode and assignment == {t.label: t.type for t in hyp.tracks}:
-        shared = type_posteriors(bayes_net, parts.landmarks, parts.domains)
-        tight = tight_optimum(model, hyp, m, values)
-        points = mode_points(model, parts, hyp, m, tight, shared)
-        bayes_net = eliminate(model, linearize_per_mode(parts, tight, points))
-        assignment = _assignment(bayes_net, parts)
     posteriors = type_posteriors(bayes_net, parts.landmarks, parts.domains)
+    modes = competing(parts, hyp, posteriors)
+    if per_mode and modes and assignment == {t.label: t.type for t in hyp.tracks}:
+        tight = tight_optimum(model, hyp, m, values)
+        bayes_net = eliminate(
+            model, linearize_per_mode(parts, tight, mode_points(model, hyp, m, tight, modes))
+        )
+        assignment = _assignment(bayes_net, parts)
+        posteriors = type_posteriors(bayes_net, parts.landmarks, parts.domains)
     labels = list(parts.landmarks) if free is None else [label for label in parts.landmarks if label in free]
     return (
         {label: assignment[label] for label in labels},
