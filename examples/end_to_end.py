@@ -13,7 +13,9 @@ hypothesis. Trials run on Dask and resume (a seed whose metrics are there is ski
   and the other MR by step 4 (with all paths; the paper: later with the specular path only), and
   the median time to map per wall;
 - the mean GOSPA per type and the final overall GOSPA;
-- the vehicle position MAE beside the bound's RMSE, the mean vehicle NEES (4 dof: 4 expected);
+- the vehicle position MAE beside the bound's RMSE, the vehicle NEES (4 dof: 4 expected) as the
+  median over steps k ≥ 3 of each seed (the mean over steps beside it: a collapsed particle cloud
+  makes single steps' NEES huge);
 - the mean landmark NEES of the final map (3 dof: 3 expected), each true wall against the
   estimate of its type nearest to it within 10 m.
 
@@ -69,6 +71,7 @@ def summary(estimate: Estimate) -> dict[str, Any]:
         "position_mae": m["vehicle"]["position_mae"],
         "bound_rmse": m["vehicle"]["position_bound_rmse"],
         "vehicle_nees": float(np.mean(nees[2:])) if len(nees) > 2 else None,
+        "vehicle_nees_median": float(np.median(nees[2:])) if len(nees) > 2 else None,
         "landmark_nees": landmark_nees(estimate),
     }
 
@@ -165,7 +168,7 @@ def report(per_seed: list[dict[str, Any]], walls: list[str]) -> str:
         + " ".join(walls)
         + " | GOSPA "
         + " / ".join(("SM", "MR", "VR"))
-        + " | final GOSPA | position MAE | bound RMSE | vehicle NEES | landmark NEES |",
+        + " | final GOSPA | position MAE | bound RMSE | vehicle NEES median (mean) | landmark NEES |",
         "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for config in per_seed[0]:
@@ -182,7 +185,8 @@ def report(per_seed: list[dict[str, Any]], walls: list[str]) -> str:
             if est != "mapping":
                 mae = interval([r["position_mae"] for r in rows])
                 bound = mean([r["bound_rmse"] for r in rows])
-                vehicle = f"{mae} | {bound:.3g} | {interval([r['vehicle_nees'] for r in rows])} | "
+                nees = interval([r.get("vehicle_nees_median") for r in rows])
+                vehicle = f"{mae} | {bound:.3g} | {nees} ({mean([r['vehicle_nees'] for r in rows]):.3g}) | "
             lines.append(
                 f"| {table} | {lik} | {est} | {sum(claim)}/{len(claim)} | {medians} | {gospa} | "
                 f"{interval([r['final_gospa'] for r in rows])} | {vehicle}"

@@ -27,6 +27,7 @@ from slam5g import __version__
 from slam5g.backend.bound import cramer_rao, filter_bound, known_vehicle_bound, labelled
 from slam5g.backend.estimate import Bound, Estimate, attach_truth
 from slam5g.backend.filtering import check_measurements, filter_known_vehicle, filter_slam
+from slam5g.backend.hybrid import HybridModel, smooth_hybrid
 from slam5g.backend.hypothesis import from_truth
 from slam5g.backend.smoothing import GraphModel, smooth
 from slam5g.frontend.hypotheses import BEST, Selection
@@ -42,8 +43,11 @@ from slam5g.model.simulate import SIMULATOR_STREAM, seed_stream, simulate
 from slam5g.results import result_name, write_result
 
 ESTIMATOR_STREAM = {"all-paths": 1, "specular": 2}
-#: The backends this version of the library has.
-BACKENDS_AVAILABLE = ("filter", "smoother")
+#: The backends this version of the library has (``hybrid`` writes ``smoother-hybrid`` results).
+BACKENDS_AVAILABLE = ("filter", "smoother", "hybrid")
+#: What ``slam5g run`` runs unless told otherwise: the hybrid smoother's online block costs
+#: about as much as the filter (docs/hybrid.md §Cost), so it is asked for by name (or ``both``).
+BACKENDS_DEFAULT = ("filter", "smoother")
 
 
 @dataclass(frozen=True)
@@ -53,7 +57,7 @@ class RunRequest:
     scenario: Scenario
     scenario_label: str
     out: Path
-    backends: tuple[str, ...] = BACKENDS_AVAILABLE
+    backends: tuple[str, ...] = BACKENDS_DEFAULT
     likelihoods: tuple[str, ...] = ("all-paths", "specular")
     measurements: Path | None = None
     particles: int = 2000
@@ -66,6 +70,9 @@ class RunRequest:
     known_blockage: bool = False
     channel: str = "table"
     likelihood_table: LikelihoodTable | None = None
+    outliers: bool = False
+    max_leaves: int | None = None
+    hybrid_online: bool = True
 
     @property
     def estimator_config(self) -> EstimatorConfig:
@@ -232,7 +239,7 @@ def with_truth(
     if truth is None:
         return estimate
     estimator = estimator or scenario.estimator
-    if bound is None and estimate.backend == "smoother":
+    if bound is None and estimate.backend in ("smoother", "smoother-hybrid"):
         bound = smoother_bound(GraphModel.from_config(estimator, estimate.likelihood), measurements)
     elif bound is None and estimate.known_vehicle:
         bound = known_vehicle_bound(measurements, estimator.likelihood, estimate.likelihood)
@@ -308,6 +315,31 @@ def run_smoother(request: RunRequest, measurements: Measurements, filtered: Esti
     return out
 
 
+def run_hybrid(request: RunRequest, measurements: Measurements, filtered: Estimate) -> Estimate:
+    """The hybrid smoother (docs/hybrid.md §Batch) of the filter run's best hypothesis (or, with
+    ``associations = "truth"``, of the source labels' associations), its online block following
+    each step's best pair (``hybrid_online``; otherwise the batch estimate stands in at every
+    step); with the truth and the batch bound attached."""
+    estimator = request.estimator_config
+    model = HybridModel.from_config(estimator, filtered.likelihood, request.outliers, request.max_leaves)
+    config = {**filtered.config, "associations": request.associations}
+    steps = len(measurements.steps)
+    if request.associations == "truth":
+        final = from_truth(measurements, estimator.likelihood, filtered.final.trajectory)
+        per_step: Any = [final] * steps
+    elif filtered.filter_run is None:
+        raise UsageError(
+            "the hybrid smoother needs a particle-filter run (a known-vehicle run has nothing to smooth)"
+        )
+    else:
+        final, per_step = filtered.filter_run.selected[0], filtered.filter_run.best
+    config["hybrid_online"] = request.hybrid_online
+    estimate = smooth_hybrid(model, final, per_step if request.hybrid_online else None, measurements, config)
+    return with_truth(
+        estimate, measurements, request.scenario, estimator, smoother_bound(model.graph, measurements)
+    )
+
+
 def run(request: RunRequest, progress: bool = False) -> list[dict[str, Any]]:
     """Everything ``slam5g run`` does; returns the metrics of each result (when truth is known).
     ``progress`` shows a progress bar over the steps of each SLAM run.  The smoother refines the
@@ -316,12 +348,16 @@ def run(request: RunRequest, progress: bool = False) -> list[dict[str, Any]]:
     for backend in request.backends:
         if backend not in BACKENDS_AVAILABLE:
             raise UsageError(f"--backend: found {backend!r}, expected one of {', '.join(BACKENDS_AVAILABLE)}")
-    if request.known_vehicle and request.backends == ("smoother",):
+    smoothers = {"smoother", "hybrid"} & set(request.backends)
+    if request.known_vehicle and smoothers and "filter" not in request.backends:
+        name = "smoother" if "smoother" in smoothers else "hybrid"
         raise UsageError(
-            "--backend smoother needs an unknown vehicle: with --known-vehicle there is nothing to smooth"
+            f"--backend {name} needs an unknown vehicle: with --known-vehicle there is nothing to smooth"
         )
-    if request.associations == "truth" and "smoother" not in request.backends:
-        raise UsageError("--associations truth applies to the smoother: add --backend smoother or both")
+    if request.associations == "truth" and not smoothers:
+        raise UsageError(
+            "--associations truth applies to the smoothers: add --backend smoother, hybrid or both"
+        )
     if request.hypotheses != BEST:
         flag = f"--hypotheses {request.hypotheses}"
         if "smoother" not in request.backends:
@@ -353,6 +389,8 @@ def run(request: RunRequest, progress: bool = False) -> list[dict[str, Any]]:
             for stale in request.out.glob(f"result-smoother-{likelihood}-rank*.json"):
                 stale.unlink()  # ranks of an earlier run with more hypotheses
             runs.extend(run_smoother(request, measurements, filtered))
+        if "hybrid" in request.backends and not request.known_vehicle:
+            runs.append(run_hybrid(request, measurements, filtered))
         for estimate in runs:
             name = result_name(estimate.backend, likelihood, estimate.rank or 1)
             path = write_result(estimate, request.out / name)

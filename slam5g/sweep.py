@@ -26,10 +26,12 @@ from slam5g.model.documents import write_atomic
 from slam5g.model.fields import FormatError, UsageError
 from slam5g.model.likelihood_file import LikelihoodTable, parse_likelihood_file
 from slam5g.model.scenario import Scenario, parse_scenario, scenario_to_dict
-from slam5g.pipeline import RunRequest, load_measurements, run_filter, run_smoother
+from slam5g.pipeline import RunRequest, load_measurements, run_filter, run_hybrid, run_smoother
 from slam5g.results import read_result, result_name, write_result
 
 TRIALS = "trials"
+#: The result files' backend name of a ``--backend`` name that differs from it.
+RESULT_BACKEND = {"hybrid": "smoother-hybrid"}
 ERROR_FILE = "error.txt"
 
 
@@ -48,6 +50,7 @@ class Trial:
     channel: str = "table"
     likelihood_table: dict[str, Any] | None = None
     likelihood_file: str | None = None
+    hybrid_online: bool = True  # False: the hybrid smoother's batch stands in at every step
 
     @property
     def name(self) -> str:
@@ -60,12 +63,13 @@ class Trial:
         if self.likelihood_table is not None:
             text = json.dumps(self.likelihood_table, sort_keys=True, allow_nan=False)
             table = f"-lt{hashlib.sha256(text.encode()).hexdigest()[:8]}"
-        return f"{safe}{channel}{table}-{self.likelihood}-{vehicle}{steps}-seed{self.seed}"
+        batch = "" if self.hybrid_online or "hybrid" not in self.backends else "-hybrid-batch"
+        return f"{safe}{channel}{table}-{self.likelihood}-{vehicle}{steps}{batch}-seed{self.seed}"
 
     def result_files(self, out: Path) -> list[Path]:
         folder = out / TRIALS / self.name
         backends = ("filter",) if self.known_vehicle else self.backends
-        return [folder / result_name(b, self.likelihood) for b in backends]
+        return [folder / result_name(RESULT_BACKEND.get(b, b), self.likelihood) for b in backends]
 
 
 def make_trials(
@@ -92,7 +96,17 @@ def make_trials(
         parse_likelihood_file(table, likelihood_file)
     return [
         Trial(
-            scenario_name, doc, seed, lik, n, known_vehicle, backends, steps, channel, table, likelihood_file
+            scenario_name,
+            doc,
+            seed,
+            lik,
+            n,
+            known_vehicle,
+            backends,
+            steps,
+            channel=channel,
+            likelihood_table=table,
+            likelihood_file=likelihood_file,
         )
         for lik in likelihoods
         for n in counts
@@ -160,6 +174,7 @@ def run_trial(trial: Trial, out: str) -> dict[str, Any]:
                 *parse_likelihood_file(trial.likelihood_table, str(trial.likelihood_file)),
                 str(trial.likelihood_file),
             ),
+            hybrid_online=trial.hybrid_online,
         )
         measurements = load_measurements(request)
         filtered = run_filter(request, measurements, trial.likelihood)
@@ -168,6 +183,9 @@ def run_trial(trial: Trial, out: str) -> dict[str, Any]:
         if "smoother" in trial.backends and not trial.known_vehicle:
             (smoothed,) = run_smoother(request, measurements, filtered)  # the best pair only
             write_result(smoothed, folder / result_name("smoother", trial.likelihood))
+        if "hybrid" in trial.backends and not trial.known_vehicle:
+            hybrid = run_hybrid(request, measurements, filtered)
+            write_result(hybrid, folder / result_name(hybrid.backend, trial.likelihood))
         error.unlink(missing_ok=True)
         return {"trial": trial.name, "ok": True}
     except Exception:  # a failing trial is recorded, and the others go on

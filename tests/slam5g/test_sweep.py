@@ -173,3 +173,14 @@ def test_a_trial_with_a_likelihood_table(tmp_path):
     assert (
         main(["sweep", "--seeds", "0:1", "--likelihood-table", str(table), "--out", str(tmp_path / "s")]) == 1
     )
+
+
+def test_a_sweep_with_the_hybrid_smoother(tmp_path):
+    """``--backend hybrid`` writes result-smoother-hybrid-<likelihood>.json per trial, which
+    counts as finished on a rerun and appears in the report."""
+    todo = trials(seeds=range(1), backends=("filter", "hybrid"), likelihoods=("specular",))
+    assert run_sweep(todo, tmp_path, workers=1, processes=False)["done"] == 1
+    names = [p.name for p in result_files(tmp_path)]
+    assert names == ["result-filter-specular.json", "result-smoother-hybrid-specular.json"]
+    assert run_sweep(todo, tmp_path, workers=1, processes=False)["skipped"] == 1
+    assert "smoother-hybrid, specular, 15 particles" in report(tmp_path)
