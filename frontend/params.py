@@ -72,6 +72,9 @@ class PmbmParams:
         latest posterior).
     linearisation : of the d̂ rows: "slr" (statistical linear regression with sigma points) or
         "ekf" (analytic Jacobians); the first path is always linearised analytically.
+    batched : particles whose update certainly keeps one global hypothesis skip Murty and are
+        updated as one batch (docs/pmbm.md §Cost); False sends every particle through Murty.
+        The result is the same: False is the previous code path, for benchmarks and tests.
     """
 
     base_station: tuple[float, float, float]
@@ -93,6 +96,7 @@ class PmbmParams:
     gate: float = 60.0
     iterations: int = 2
     linearisation: str = "slr"
+    batched: bool = True
 
     def __post_init__(self) -> None:
         if self.variant not in ("all-paths", "specular"):

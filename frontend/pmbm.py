@@ -156,45 +156,62 @@ class PmbmFilter:
         bs_miss = max(bs_miss, LOG_MISS_FLOOR)
 
         n_rows, n_clusters = len(store), clusters.count
-        tables: list[Index] = []
-        weights: list[Array] = []
-        bs_links: list[tuple[Index, Index]] = []  # per particle: (parent node, cluster or -1) per hypothesis
+        single = (
+            _single_assignments(
+                self.hypotheses, det.log_weight, log_miss, bs_log, bs_miss, born.log_weight, p, n_rows
+            )
+            if p.batched
+            else _Single.none(n_clusters)
+        )
         log_likelihood = np.empty(self.particles)
-        assignments = 0
-        for n, prior in enumerate(self.hypotheses):
+        log_likelihood[single.particle] = single.log_weight
+        general: dict[int, _Posterior] = {}
+        for n in np.setdiff1d(np.arange(self.particles), single.particle).tolist():
+            prior = self.hypotheses[n]
             costs, bases = _cost_matrices(
                 prior, det.log_weight, log_miss, bs_log[n], bs_miss, born.log_weight[n]
             )
             chosen, log_likelihood[n] = _enumerate(
                 costs, bases, p.kbest, p.max_hypotheses, math.log(p.prune_weight)
             )
-            if not chosen:
-                tables.append(np.full((len(prior.log_weight), prior.table.shape[1]), -1, np.int64))
-                weights.append(prior.log_weight)
-                bs_links.append((prior.bs_history, np.full(len(prior.log_weight), -1, np.int64)))
-                continue
-            assignments += len(chosen)
-            tables.append(_child_keys(prior, chosen, n, n_rows, n_clusters))
-            weights.append(np.array([w for w, _, _ in chosen]))
-            bs_links.append(_bs_links(prior, chosen))
+            if chosen:
+                general[n] = _Posterior(
+                    _child_keys(prior, chosen, n, n_rows, n_clusters),
+                    np.array([w for w, _, _ in chosen]),
+                    *_bs_links(prior, chosen),
+                )
         if self.particles == 1 and not np.isfinite(log_likelihood[0]):
             raise FilterError(
                 f"step {k}: no association of its {n_clusters} clusters is possible "
                 f"(sizes {clusters.size.tolist()}); check the likelihood table and the clutter model"
             )
-        dead = ~np.isfinite(log_likelihood)
-        self._materialise(k, tables, weights, bs_links, miss, det, born, dead, clusters, states)
+        self._materialise(k, single, general, miss, det, born, clusters, states)
         self.last = UpdateStats(
-            sum(len(h.log_weight) for h in self.hypotheses), len(self.bernoullis), assignments
+            sum(len(h.log_weight) for h in self.hypotheses),
+            len(self.bernoullis),
+            len(single.particle) + sum(len(g.log_weight) for g in general.values()),
         )
         return log_likelihood
 
-    def _materialise(self, k, tables, weights, bs_links, miss, det, born, dead, clusters, states) -> None:
-        """Turn child keys into the new Bernoulli store and the new hypothesis tables, then prune."""
+    def _materialise(
+        self,
+        k: int,
+        single: _Single,
+        general: dict[int, _Posterior],
+        miss,
+        det,
+        born,
+        clusters: StepClusters,
+        states: Array,
+    ) -> None:
+        """Turn child keys into the new Bernoulli store and the new hypothesis tables, then prune.
+
+        Particles in neither ``single`` nor ``general`` had no possible association (dead) and
+        keep their prior hypotheses."""
         store, p = self.bernoullis, self.params
         n_rows, n_clusters = len(store), born.existence.shape[1]
         keys = np.unique(
-            np.concatenate([t.ravel() for t, d in zip(tables, dead, strict=True) if not d] + [[-1]])
+            np.concatenate([single.keys.ravel()] + [g.keys.ravel() for g in general.values()] + [[-1]])
         )
         keys = keys[keys >= 0]
         # a newborn below min_existence is pruned below anyway; it is not stored at all, so that no
@@ -237,25 +254,28 @@ class PmbmFilter:
         )
         # keys are sorted, and the three groups are contiguous in this order
         new_store = Bernoullis.concatenate([missed, detected, newborn])
-        bs_nodes = self._bs_nodes(k, [b for b, d in zip(bs_links, dead, strict=True) if not d])
-        hypotheses = []
-        for n, (table, log_w) in enumerate(zip(tables, weights, strict=True)):
-            if dead[n]:
-                hypotheses.append(self.hypotheses[n])
-                continue
-            found = np.searchsorted(keys, np.maximum(table, 0)).clip(max=max(len(keys) - 1, 0))
-            stored = (table >= 0) & (keys[found] == table) if len(keys) else np.zeros(table.shape, bool)
-            rows = np.where(stored, found, -1)
-            alive = rows >= 0
-            alive[alive] = new_store.existence[rows[alive]] >= p.min_existence
-            hypotheses.append(_tidy(np.where(alive, rows, -1), log_w, next(bs_nodes)))
-        self._compact(new_store, store, hypotheses, dead)
+        nodes = self._bs_nodes(
+            k,
+            np.concatenate([single.bs_parent] + [g.bs_parent for g in general.values()]),
+            np.concatenate([single.bs_cluster] + [g.bs_cluster for g in general.values()]),
+        )
+        hypotheses: list[GlobalHypotheses | None] = [None] * self.particles
+        rows = _rows_of(keys, single.keys, new_store.existence, p.min_existence)
+        kept = rows >= 0
+        pieces = np.split(rows[kept], np.cumsum(kept.sum(axis=1))[:-1]) if len(rows) else []
+        for i, (n, piece) in enumerate(zip(single.particle.tolist(), pieces, strict=True)):
+            hypotheses[n] = GlobalHypotheses(piece[None, :], np.zeros(1), nodes[i : i + 1])
+        start = len(single.particle)
+        for n, g in general.items():
+            table = _rows_of(keys, g.keys, new_store.existence, p.min_existence)
+            hypotheses[n] = _tidy(table, g.log_weight, nodes[start : start + len(g.log_weight)])
+            start += len(g.log_weight)
+        self._compact(new_store, store, hypotheses)
 
-    def _bs_nodes(self, k: int, links: list[tuple[Index, Index]]):
-        """Association-log nodes of the BS detections of step k: one node per distinct (parent,
-        cluster), so that equal histories stay equal; yields each particle's (H,) node ids."""
-        parents = np.concatenate([p for p, _ in links] + [np.empty(0, np.int64)])
-        clusters = np.concatenate([c for _, c in links] + [np.empty(0, np.int64)])
+    def _bs_nodes(self, k: int, parents: Index, clusters: Index) -> Index:
+        """Association-log nodes of the BS detections of step k, for posterior hypotheses with
+        the BS nodes ``parents`` of their priors and the cluster each assigns to the BS (-1:
+        none): one node per distinct (parent, cluster), so that equal histories stay equal."""
         detected = clusters >= 0
         pairs, inverse = np.unique(
             np.column_stack([parents[detected], clusters[detected]]), axis=0, return_inverse=True
@@ -263,27 +283,26 @@ class PmbmFilter:
         created = self.log.extend(k, pairs[:, 1], pairs[:, 0])
         nodes = parents.copy()
         nodes[detected] = created[inverse.reshape(-1)]
-        start = 0
-        for p, _ in links:
-            yield nodes[start : start + len(p)]
-            start += len(p)
+        return nodes
 
-    def _compact(self, new_store: Bernoullis, old_store: Bernoullis, hypotheses, dead) -> None:
+    def _compact(
+        self, new_store: Bernoullis, old_store: Bernoullis, hypotheses: list[GlobalHypotheses | None]
+    ) -> None:
         """Keep only the referenced Bernoulli rows (and association nodes), renumbering tables.
 
-        Particles without any possible association (``dead``) keep their prior hypotheses, whose
-        rows are those of ``old_store``.
+        Particles without any possible association (``None``) keep their prior hypotheses, whose
+        rows are those of ``old_store``.  The tables are renumbered as one flat array.
         """
+        dead = [n for n, h in enumerate(hypotheses) if h is None]
         offset = len(new_store)
-        merged = Bernoullis.concatenate([new_store, old_store]) if dead.any() else new_store
-        fixed = []
-        for n, hyp in enumerate(hypotheses):
-            table = hyp.table
-            if dead[n]:
-                table = np.where(table >= 0, table + offset, -1)
-            fixed.append(GlobalHypotheses(table, hyp.log_weight, hyp.bs_history))
-        used = np.unique(np.concatenate([h.table.ravel() for h in fixed] + [[-1]]))
-        used = used[used >= 0]
+        merged = Bernoullis.concatenate([new_store, old_store]) if dead else new_store
+        for n in dead:
+            prior = self.hypotheses[n]
+            table = np.where(prior.table >= 0, prior.table + offset, -1)
+            hypotheses[n] = GlobalHypotheses(table, prior.log_weight, prior.bs_history)
+        fixed = [h for h in hypotheses if h is not None]
+        flat = np.concatenate([h.table.ravel() for h in fixed] + [np.empty(0, np.int64)])
+        used = np.unique(flat[flat >= 0])
         renumber = np.full(len(merged), -1, np.int64)
         renumber[used] = np.arange(len(used))
         compact = merged.take(used)
@@ -293,14 +312,13 @@ class PmbmFilter:
         self.bernoullis = Bernoullis(
             compact.particle, compact.existence, compact.type_weights, compact.mean, compact.cov, history
         )
-        self.hypotheses = []
-        start = 0
-        for h in fixed:
-            table = np.where(h.table >= 0, renumber[np.maximum(h.table, 0)], -1)
-            self.hypotheses.append(
-                GlobalHypotheses(table, h.log_weight, bs[start : start + len(h.log_weight)])
-            )
-            start += len(h.log_weight)
+        flat = np.where(flat >= 0, renumber[np.maximum(flat, 0)], -1)
+        tables = np.split(flat, np.cumsum([h.table.size for h in fixed])[:-1])
+        weights = np.split(bs, np.cumsum([len(h.log_weight) for h in fixed])[:-1])
+        self.hypotheses = [
+            GlobalHypotheses(t.reshape(h.table.shape), h.log_weight, b)
+            for h, t, b in zip(fixed, tables, weights, strict=True)
+        ]
 
     def best_rows(self) -> tuple[Index, Index]:
         """The Bernoulli rows of every particle's best global hypothesis: (particle, row) pairs."""
@@ -382,6 +400,133 @@ class PmbmFilter:
                 )
             )
         return out
+
+
+@dataclass(frozen=True, eq=False)
+class _Posterior:
+    """A particle's posterior hypotheses before materialisation: child keys (H, W)
+    (:func:`_child_keys`), log weights (H,), and per hypothesis its prior's BS node and the
+    cluster it assigns to the BS (-1: none)."""
+
+    keys: Index
+    log_weight: Array
+    bs_parent: Index
+    bs_cluster: Index
+
+
+@dataclass(frozen=True, eq=False)
+class _Single:
+    """Particles whose update has exactly one posterior hypothesis (:func:`_single_assignments`):
+    their indices (P,), its child keys (P, W) padded with -1, its log weight (the particle's
+    log-likelihood) (P,), its prior's BS node and the cluster it assigns to the BS (P,)."""
+
+    particle: Index
+    keys: Index
+    log_weight: Array
+    bs_parent: Index
+    bs_cluster: Index
+
+    @classmethod
+    def none(cls, clusters: int) -> _Single:
+        empty = np.empty(0, np.int64)
+        return cls(empty, np.empty((0, clusters), np.int64), np.empty(0), empty, empty)
+
+
+def _single_assignments(
+    hypotheses: list[GlobalHypotheses],
+    det_log: Array,
+    log_miss: Array,
+    bs_log: Array,
+    bs_miss: float,
+    birth_log: Array,
+    params: PmbmParams,
+    n_rows: int,
+) -> _Single:
+    """The particles whose update certainly keeps one posterior hypothesis, solved as one batch.
+
+    A particle qualifies when it has one prior hypothesis and, in its cost matrix
+    (:func:`_cost_matrices`), every cluster's cheapest column is finite, no two clusters' cheapest
+    columns coincide, and every cluster's second-cheapest column costs more than
+    -log(``prune_weight``) beyond its cheapest.  The row minima are then the optimal assignment
+    A* (no assignment costs less than the sum of the row minima), and any other assignment
+    changes some row, so it costs at least min_j gap_j more: its weight is below
+    ``prune_weight`` times A*'s and Murty's enumeration (:func:`_enumerate`) would stop after A*.
+    The result is what :func:`_enumerate` and :func:`_child_keys` give (the same sums in the
+    same order, so bit for bit while the matrix has at most
+    :data:`~slam5g.frontend.assignment.DIRECT_SIZE` entries; above, Murty adds up the totals of
+    independent blocks, which can differ in the last bit).  The others go through Murty.
+    """
+    n_clusters = birth_log.shape[1]
+    candidates = np.flatnonzero(np.array([len(h.log_weight) == 1 for h in hypotheses], bool))
+    if n_clusters == 0 or len(candidates) == 0:
+        return _Single.none(n_clusters)
+    tables = [hypotheses[n].table[0] for n in candidates.tolist()]
+    width = np.array([len(t) for t in tables], dtype=np.int64)
+    n_cols = int(width.max())
+    table = np.full((len(candidates), n_cols), -1, np.int64)
+    table[np.arange(n_cols) < width[:, None]] = np.concatenate(tables)
+    present = table >= 0
+    n_present = present.sum(axis=1)
+    column = np.argsort(~present, axis=1, kind="stable")  # the table columns of the present tracks first
+    rows = np.take_along_axis(table, column, axis=1)
+    valid = np.arange(n_cols) < n_present[:, None]
+    safe = np.maximum(rows, 0)
+    track_cost = -(det_log[safe] - log_miss[safe][..., None])  # (P, T, J)
+    track_cost = np.where(valid[..., None], track_cost, np.inf).transpose(0, 2, 1)
+    options = np.concatenate(
+        [-(bs_log[candidates] - bs_miss)[..., None], track_cost, -birth_log[candidates][..., None]], axis=-1
+    )
+    options = np.where(np.isnan(options), np.inf, options)  # (P, J, 1 + T + 1): BS, tracks, own new
+    choice = np.argmin(options, axis=-1)
+    best = np.ascontiguousarray(np.take_along_axis(options, choice[..., None], axis=-1)[..., 0])
+    with np.errstate(invalid="ignore"):  # inf - inf where a cluster has no finite column
+        gap = np.partition(options, 1, axis=-1)[..., 1] - best
+    new = choice == n_cols + 1
+    code = np.where(new, -1 - np.arange(n_clusters), choice)  # new columns are distinct by construction
+    code = np.sort(code, axis=1)
+    distinct = np.all(code[:, 1:] != code[:, :-1], axis=1)
+    total = best.sum(axis=1)  # row order, as Murty sums cost[rows, cols]
+    miss_sum = np.zeros(len(candidates))
+    for count in np.unique(n_present).tolist():  # equal lengths: the same pairwise sums as one row alone
+        of = np.flatnonzero(n_present == count)
+        miss_sum[of] = log_miss[rows[of, :count]].sum(axis=1)
+    log_weight0 = np.array([hypotheses[n].log_weight[0] for n in candidates.tolist()])
+    base = log_weight0 + miss_sum + bs_miss
+    weight = base - total
+    ok = np.all(np.isfinite(best), axis=1) & distinct & np.isfinite(weight)
+    if params.kbest > 1:
+        margin = 1e-6 * (1.0 + np.abs(total) + np.abs(base))  # the rounding of Murty's own sums
+        ok &= np.min(gap, axis=1) > -math.log(params.prune_weight) + margin
+    keep = np.flatnonzero(ok)
+    particle, table, rows, column, choice, new = (
+        candidates[keep],
+        table[keep],
+        rows[keep],
+        column[keep],
+        choice[keep],
+        new[keep],
+    )
+    keys = np.concatenate([table, np.full((len(keep), n_clusters), -1, np.int64)], axis=1)
+    p_idx, j_idx = np.nonzero((choice >= 1) & ~new)
+    track = choice[p_idx, j_idx] - 1
+    keys[p_idx, column[p_idx, track]] = n_rows + rows[p_idx, track] * n_clusters + j_idx
+    p_idx, j_idx = np.nonzero(new)
+    keys[p_idx, n_cols + j_idx] = n_rows + n_rows * n_clusters + particle[p_idx] * n_clusters + j_idx
+    to_bs = choice == 0
+    bs_cluster = np.where(to_bs.any(axis=1), np.argmax(to_bs, axis=1), -1)
+    bs_parent = np.array([hypotheses[n].bs_history[0] for n in particle.tolist()], dtype=np.int64)
+    return _Single(particle, keys, weight[keep], bs_parent, bs_cluster)
+
+
+def _rows_of(keys: Index, table: Index, existence: Array, min_existence: float) -> Index:
+    """Child keys ``table`` (any shape) as rows of the new store (sorted ``keys``); -1 where the
+    key is -1, was not stored, or its Bernoulli is below ``min_existence``."""
+    found = np.searchsorted(keys, np.maximum(table, 0)).clip(max=max(len(keys) - 1, 0))
+    stored = (table >= 0) & (keys[found] == table) if len(keys) else np.zeros(table.shape, bool)
+    rows = np.where(stored, found, -1)
+    alive = rows >= 0
+    alive[alive] = existence[rows[alive]] >= min_existence
+    return np.where(alive, rows, -1)
 
 
 def _cost_matrices(
