@@ -78,13 +78,16 @@ def birth_gaussian(kind: str, first: Array, std: Array, state: Array, bs: Array)
     return mean, cov
 
 
-def newborns(params: PmbmParams, clusters: StepClusters, states: Array) -> Newborns:
+def newborns(
+    params: PmbmParams, clusters: StepClusters, states: Array, scatter: Array | None = None
+) -> Newborns:
     """The newborn weights, existences and type weights of every cluster for every particle
-    state (N, 7)."""
+    state (N, 7); ``scatter`` the step's scatter points at those states (N, P, 3)
+    (:meth:`StepClusters.scatter_points`), computed here when absent."""
     bs = params.bs
     n, j, m = len(states), clusters.count, len(params.types)
     pair_state = np.repeat(states, j, axis=0)  # pairs (particle, cluster), particle-major
-    paths = clusters.pairs(np.tile(np.arange(j), n))
+    paths = clusters.pairs(np.tile(np.arange(j), n), np.repeat(np.arange(n), j), scatter)
     log_terms = np.full((n * j, m), -math.inf)
     log_prior = params.log_type_prior()
     for t, kind in enumerate(params.types):
@@ -121,12 +124,18 @@ def newborns(params: PmbmParams, clusters: StepClusters, states: Array) -> Newbo
 
 
 def newborn_gaussians(
-    params: PmbmParams, clusters: StepClusters, states: Array, cluster: Index
+    params: PmbmParams,
+    clusters: StepClusters,
+    states: Array,
+    cluster: Index,
+    particle: Index | None = None,
+    scatter: Array | None = None,
 ) -> tuple[Array, Array]:
     """The Gaussians (T, M, 3) and (T, M, 3, 3) of the newborns of clusters ``cluster`` (T,) at
-    states (T, 7): N(μ_b, P_b) per type, conditioned on the AOD and (all-paths) the d̂ rows."""
+    states (T, 7): N(μ_b, P_b) per type, conditioned on the AOD and (all-paths) the d̂ rows.
+    ``particle`` (T,) and ``scatter`` as in :func:`newborns`."""
     bs = params.bs
-    paths = clusters.pairs(cluster)
+    paths = clusters.pairs(cluster, particle, scatter)
     t_count, m = len(cluster), len(params.types)
     means = np.empty((t_count, m, 3))
     covs = np.empty((t_count, m, 3, 3))

@@ -150,8 +150,21 @@ class PmbmFilter:
         p_d = detection_probabilities(p, store.mean, row_states)
         miss = misdetect(store.existence, store.type_weights, p_d)
         log_miss = np.maximum(miss.log_weight, LOG_MISS_FLOOR)
-        det = detect(p, store.existence, store.type_weights, store.mean, store.cov, row_states, p_d, clusters)
-        born = newborns(p, clusters, states)
+        # the scatter points of the diffuse paths, shared by each particle's landmarks and newborns
+        scatter = clusters.scatter_points(states, p.bs) if p.batched and p.variant == "all-paths" else None
+        det = detect(
+            p,
+            store.existence,
+            store.type_weights,
+            store.mean,
+            store.cov,
+            row_states,
+            p_d,
+            clusters,
+            store.particle,
+            scatter,
+        )
+        born = newborns(p, clusters, states, scatter)
         bs_log, bs_miss = bs_detections(p, k, clusters, states)
         bs_miss = max(bs_miss, LOG_MISS_FLOOR)
 
@@ -185,7 +198,7 @@ class PmbmFilter:
                 f"step {k}: no association of its {n_clusters} clusters is possible "
                 f"(sizes {clusters.size.tolist()}); check the likelihood table and the clutter model"
             )
-        self._materialise(k, single, general, miss, det, born, clusters, states)
+        self._materialise(k, single, general, miss, det, born, clusters, states, scatter)
         self.last = UpdateStats(
             sum(len(h.log_weight) for h in self.hypotheses),
             len(self.bernoullis),
@@ -203,6 +216,7 @@ class PmbmFilter:
         born,
         clusters: StepClusters,
         states: Array,
+        scatter: Array | None,
     ) -> None:
         """Turn child keys into the new Bernoulli store and the new hypothesis tables, then prune.
 
@@ -243,7 +257,7 @@ class PmbmFilter:
             det.cov[d_src, d_j],
             self.log.extend(k, d_j, store.history[d_src]),
         )
-        born_mean, born_cov = newborn_gaussians(p, clusters, states[b_n], b_j)
+        born_mean, born_cov = newborn_gaussians(p, clusters, states[b_n], b_j, b_n, scatter)
         newborn = Bernoullis(
             b_n,
             born.existence[b_n, b_j],

@@ -18,9 +18,9 @@ from numpy.typing import ArrayLike, NDArray
 
 from slam5g.frontend.gaussian import RowSums, inverse, row_sums, update
 from slam5g.model.channel import channel
-from slam5g.model.environment import scatterer_visible, surface_visible
+from slam5g.model.environment import scatterer_visible, surface_plane, surface_visible
 from slam5g.model.geometry import wrap_channel
-from slam5g.model.inverse import diffuse_distance
+from slam5g.model.inverse import scatter_point
 from slam5g.model.likelihood import TypeLikelihood, Variant
 
 Array = NDArray[np.float64]
@@ -28,6 +28,9 @@ Index = NDArray[np.int64]
 
 FIRST_PATH_ROWS = np.arange(5)
 AOD_ROWS = np.array([3, 4])
+
+#: Particles per block when the scatter points of a step are computed (bounds the temporaries).
+SCATTER_BLOCK = 256
 
 
 @dataclass(frozen=True, eq=False)
@@ -66,26 +69,43 @@ class StepClusters:
     def count(self) -> int:
         return len(self.first)
 
-    def pairs(self, cluster: Index) -> PairPaths:
-        """The paths of pairs whose clusters are ``cluster`` (T,)."""
+    def scatter_points(self, states: Array, bs: Array) -> Array:
+        """The scatter point x̂(z^l, s) of every diffuse path of the step at every state (N, 7)
+        -> (N, P, 3) (:func:`slam5g.model.inverse.scatter_point`).
+
+        x̂ depends on the path and the vehicle state only, so one particle's landmarks, types,
+        linearisations and newborns share it (:meth:`pairs` hands it to :func:`cluster_sums`).
+        """
+        out = np.empty((len(states), len(self.diffuse), 3))
+        for start in range(0, len(states), SCATTER_BLOCK):
+            block = states[start : start + SCATTER_BLOCK, None, :]
+            out[start : start + SCATTER_BLOCK] = scatter_point(self.diffuse[None], block, bs)[0]
+        return out
+
+    def pairs(self, cluster: Index, particle: Index | None = None, scatter: Array | None = None) -> PairPaths:
+        """The paths of pairs whose clusters are ``cluster`` (T,); with the scatter points of
+        the step (:meth:`scatter_points`) and each pair's particle (T,), also those of its
+        diffuse paths."""
         cluster = np.asarray(cluster, dtype=np.int64)
         counts = self.size[cluster] - 1
         pair = np.repeat(np.arange(len(cluster)), counts)
         within = np.arange(len(pair)) - np.repeat(np.cumsum(counts) - counts, counts)
-        return PairPaths(
-            self.first[cluster], self.size[cluster], self.diffuse[self.start[cluster][pair] + within], pair
-        )
+        path = self.start[cluster][pair] + within
+        points = None if scatter is None or particle is None else scatter[np.asarray(particle)[pair], path]
+        return PairPaths(self.first[cluster], self.size[cluster], self.diffuse[path], pair, points)
 
 
 @dataclass(frozen=True, eq=False)
 class PairPaths:
     """The paths of T pairs: first paths (T, 5), sizes (T,), and the diffuse paths (Q, 5) with the
-    pair each belongs to (Q,), grouped by pair."""
+    pair each belongs to (Q,), grouped by pair; optionally their scatter points x̂ (Q, 3) at the
+    pairs' states (computed by :func:`cluster_sums` when absent)."""
 
     first: Array
     size: Index
     diffuse: Array
     pair: Index
+    scatter: Array | None = None
 
     def __len__(self) -> int:
         return len(self.first)
@@ -158,11 +178,12 @@ def cluster_sums(
         raise ValueError(f"cluster_sums: the {kind} row has diffuse paths but no diffuse_mean or diffuse_std")
     q = paths.pair
     x_q = x_lin[q]
+    points = scatter_point(paths.diffuse, state[q], bs)[0] if paths.scatter is None else paths.scatter
     if lin_cov is None:
-        d, _, _, g = diffuse_distance(paths.diffuse, state[q], x_q, bs)
+        d, g = surface_distance(points, x_q, bs)
         var = np.full(d.shape, row.diffuse_std**2)
     else:
-        d, g, omega = _regression(paths.diffuse, state[q], x_q, lin_cov[q], bs)
+        d, g, omega = _regression(points, x_q, lin_cov[q], bs)
         var = row.diffuse_std**2 + omega
     e_d = row.diffuse_mean - d + np.sum(g * (x_q - prior_mean[q]), axis=-1)
     w = g / var[:, None]
@@ -177,16 +198,29 @@ def cluster_sums(
     return ClusterSums(first, diffuse)
 
 
-def _regression(paths: Array, state: Array, mean: Array, cov: Array, bs: Array) -> tuple[Array, Array, Array]:
-    """Statistical linear regression of d̂(z^l, s, x) over x ~ N(mean, cov), per diffuse path.
+def surface_distance(scatter: Array, va: Array, bs: Array) -> tuple[Array, Array]:
+    """d̂ = nᵀ(x̂ - x_e) of scatter points x̂ (..., 3) from the surfaces of VAs (..., 3), and
+    ∂d̂/∂v (..., 3): :func:`slam5g.model.inverse.diffuse_distance` given x̂ (the same
+    expressions), for callers that share x̂ across VAs."""
+    x_e, n = surface_plane(va, bs)
+    offset = scatter - x_e
+    d = np.sum(n * offset, axis=-1)
+    length = np.linalg.norm(va - np.asarray(bs, dtype=float), axis=-1)
+    return d, (offset - d[..., None] * n) / length[..., None] - 0.5 * n
+
+
+def _regression(scatter: Array, mean: Array, cov: Array, bs: Array) -> tuple[Array, Array, Array]:
+    """Statistical linear regression of d̂(z^l, s, x) over x ~ N(mean, cov), per diffuse path
+    with scatter point x̂ (Q, 3).
 
     Returns the mean ḡ (Q,), the regression Jacobian G (Q, 3) and the residual variance Ω (Q,),
     from the six symmetric sigma points mean ± √3 L e_i (L Lᵀ = cov).
     """
     chol = np.linalg.cholesky(cov + 1e-12 * np.eye(3))
     offsets = np.sqrt(3.0) * np.concatenate([chol, -chol], axis=-1)  # (Q, 3, 6)
-    points = mean[..., :, None] + offsets
-    d, *_ = diffuse_distance(paths[..., None, :], state[..., None, :], np.swapaxes(points, -1, -2), bs)
+    points = np.swapaxes(mean[..., :, None] + offsets, -1, -2)
+    x_e, n = surface_plane(points, bs)
+    d = np.sum(n * (scatter[..., None, :] - x_e), axis=-1)
     mean_d = d.mean(axis=-1)
     dev = d - mean_d[..., None]
     cross = np.einsum("...is,...s->...i", offsets, dev) / 6.0

@@ -32,6 +32,7 @@ from slam5g.frontend.sensor import StepClusters, condition, detection_probabilit
 from slam5g.model.channel import los_channel
 
 Array = NDArray[np.float64]
+Index = NDArray[np.int64]
 
 
 @dataclass(frozen=True, eq=False)
@@ -93,6 +94,8 @@ def detect(
     states: Array,
     p_d: Array,
     clusters: StepClusters,
+    particle: Index | None = None,
+    scatter: Array | None = None,
 ) -> Detections:
     """Case d) for every Bernoulli (S) and cluster (J).
 
@@ -105,6 +108,8 @@ def detect(
     existence : (S,); type_weights : (S, M); mean : (S, M, 3); cov : (S, M, 3, 3)
     states : (S, 7) the state of each Bernoulli's particle.
     p_d : (S, M) detection probabilities of the type means.
+    particle, scatter : each Bernoulli's particle (S,) and the step's scatter points at the
+        particles' states (N, P, 3) (:meth:`StepClusters.scatter_points`), computed here when absent.
     """
     s, j, m = len(existence), clusters.count, len(params.types)
     log_terms = np.full((s, j, m), -math.inf)
@@ -129,7 +134,7 @@ def detect(
             mean[rows, t],
             cov[rows, t],
             states[rows],
-            clusters.pairs(c),
+            clusters.pairs(c, None if particle is None else particle[rows], scatter),
             params.bs,
             iterations=params.iterations,
             linearisation=params.linearisation,

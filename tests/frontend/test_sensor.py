@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 from support import BS, STATE
 
-from slam5g.frontend.sensor import StepClusters, _regression, cluster_sums, condition
+from slam5g.frontend.sensor import StepClusters, _regression, cluster_sums, condition, surface_distance
 from slam5g.model.channel import surface_channel
-from slam5g.model.inverse import diffuse_distance
+from slam5g.model.inverse import diffuse_distance, scatter_point
 from slam5g.model.likelihood import TABLE_I
 from slam5g.model.simulate import diffuse_paths
 
@@ -23,7 +23,7 @@ def test_regression_tends_to_the_jacobian_as_the_covariance_shrinks(rng):
     paths = cluster(rng)[1:]
     mean = np.broadcast_to(VA + [0.5, -1.0, 2.0], (len(paths), 3))
     cov = np.broadcast_to(np.diag([1e-6, 2e-6, 1e-6]), (len(paths), 3, 3))
-    d, g, omega = _regression(paths, STATE, mean, cov, BS)
+    d, g, omega = _regression(scatter_point(paths, STATE, BS)[0], mean, cov, BS)
     d0, _, _, g0 = diffuse_distance(paths, STATE, mean, BS)
     np.testing.assert_allclose(d, d0, atol=1e-9)
     np.testing.assert_allclose(g, g0, atol=1e-5)
@@ -36,7 +36,10 @@ def test_regression_against_monte_carlo(rng):
     mean = VA + np.array([0.3, 0.0, -1.0])
     cov = np.diag([0.5, 4.0, 3.0]) ** 2
     d, g, omega = _regression(
-        paths, STATE, np.broadcast_to(mean, (len(paths), 3)), np.broadcast_to(cov, (len(paths), 3, 3)), BS
+        scatter_point(paths, STATE, BS)[0],
+        np.broadcast_to(mean, (len(paths), 3)),
+        np.broadcast_to(cov, (len(paths), 3, 3)),
+        BS,
     )
     x = rng.multivariate_normal(mean, cov, 40000)
     samples, *_ = diffuse_distance(paths[None], STATE, x[:, None, :], BS)
@@ -91,3 +94,29 @@ def test_iterations_converge_towards_the_truth(rng, linearisation):
     np.testing.assert_allclose(posts[2].mean, posts[3].mean, atol=1e-3)  # converged
     assert np.linalg.norm(posts[2].mean[0] - VA) < np.linalg.norm(prior - VA)
     assert np.all(np.linalg.eigvalsh(posts[2].cov[0]) > 0)
+
+
+def test_shared_scatter_points_give_the_same_distances_bit_for_bit(rng):
+    """d̂ and ∂d̂/∂v from the step's shared scatter points equal diffuse_distance's exactly, and
+    the rows of a pair are the same with and without them."""
+    clusters = StepClusters.from_paths([cluster(rng, 4), cluster(rng, 1), cluster(rng, 6)])
+    states = STATE + np.column_stack([rng.normal(0, 0.5, (5, 2)), np.zeros((5, 4)), rng.normal(0, 1, 5)])
+    scatter = clusters.scatter_points(states, BS)
+    particle = np.array([4, 0, 2, 2])
+    pairs = clusters.pairs(np.array([2, 0, 1, 0]), particle, scatter)
+    va = VA + rng.normal(0, 1, (len(pairs.pair), 3))
+    d, g = surface_distance(pairs.scatter, va, BS)
+    d0, _, _, g0 = diffuse_distance(pairs.diffuse, states[particle][pairs.pair], va, BS)
+    assert np.array_equal(d, d0) and np.array_equal(g, g0)
+    mean = VA + rng.normal(0, 1, (4, 3))
+    cov = np.broadcast_to(np.diag([0.3, 0.5, 0.2]), (4, 3, 3))
+    plain = clusters.pairs(np.array([2, 0, 1, 0]))
+    for lin_cov in (None, cov):
+        a = cluster_sums(
+            "VR", TABLE_I["VR"], "all-paths", mean, mean, states[particle], pairs, BS, lin_cov=lin_cov
+        )
+        b = cluster_sums(
+            "VR", TABLE_I["VR"], "all-paths", mean, mean, states[particle], plain, BS, lin_cov=lin_cov
+        )
+        for field in ("info", "vector", "quadratic", "log_var", "rows"):
+            assert np.array_equal(getattr(a.diffuse, field), getattr(b.diffuse, field))

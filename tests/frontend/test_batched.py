@@ -1,0 +1,105 @@
+"""The batched update of single-assignment particles against Murty's path (docs/pmbm.md §Cost)."""
+
+import itertools
+import math
+from dataclasses import replace
+
+import numpy as np
+
+from slam5g.backend.filtering import step_clusters
+from slam5g.catalog import load_scenario
+from slam5g.frontend.params import PmbmParams
+from slam5g.frontend.particles import ParticleParams, ParticleSlam
+from slam5g.frontend.pmbm import (
+    GlobalHypotheses,
+    _bs_links,
+    _child_keys,
+    _cost_matrices,
+    _enumerate,
+    _single_assignments,
+)
+from slam5g.model.likelihood import TABLE_I, ClutterModel
+from slam5g.model.simulate import SIMULATOR_STREAM, seed_stream, simulate
+
+BS = (0.0, 0.0, 40.0)
+
+
+def random_problem(rng, particles=60, clusters=4, tracks=6):
+    """Particles with disjoint Bernoulli rows; each cluster is gated to a few tracks, with costs
+    that are sometimes clear-cut and sometimes close (ambiguous)."""
+    n_rows = particles * tracks
+    det_log = np.full((n_rows, clusters), -np.inf)
+    hypotheses = []
+    for n in range(particles):
+        rows = n * tracks + np.arange(tracks)
+        spread = 30.0 if rng.random() < 0.7 else 1.0
+        for j in range(clusters):
+            near = rng.choice(rows, size=rng.integers(0, 3), replace=False)
+            det_log[near, j] = rng.normal(5.0, spread, len(near))
+        table = rows[None, :].copy()
+        table[0, rng.random(tracks) < 0.2] = -1  # tracks absent from the hypothesis
+        if rng.random() < 0.15:  # two prior hypotheses: never batched
+            hypotheses.append(
+                GlobalHypotheses(np.vstack([table, rows]), np.log([0.3, 0.7]), np.array([-1, 3]))
+            )
+        else:
+            hypotheses.append(
+                GlobalHypotheses(table, np.array([rng.normal(0.0, 1e-3)]), np.array([n % 5 - 1]))
+            )
+    log_miss = -rng.exponential(1.0, n_rows)
+    bs_log = np.where(
+        rng.random((particles, clusters)) < 0.3, rng.normal(8.0, 6.0, (particles, clusters)), -np.inf
+    )
+    birth_log = rng.normal(-8.0, 3.0, (particles, clusters))
+    return hypotheses, det_log, log_miss, bs_log, math.log(0.1), birth_log, n_rows
+
+
+def test_single_assignments_are_what_murty_gives_bit_for_bit(rng):
+    params = PmbmParams(BS, TABLE_I, ClutterModel(1.0, (0.0, 600.0)), 0.9)
+    hypotheses, det_log, log_miss, bs_log, bs_miss, birth_log, n_rows = random_problem(rng)
+    single = _single_assignments(hypotheses, det_log, log_miss, bs_log, bs_miss, birth_log, params, n_rows)
+    log_prune = math.log(params.prune_weight)
+    clusters = birth_log.shape[1]
+    assert 10 < len(single.particle) < len(hypotheses) - 10  # both paths are exercised
+    for i, n in enumerate(single.particle.tolist()):
+        prior = hypotheses[n]
+        costs, bases = _cost_matrices(prior, det_log, log_miss, bs_log[n], bs_miss, birth_log[n])
+        chosen, log_total = _enumerate(costs, bases, params.kbest, params.max_hypotheses, log_prune)
+        assert len(chosen) == 1 and chosen[0][0] == single.log_weight[i] == log_total
+        keys = _child_keys(prior, chosen, n, n_rows, clusters)[0]
+        width = prior.table.shape[1]
+        assert np.array_equal(keys[:width], single.keys[i, :width])
+        assert np.all(single.keys[i, width : single.keys.shape[1] - clusters] == -1)
+        assert np.array_equal(keys[width:], single.keys[i, -clusters:])
+        parents, to_bs = _bs_links(prior, chosen)
+        assert (parents[0], to_bs[0]) == (single.bs_parent[i], single.bs_cluster[i])
+        # brute force: every other assignment weighs less than prune_weight times the best
+        cost = costs[0]
+        totals = sorted(
+            float(cost[np.arange(clusters), list(cols)].sum())
+            for cols in itertools.permutations(range(cost.shape[1]), clusters)
+            if np.all(np.isfinite(cost[np.arange(clusters), list(cols)]))
+        )
+        assert len(totals) == 1 or bases[0] - totals[1] < single.log_weight[i] + log_prune
+
+
+def test_batched_slam_equals_the_murty_path_bit_for_bit():
+    scenario = load_scenario("paper").truncated(6)
+    m = simulate(scenario, seed_stream(3, SIMULATOR_STREAM))
+    runs = []
+    for batched in (True, False):
+        pmbm = replace(PmbmParams.from_config(scenario.estimator), batched=batched)
+        slam = ParticleSlam.from_config(
+            scenario.estimator, pmbm, ParticleParams(particles=40), np.random.default_rng(5)
+        )
+        out = [slam.step(s.k, step_clusters(m, s.k)) for s in m.steps]
+        runs.append((slam, out))
+    (a, steps_a), (b, steps_b) = runs
+    for x, y in zip(steps_a, steps_b, strict=True):
+        assert np.array_equal(x.mean, y.mean) and np.array_equal(x.cov, y.cov) and x.map == y.map
+    assert np.array_equal(a.log_weights, b.log_weights)
+    for field in ("particle", "existence", "type_weights", "mean", "cov", "history"):
+        assert np.array_equal(getattr(a.map.bernoullis, field), getattr(b.map.bernoullis, field))
+    for h, g in zip(a.map.hypotheses, b.map.hypotheses, strict=True):
+        assert np.array_equal(h.table, g.table) and np.array_equal(h.log_weight, g.log_weight)
+        assert np.array_equal(h.bs_history, g.bs_history)
