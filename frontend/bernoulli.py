@@ -110,12 +110,16 @@ class AssociationLog:
     def compact(self, keep: Index) -> Index:
         """Drop the nodes no history in ``keep`` reaches; returns the new ids of ``keep``."""
         alive = np.zeros(len(self.step), dtype=bool)
-        frontier = np.unique(keep[keep >= 0])
-        while frontier.size:
-            frontier = frontier[~alive[frontier]]
-            alive[frontier] = True
-            parents = self.parent[frontier]
-            frontier = np.unique(parents[parents >= 0])
+        frontier = np.zeros(len(self.step), dtype=bool)
+        frontier[keep[keep >= 0]] = True
+        while True:  # one generation of ancestors per pass, as boolean masks (no sorting)
+            nodes = np.flatnonzero(frontier & ~alive)
+            if nodes.size == 0:
+                break
+            alive[nodes] = True
+            parents = self.parent[nodes]
+            frontier[:] = False
+            frontier[parents[parents >= 0]] = True
         new_id = np.cumsum(alive) - 1
         if not alive.any():
             self.step, self.cluster, self.parent = self.step[:0], self.cluster[:0], self.parent[:0]

@@ -27,7 +27,7 @@ from numpy.typing import NDArray
 from scipy.special import logsumexp
 
 from slam5g.frontend.params import PmbmParams
-from slam5g.frontend.sensor import AOD_ROWS, StepClusters, cluster_sums, condition, detection_probability
+from slam5g.frontend.sensor import AOD_ROWS, StepClusters, condition, detection_probability, diffuse_sums
 from slam5g.model.inverse import scatter_point, virtual_anchor_from_path
 
 Array = NDArray[np.float64]
@@ -101,13 +101,9 @@ def newborns(
             log_terms[:, t] = log_prior[t] + np.log(np.where(away, p_d, 0.0) / params.detection_probability)
         if params.variant == "all-paths":
             log_terms[:, t] += row.log_size(paths.size)
-            if row.multipath and len(paths.pair):
-                # Σ_l log N(d̂^l(z^l, s, μ_b); μ_d, σ_d²), point-evaluated at μ_b (docs/pmbm.md §Birth)
-                dif = cluster_sums(
-                    kind, row, params.variant, mean, mean, pair_state, paths, bs, AOD_ROWS
-                ).diffuse
-                if dif is None:  # cluster_sums returns diffuse rows for every multi-path pair
-                    raise RuntimeError(f"birth: no diffuse rows for a {kind} cluster with diffuse paths")
+            # Σ_l log N(d̂^l(z^l, s, μ_b); μ_d, σ_d²), point-evaluated at μ_b (docs/pmbm.md §Birth)
+            dif = diffuse_sums(kind, row, mean, mean, pair_state, paths, bs)
+            if dif is not None:  # a type with diffuse paths, and some cluster has them
                 log_terms[:, t] += -0.5 * (dif.quadratic + dif.log_var + dif.rows * math.log(2 * math.pi))
     log_rho = (
         params.birth.log_weight(params.clutter, params.detection_probability)

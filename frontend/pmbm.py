@@ -240,6 +240,7 @@ class PmbmFilter:
         is_birth = keys >= n_rows + n_rows * n_clusters
         m_src = keys[is_miss]
         d_src, d_j = np.divmod(keys[is_det] - n_rows, n_clusters)
+        d_mean, d_cov = det.gaussians(d_src, d_j)
         b_n, b_j = np.divmod(keys[is_birth] - n_rows - n_rows * n_clusters, n_clusters)
         missed = Bernoullis(
             store.particle[m_src],
@@ -253,8 +254,8 @@ class PmbmFilter:
             store.particle[d_src],
             np.ones(len(d_src)),
             det.type_weights[d_src, d_j],
-            det.mean[d_src, d_j],
-            det.cov[d_src, d_j],
+            d_mean,
+            d_cov,
             self.log.extend(k, d_j, store.history[d_src]),
         )
         born_mean, born_cov = newborn_gaussians(p, clusters, states[b_n], b_j, b_n, scatter)
@@ -276,7 +277,7 @@ class PmbmFilter:
         hypotheses: list[GlobalHypotheses | None] = [None] * self.particles
         rows = _rows_of(keys, single.keys, new_store.existence, p.min_existence)
         kept = rows >= 0
-        pieces = np.split(rows[kept], np.cumsum(kept.sum(axis=1))[:-1]) if len(rows) else []
+        pieces = _split(rows[kept], kept.sum(axis=1))
         for i, (n, piece) in enumerate(zip(single.particle.tolist(), pieces, strict=True)):
             hypotheses[n] = GlobalHypotheses(piece[None, :], np.zeros(1), nodes[i : i + 1])
         start = len(single.particle)
@@ -327,8 +328,8 @@ class PmbmFilter:
             compact.particle, compact.existence, compact.type_weights, compact.mean, compact.cov, history
         )
         flat = np.where(flat >= 0, renumber[np.maximum(flat, 0)], -1)
-        tables = np.split(flat, np.cumsum([h.table.size for h in fixed])[:-1])
-        weights = np.split(bs, np.cumsum([len(h.log_weight) for h in fixed])[:-1])
+        tables = _split(flat, np.array([h.table.size for h in fixed], np.int64))
+        weights = _split(bs, np.array([len(h.log_weight) for h in fixed], np.int64))
         self.hypotheses = [
             GlobalHypotheses(t.reshape(h.table.shape), h.log_weight, b)
             for h, t, b in zip(fixed, tables, weights, strict=True)
@@ -530,6 +531,12 @@ def _single_assignments(
     bs_cluster = np.where(to_bs.any(axis=1), np.argmax(to_bs, axis=1), -1)
     bs_parent = np.array([hypotheses[n].bs_history[0] for n in particle.tolist()], dtype=np.int64)
     return _Single(particle, keys, weight[keep], bs_parent, bs_cluster)
+
+
+def _split(values: NDArray, sizes: Index) -> list[NDArray]:
+    """``values`` cut into consecutive pieces of ``sizes`` (views; np.split costs more per piece)."""
+    ends = np.cumsum(sizes).tolist()
+    return [values[a:b] for a, b in zip([0, *ends], ends, strict=False)]
 
 
 def _rows_of(keys: Index, table: Index, existence: Array, min_existence: float) -> Index:

@@ -172,8 +172,25 @@ def cluster_sums(
     h, dh, _ = channel(kind, x_lin, state, bs)
     e = wrap_channel(paths.first - row.bias - h) + np.einsum("tri,ti->tr", dh, x_lin - prior_mean)
     first = row_sums(e[:, first_rows], dh[:, first_rows, :], row.std[first_rows] ** 2)
-    if variant == "specular" or not row.multipath or len(paths.pair) == 0:
+    if variant == "specular":
         return ClusterSums(first, None)
+    return ClusterSums(first, diffuse_sums(kind, row, prior_mean, x_lin, state, paths, bs, lin_cov))
+
+
+def diffuse_sums(
+    kind: str,
+    row: TypeLikelihood,
+    prior_mean: Array,
+    x_lin: Array,
+    state: Array,
+    paths: PairPaths,
+    bs: Array,
+    lin_cov: Array | None = None,
+) -> RowSums | None:
+    """The d̂ rows of :func:`cluster_sums` alone (None for a type without diffuse paths or
+    pairs without them)."""
+    if not row.multipath or len(paths.pair) == 0:
+        return None
     if row.diffuse_mean is None or row.diffuse_std is None:
         raise ValueError(f"cluster_sums: the {kind} row has diffuse paths but no diffuse_mean or diffuse_std")
     q = paths.pair
@@ -188,14 +205,13 @@ def cluster_sums(
     e_d = row.diffuse_mean - d + np.sum(g * (x_q - prior_mean[q]), axis=-1)
     w = g / var[:, None]
     n = len(paths)
-    diffuse = RowSums(
+    return RowSums(
         info=_segment_sum(w[:, :, None] * g[:, None, :], q, n),
         vector=_segment_sum(w * e_d[:, None], q, n),
         quadratic=_segment_sum(e_d**2 / var, q, n),
         log_var=_segment_sum(np.log(var), q, n),
         rows=(paths.size - 1).astype(float),
     )
-    return ClusterSums(first, diffuse)
 
 
 def surface_distance(scatter: Array, va: Array, bs: Array) -> tuple[Array, Array]:

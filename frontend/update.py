@@ -48,18 +48,33 @@ class Misdetections:
 class Detections:
     """Detection updates of S Bernoullis by J clusters.
 
+    Only the U gated (Bernoulli, cluster, type) triples are updated; the Gaussians of the
+    others stay the prior's, so they are stored once (:meth:`gaussians` assembles them).
+
     Attributes
     ----------
     log_weight : (S, J) log l = log r + log ρ(Z); -inf where the pair is gated out or impossible.
     type_weights : (S, J, M)
-    mean : (S, J, M, 3)
-    cov : (S, J, M, 3, 3)
+    prior_mean : (S, M, 3); prior_cov : (S, M, 3, 3)
+    updated : (S, J, M) index of each triple's posterior in ``mean`` and ``cov`` (-1: the prior).
+    mean : (U, 3); cov : (U, 3, 3) the posteriors of the updated triples.
     """
 
     log_weight: Array
     type_weights: Array
+    prior_mean: Array
+    prior_cov: Array
+    updated: NDArray[np.int64]
     mean: Array
     cov: Array
+
+    def gaussians(self, bernoulli: Index, cluster: Index) -> tuple[Array, Array]:
+        """The Gaussians (T, M, 3) and (T, M, 3, 3) of Bernoullis (T,) detected by clusters (T,)."""
+        mean, cov = self.prior_mean[bernoulli], self.prior_cov[bernoulli]
+        index = self.updated[bernoulli, cluster]
+        t, m = np.nonzero(index >= 0)
+        mean[t, m], cov[t, m] = self.mean[index[t, m]], self.cov[index[t, m]]
+        return mean, cov
 
 
 def detection_probabilities(params: PmbmParams, mean: Array, states: Array) -> Array:
@@ -113,8 +128,9 @@ def detect(
     """
     s, j, m = len(existence), clusters.count, len(params.types)
     log_terms = np.full((s, j, m), -math.inf)
-    means = np.broadcast_to(mean[:, None], (s, j, m, 3)).copy()
-    covs = np.broadcast_to(cov[:, None], (s, j, m, 3, 3)).copy()
+    updated = np.full((s, j, m), -1, np.int64)
+    means, covs = [np.empty((0, 3))], [np.empty((0, 3, 3))]
+    count = 0
     with np.errstate(divide="ignore"):
         log_prior = np.log(type_weights * p_d) + np.log(existence)[:, None]
     for t, kind in enumerate(params.types):
@@ -139,14 +155,17 @@ def detect(
             iterations=params.iterations,
             linearisation=params.linearisation,
         )
-        means[rows, c, t], covs[rows, c, t] = post.mean, post.cov
+        updated[rows, c, t] = count + np.arange(len(rows))
+        count += len(rows)
+        means.append(post.mean)
+        covs.append(post.cov)
         log_l = post.log_marginal + (row.log_size(clusters.size[c]) if params.variant == "all-paths" else 0.0)
         log_terms[rows, c, t] = log_prior[rows, t] + log_l
     log_weight = logsumexp(log_terms, axis=-1)
     with np.errstate(invalid="ignore"):
         w = np.exp(log_terms - log_weight[..., None])
     w = np.where(np.isfinite(log_weight)[..., None], w, type_weights[:, None, :])
-    return Detections(log_weight, w, means, covs)
+    return Detections(log_weight, w, mean, cov, updated, np.concatenate(means), np.concatenate(covs))
 
 
 def bs_detections(params: PmbmParams, k: int, clusters: StepClusters, states: Array) -> tuple[Array, float]:

@@ -201,12 +201,13 @@ def test_detection_update_equals_the_closed_form_kalman_update(rng, n_paths):
     p_d = detection_probabilities(p, means, STATE[None])
     det = detect(p, np.array([0.8]), tw, means, covs, STATE[None], p_d, StepClusters.from_paths([paths]))
     expected = {}
+    det_mean, det_cov = det.gaussians(np.array([0]), np.array([0]))
     for t, kind in enumerate(p.types):
         post_mean, post_cov, log_rho = closed_form(kind, mean, cov, paths, 0.8 * 0.9 * tw[0, t])
         expected[kind] = log_rho
         if np.isfinite(log_rho):
-            np.testing.assert_allclose(det.mean[0, 0, t], post_mean, rtol=1e-6, atol=1e-6)
-            np.testing.assert_allclose(det.cov[0, 0, t], post_cov, rtol=1e-5, atol=1e-9)
+            np.testing.assert_allclose(det_mean[0, t], post_mean, rtol=1e-6, atol=1e-6)
+            np.testing.assert_allclose(det_cov[0, t], post_cov, rtol=1e-5, atol=1e-9)
     total = np.logaddexp.reduce(list(expected.values()))
     assert det.log_weight[0, 0] == pytest.approx(total, rel=1e-9)
     w = np.exp(np.array(list(expected.values())) - total)
