@@ -337,15 +337,10 @@ class PmbmFilter:
 
     def best_rows(self) -> tuple[Index, Index]:
         """The Bernoulli rows of every particle's best global hypothesis: (particle, row) pairs."""
-        particle, rows = [], []
-        for n, hyp in enumerate(self.hypotheses):
-            r = hyp.table[hyp.best]
-            r = r[r >= 0]
-            particle.append(np.full(len(r), n, np.int64))
-            rows.append(r)
-        return np.concatenate(particle + [np.empty(0, np.int64)]), np.concatenate(
-            rows + [np.empty(0, np.int64)]
-        )
+        best = [h.table[0] if len(h.log_weight) == 1 else h.table[h.best] for h in self.hypotheses]
+        rows = np.concatenate(best + [np.empty(0, np.int64)])
+        particle = np.repeat(np.arange(self.particles), [len(r) for r in best])
+        return particle[rows >= 0], rows[rows >= 0]
 
     def select(self, indices: Index) -> None:
         """Resampling: new particle p gets a copy of the map of old particle ``indices[p]``.

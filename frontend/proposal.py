@@ -247,22 +247,26 @@ def _first_paths(params: PmbmParams, kind: Index, landmark: Array, state: Array)
 
 def _greedy(owner: Index, d2: Array, gate: float) -> tuple[Index, Index]:
     """Per particle, pair sources and clusters by increasing Mahalanobis distance under the gate,
-    each source and each cluster at most once."""
+    each source and each cluster at most once.
+
+    The greedy pass over the pairs in that order accepts exactly the pairs that, in rounds, come
+    first among the remaining pairs of both their source and their (particle, cluster), the pairs
+    in conflict with them being dropped after each round; so the rounds run as array operations
+    (a round or two in practice) and the result is listed in the order of the greedy pass.
+    """
     rows, cols = np.nonzero(d2 <= gate)
     if rows.size == 0:
         return rows, cols
     order = np.lexsort((d2[rows, cols], owner[rows]))
     rows, cols = rows[order], cols[order]
-    keep_rows, keep_cols = [], []
-    current, taken_rows, taken_cols = -1, set(), set()
-    for r, c in zip(rows.tolist(), cols.tolist(), strict=True):
-        p = owner[r]
-        if p != current:
-            current, taken_rows, taken_cols = p, set(), set()
-        if r in taken_rows or c in taken_cols:
-            continue
-        taken_rows.add(r)
-        taken_cols.add(c)
-        keep_rows.append(r)
-        keep_cols.append(c)
-    return np.array(keep_rows, dtype=np.int64), np.array(keep_cols, dtype=np.int64)
+    cluster = owner[rows] * d2.shape[1] + cols
+    accepted = np.zeros(len(rows), bool)
+    remaining = np.arange(len(rows))
+    while remaining.size:
+        _, first_row = np.unique(rows[remaining], return_index=True)
+        _, first_cluster = np.unique(cluster[remaining], return_index=True)
+        won = remaining[np.intersect1d(first_row, first_cluster, assume_unique=True)]
+        accepted[won] = True
+        conflict = np.isin(rows[remaining], rows[won]) | np.isin(cluster[remaining], cluster[won])
+        remaining = remaining[~conflict]
+    return rows[accepted], cols[accepted]

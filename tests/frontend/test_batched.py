@@ -18,6 +18,7 @@ from slam5g.frontend.pmbm import (
     _enumerate,
     _single_assignments,
 )
+from slam5g.frontend.proposal import _greedy
 from slam5g.model.likelihood import TABLE_I, ClutterModel
 from slam5g.model.simulate import SIMULATOR_STREAM, seed_stream, simulate
 
@@ -103,3 +104,25 @@ def test_batched_slam_equals_the_murty_path_bit_for_bit():
     for h, g in zip(a.map.hypotheses, b.map.hypotheses, strict=True):
         assert np.array_equal(h.table, g.table) and np.array_equal(h.log_weight, g.log_weight)
         assert np.array_equal(h.bs_history, g.bs_history)
+
+
+def sequential_greedy(owner, d2, gate):
+    """The greedy pass, one pair at a time."""
+    rows, cols = np.nonzero(d2 <= gate)
+    order = np.lexsort((d2[rows, cols], owner[rows]))
+    taken, out = set(), []
+    for r, c in zip(rows[order].tolist(), cols[order].tolist(), strict=True):
+        if ("source", r) not in taken and (owner[r], c) not in taken:
+            taken |= {("source", r), (owner[r], c)}
+            out.append((r, c))
+    return out
+
+
+def test_greedy_association_in_rounds_is_the_sequential_greedy_pass(rng):
+    for trial in range(300):
+        owner = np.sort(rng.integers(0, 5, rng.integers(1, 30)))
+        d2 = rng.exponential(3.0, (len(owner), rng.integers(1, 8)))
+        if trial % 3 == 0:
+            d2 = np.round(d2)  # ties are broken by the order of the pairs
+        rows, cols = _greedy(owner, d2, 4.0)
+        assert list(zip(rows.tolist(), cols.tolist(), strict=True)) == sequential_greedy(owner, d2, 4.0)
