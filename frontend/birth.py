@@ -27,7 +27,7 @@ from numpy.typing import NDArray
 from scipy.special import logsumexp
 
 from slam5g.frontend.params import PmbmParams
-from slam5g.frontend.sensor import AOD_ROWS, StepClusters, cluster_sums, condition, detection_probability
+from slam5g.frontend.sensor import AOD_ROWS, StepClusters, condition, detection_probability, diffuse_sums
 from slam5g.model.inverse import scatter_point, virtual_anchor_from_path
 
 Array = NDArray[np.float64]
@@ -78,13 +78,16 @@ def birth_gaussian(kind: str, first: Array, std: Array, state: Array, bs: Array)
     return mean, cov
 
 
-def newborns(params: PmbmParams, clusters: StepClusters, states: Array) -> Newborns:
+def newborns(
+    params: PmbmParams, clusters: StepClusters, states: Array, scatter: Array | None = None
+) -> Newborns:
     """The newborn weights, existences and type weights of every cluster for every particle
-    state (N, 7)."""
+    state (N, 7); ``scatter`` the step's scatter points at those states (N, P, 3)
+    (:meth:`StepClusters.scatter_points`), computed here when absent."""
     bs = params.bs
     n, j, m = len(states), clusters.count, len(params.types)
     pair_state = np.repeat(states, j, axis=0)  # pairs (particle, cluster), particle-major
-    paths = clusters.pairs(np.tile(np.arange(j), n))
+    paths = clusters.pairs(np.tile(np.arange(j), n), np.repeat(np.arange(n), j), scatter)
     log_terms = np.full((n * j, m), -math.inf)
     log_prior = params.log_type_prior()
     for t, kind in enumerate(params.types):
@@ -98,13 +101,9 @@ def newborns(params: PmbmParams, clusters: StepClusters, states: Array) -> Newbo
             log_terms[:, t] = log_prior[t] + np.log(np.where(away, p_d, 0.0) / params.detection_probability)
         if params.variant == "all-paths":
             log_terms[:, t] += row.log_size(paths.size)
-            if row.multipath and len(paths.pair):
-                # Σ_l log N(d̂^l(z^l, s, μ_b); μ_d, σ_d²), point-evaluated at μ_b (docs/pmbm.md §Birth)
-                dif = cluster_sums(
-                    kind, row, params.variant, mean, mean, pair_state, paths, bs, AOD_ROWS
-                ).diffuse
-                if dif is None:  # cluster_sums returns diffuse rows for every multi-path pair
-                    raise RuntimeError(f"birth: no diffuse rows for a {kind} cluster with diffuse paths")
+            # Σ_l log N(d̂^l(z^l, s, μ_b); μ_d, σ_d²), point-evaluated at μ_b (docs/pmbm.md §Birth)
+            dif = diffuse_sums(kind, row, mean, mean, pair_state, paths, bs)
+            if dif is not None:  # a type with diffuse paths, and some cluster has them
                 log_terms[:, t] += -0.5 * (dif.quadratic + dif.log_var + dif.rows * math.log(2 * math.pi))
     log_rho = (
         params.birth.log_weight(params.clutter, params.detection_probability)
@@ -121,12 +120,18 @@ def newborns(params: PmbmParams, clusters: StepClusters, states: Array) -> Newbo
 
 
 def newborn_gaussians(
-    params: PmbmParams, clusters: StepClusters, states: Array, cluster: Index
+    params: PmbmParams,
+    clusters: StepClusters,
+    states: Array,
+    cluster: Index,
+    particle: Index | None = None,
+    scatter: Array | None = None,
 ) -> tuple[Array, Array]:
     """The Gaussians (T, M, 3) and (T, M, 3, 3) of the newborns of clusters ``cluster`` (T,) at
-    states (T, 7): N(μ_b, P_b) per type, conditioned on the AOD and (all-paths) the d̂ rows."""
+    states (T, 7): N(μ_b, P_b) per type, conditioned on the AOD and (all-paths) the d̂ rows.
+    ``particle`` (T,) and ``scatter`` as in :func:`newborns`."""
     bs = params.bs
-    paths = clusters.pairs(cluster)
+    paths = clusters.pairs(cluster, particle, scatter)
     t_count, m = len(cluster), len(params.types)
     means = np.empty((t_count, m, 3))
     covs = np.empty((t_count, m, 3, 3))
