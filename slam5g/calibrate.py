@@ -18,6 +18,7 @@ import hashlib
 import json
 import math
 import re
+import traceback
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -44,7 +45,7 @@ from slam5g.model.toml_writer import dumps
 from slam5g.phy.fit import TypeFit, as_plain, bootstrap_intervals, fit_type, type_quantities
 from slam5g.phy.labels import LabelParams
 from slam5g.phy.statistics import TYPES, RunRecords, run_records
-from slam5g.sweep import TRIALS
+from slam5g.sweep import ERROR_FILE, TRIALS, run_sweep
 
 REPORT_FORMAT = "slam5g-calibration-report/1"
 RECORDS = "records.json"
@@ -137,8 +138,6 @@ def labelled_steps(
 def run_calibration(run: CalibrationRun, work: str) -> dict[str, Any]:
     """Run one seed in a worker and write its records; never raises (an error is recorded in
     the run's folder and returned)."""
-    from slam5g.sweep import ERROR_FILE
-
     path = run.records_file(Path(work))
     path.parent.mkdir(parents=True, exist_ok=True)
     error = path.parent / ERROR_FILE
@@ -150,8 +149,6 @@ def run_calibration(run: CalibrationRun, work: str) -> dict[str, Any]:
         error.unlink(missing_ok=True)
         return {"trial": run.name, "ok": True}
     except Exception as e:  # a failing run is recorded, and the others go on
-        import traceback
-
         write_atomic(error, traceback.format_exc())
         return {"trial": run.name, "ok": False, "error": f"{type(e).__name__}: {e}"}
 
@@ -332,8 +329,6 @@ def run_calibrate(
 
     Returns the calibration (None when a run failed: nothing is written then) and the sweep's
     summary, with ``stale``: runs whose records were of another identity and were redone."""
-    from slam5g.sweep import run_sweep
-
     if len(request.seeds) < 2:
         raise UsageError(
             f"--seeds: {len(request.seeds)} seed, expected at least 2 (intervals resample seeds)"
