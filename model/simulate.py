@@ -30,6 +30,7 @@ from numpy.typing import NDArray
 
 from slam5g.model.channel import channel, scatter_channel
 from slam5g.model.environment import incidence_point, scatterer_visible, surface_plane, surface_visible
+from slam5g.model.fields import FormatError
 from slam5g.model.geometry import wrap
 from slam5g.model.likelihood import TypeLikelihood
 from slam5g.model.measurements import Cluster, Measurements, Step, Truth
@@ -39,6 +40,12 @@ from slam5g.model.vehicle import trajectory
 Array = NDArray[np.float64]
 
 SIMULATOR_STREAM = 0
+#: Redraws of one diffuse path before the generator gives up (with the spread doubling every
+#: ``redraws_before_widening`` of them, 1000 redraws reach 2^50 times the initial spread).
+MAX_REDRAWS = 1000
+#: The farthest a true vehicle position may be from the BS [m]: 10,000 km, beyond any radio
+#: scenario, and far below where squared distances overflow.
+MAX_RANGE = 1e7
 
 
 def seed_stream(seed: int, index: int) -> np.random.Generator:
@@ -113,7 +120,14 @@ def diffuse_paths(
     failures = np.zeros(count, dtype=int)
     paths = np.empty((count, 5))
     todo = np.arange(count)
+    if not np.isfinite(tau0):
+        raise ValueError(f"diffuse_paths: the first path's TOA is {tau0}, expected a finite delay")
     while todo.size:
+        if failures.max(initial=0) >= MAX_REDRAWS:
+            raise ValueError(
+                f"diffuse_paths: {todo.size} diffuse paths found no scatter point with a TOA above "
+                f"{tau0} m in {MAX_REDRAWS} redraws (spread widened to {sigma[todo].max():g} m)"
+            )
         ab = rng.normal(size=(todo.size, 2))
         y = x0 + sigma[todo, None] * (ab[:, :1] * t1 + ab[:, 1:] * t2)
         z, _, _ = scatter_channel(y + depth[todo, None] * n, state, bs)
@@ -127,10 +141,32 @@ def diffuse_paths(
 
 
 def true_trajectory(scenario: Scenario, rng: np.random.Generator) -> Array:
-    """The true states of steps 1 … K (with process noise if ``truth_process_noise``)."""
+    """The true states of steps 1 … K (with process noise if ``truth_process_noise``).
+
+    Raises
+    ------
+    FormatError
+        naming the scenario and the first step whose state is not finite or lies farther than
+        ``MAX_RANGE`` from the BS (a speed, turn rate or process noise so large that the delays
+        overflow): nothing downstream could use it.
+    """
     v = scenario.vehicle
     noise = v.process_noise_std if v.truth_process_noise else None
-    return trajectory(v.initial_state, scenario.dt, scenario.steps, noise, rng if noise else None)
+    with np.errstate(over="ignore", invalid="ignore"):
+        states = trajectory(v.initial_state, scenario.dt, scenario.steps, noise, rng if noise else None)
+    with np.errstate(invalid="ignore"):
+        far = np.linalg.norm(states[:, 0:3] - np.asarray(scenario.bs, dtype=float), axis=1)
+    bad = np.flatnonzero(~np.all(np.isfinite(states), axis=1) | ~(far <= MAX_RANGE))
+    if bad.size:
+        k = int(bad[0])
+        raise FormatError(
+            f"scenario {scenario.name!r}",
+            "vehicle",
+            f"a true state {states[k].tolist()} at step {k + 1}",
+            f"finite states within {MAX_RANGE:g} m of the BS along the trajectory (a smaller speed, "
+            "turn rate, dt or process noise)",
+        )
+    return states
 
 
 def _landmark_cluster(

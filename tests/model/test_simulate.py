@@ -222,3 +222,48 @@ def test_diffuse_redraws_terminate_and_keep_the_distance(rng):
     assert np.all(paths[:, 0] > tau0)
     d = np.array([reference_diffuse_distance(z, state, va, scenario.bs) for z in paths])
     assert abs(d.mean() - 0.435) < 0.2 and abs(d.std() - 0.3) < 0.12
+
+
+PAPER = read_scenario(SCENARIOS["paper"])
+
+
+def test_a_trajectory_that_overflows_is_refused_not_simulated(tmp_path):
+    """Issue 16, item 4: speed or process noise of 1e300 with truth_process_noise made the
+    redraw loop spin forever on NaN delays; now the trajectory is refused, naming the step."""
+    from slam5g.cli import main
+    from slam5g.model.fields import FormatError
+    from slam5g.model.simulate import true_trajectory
+
+    fast = replace(
+        PAPER, vehicle=replace(PAPER.vehicle, initial_state=(70.7285, 0.0, 0.0, 1.57, 1e300, 0.31, 300.0))
+    )
+    with pytest.raises(
+        FormatError, match=r"vehicle: found a true state .* at step 2, expected finite states"
+    ):
+        true_trajectory(fast, seed_stream(0, 0))
+    noisy = replace(
+        PAPER,
+        vehicle=replace(PAPER.vehicle, truth_process_noise=True, process_noise_std=(1e300, 1e300, 1e-3, 0.2)),
+    )
+    with pytest.raises(FormatError, match="at step 2"):
+        simulate(noisy, seed_stream(0, 0))
+    text = SCENARIOS["paper"].read_text()
+    bad = tmp_path / "s.toml"
+    bad.write_text(text.replace("22.22, 0.3141592653589793", "1e300, 0.3141592653589793"))
+    assert main(["simulate", str(bad), "--out", str(tmp_path / "m.json")]) == 1
+
+
+def test_the_diffuse_redraw_loop_is_bounded():
+    """A diffuse path that no redraw can place behind the first path (a state whose delays are
+    NaN), or a NaN first path, ends in a clear error after a bounded number of redraws, not a
+    hang."""
+    from slam5g.model.simulate import MAX_REDRAWS
+
+    row, va = TABLE_I["VR"], np.array([-200.0, 0.0, 40.0])
+    state, bs = np.asarray(PAPER.vehicle.initial_state), PAPER.bs
+    lost = state.copy()
+    lost[0] = np.nan  # a position no delay can be computed from
+    with pytest.raises(ValueError, match=f"in {MAX_REDRAWS} redraws"):
+        diffuse_paths(va, lost, bs, 100.0, 3, row, 5.0, np.random.default_rng(0))
+    with pytest.raises(ValueError, match="TOA is nan"):
+        diffuse_paths(va, state, bs, float("nan"), 3, row, 5.0, np.random.default_rng(0))
