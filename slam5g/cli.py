@@ -174,6 +174,8 @@ def cmd_compare(args: argparse.Namespace) -> int:
 
 def _list(value: str, choices: tuple[str, ...], flag: str) -> tuple[str, ...]:
     items = tuple(v.strip() for v in value.split(",") if v.strip())
+    if not items:  # an empty selection would run nothing and report success
+        raise UsageError(f"{flag}: found {value!r}, expected a comma-separated list of {', '.join(choices)}")
     for v in items:
         if v not in choices:
             raise UsageError(f"{flag}: found {v!r}, expected a comma-separated list of {', '.join(choices)}")

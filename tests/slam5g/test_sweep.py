@@ -112,6 +112,11 @@ def test_sweep_arguments(tmp_path, capsys):
     assert "expected A:B with A < B" in capsys.readouterr().err
     assert main(["sweep", "--seeds", "0:1", "--backend", "kalman", "--out", str(tmp_path)]) == 2
     assert "--backend: found 'kalman'" in capsys.readouterr().err
+    # issue 16, item 7: an empty selection ran nothing and claimed success
+    for flag in ("--backend", "--likelihood"):
+        assert main(["sweep", "--seeds", "0:1", flag, "", "--out", str(tmp_path)]) == 2
+        assert f"{flag}: found '', expected a comma-separated list" in capsys.readouterr().err
+    assert not (tmp_path / "trials").exists()
     names = {
         t.name
         for t in make_trials(
