@@ -54,7 +54,14 @@ import numpy as np
 from numpy.typing import NDArray
 
 from slam5g.model.documents import load_toml
-from slam5g.model.environment import SURFACE_TYPES, Scatterer, Surface, surface_plane
+from slam5g.model.environment import (
+    SURFACE_TYPES,
+    Scatterer,
+    Surface,
+    scatterer_visible,
+    surface_plane,
+    surface_visible,
+)
 from slam5g.model.estimator import (
     TABLE_FIELDS,
     EstimatorConfig,
@@ -211,6 +218,14 @@ class Scenario:
         out = [(s.type, np.asarray(s.virtual_anchor, float)) for s in self.surfaces]
         out += [("SP", np.asarray(s.position, float)) for s in self.scatterers]
         return out
+
+    def landmark_visible(self, kind: str, landmark: Array, position: Array) -> bool:
+        """Whether a true landmark of :meth:`landmarks` is visible from ``position`` (3,)
+        (docs/conventions.md §Visibility): a scatterer within the visibility radius, a surface
+        with the vehicle on the BS side."""
+        if kind == "SP":
+            return bool(scatterer_visible(landmark, position, self.sensor.visibility_radius or 0.0))
+        return bool(surface_visible(landmark, position, self.bs))
 
     def truncated(self, steps: int) -> Scenario:
         """The first ``steps`` steps of the scenario (``--steps``)."""

@@ -29,7 +29,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from slam5g.model.channel import channel, scatter_channel
-from slam5g.model.environment import incidence_point, scatterer_visible, surface_plane, surface_visible
+from slam5g.model.environment import incidence_point, surface_plane
 from slam5g.model.fields import FormatError
 from slam5g.model.geometry import wrap
 from slam5g.model.likelihood import TypeLikelihood
@@ -211,11 +211,7 @@ def simulate_step(
     if sensor.los_visible(k) and rng.random() < p_d:
         clusters.append(Cluster(_landmark_cluster("BS", scenario.bs, state, scenario, params, rng), "BS"))
     for j, (kind, landmark) in enumerate(scenario.landmarks()):
-        if kind == "SP":
-            visible = scatterer_visible(landmark, position, sensor.visibility_radius or 0.0)
-        else:
-            visible = surface_visible(landmark, position, scenario.bs)
-        if visible and rng.random() < p_d:
+        if scenario.landmark_visible(kind, landmark, position) and rng.random() < p_d:
             paths = _landmark_cluster(kind, landmark, state, scenario, params, rng)
             clusters.append(Cluster(paths, f"{kind}:{j}"))
     clusters += [Cluster(z[None, :], "clutter") for z in sensor.clutter.sample(rng)]

@@ -29,7 +29,6 @@ import numpy as np
 from numpy.typing import NDArray
 
 from slam5g.model.channel import channel
-from slam5g.model.environment import scatterer_visible, surface_visible
 from slam5g.model.geometry import wrap_channel
 from slam5g.model.inverse import diffuse_distance
 from slam5g.model.measurements import Step
@@ -138,11 +137,7 @@ def _visible_sources(scenario: Scenario, k: int, state: Array) -> list[tuple[str
     if sensor.los_visible(k):
         out.append(("BS", "BS", np.asarray(scenario.bs, dtype=float)))
     for j, (kind, x) in enumerate(scenario.landmarks()):
-        if kind == "SP":
-            seen = scatterer_visible(x, state[0:3], sensor.visibility_radius or 0.0)
-        else:
-            seen = surface_visible(x, state[0:3], scenario.bs)
-        if seen:
+        if scenario.landmark_visible(kind, x, state[0:3]):
             out.append((f"{kind}:{j}", kind, np.asarray(x, dtype=float)))
     return out
 
