@@ -151,22 +151,29 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
 
 def cmd_compare(args: argparse.Namespace) -> int:
     from slam5g.metrics import compare_rows, evaluate, table_text
+    from slam5g.model.documents import write_atomic
     from slam5g.pipeline import write_metrics
     from slam5g.plots import plot_final_errors, plot_gospa_overall, plot_gospa_per_type, plot_vehicle_errors
+    from slam5g.publish import check_out, staged
     from slam5g.results import read_result
 
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    out = check_out(Path(args.out))
+    inside = [p for p in args.results if Path(p).resolve().parent == out.resolve()]
+    if inside:
+        raise UsageError(
+            f"--out: {out} holds the compared result {inside[0]}; write the comparison to another folder"
+        )
     estimates = [read_result(path) for path in args.results]
     metrics = [evaluate(e, path) for e, path in zip(estimates, args.results, strict=True)]
     table = table_text(compare_rows(metrics))
-    write_metrics(metrics, out / "metrics.json")
-    (out / "compare.md").write_text(f"# Comparison of {len(metrics)} results\n\n{table}\n")
-    plot_gospa_per_type(metrics, out / "gospa-per-type.png")
-    plot_gospa_overall(metrics, out / "gospa-overall.png")
-    if any(not e.known_vehicle for e in estimates):
-        plot_vehicle_errors(metrics, estimates, out / "errors.png")
-        plot_final_errors(estimates, out / "final-errors.png")
+    with staged(out) as folder:
+        write_metrics(metrics, folder / "metrics.json")
+        write_atomic(folder / "compare.md", f"# Comparison of {len(metrics)} results\n\n{table}\n")
+        plot_gospa_per_type(metrics, folder / "gospa-per-type.png")
+        plot_gospa_overall(metrics, folder / "gospa-overall.png")
+        if any(not e.known_vehicle for e in estimates):
+            plot_vehicle_errors(metrics, estimates, folder / "errors.png")
+            plot_final_errors(estimates, folder / "final-errors.png")
     print(f"{out}: comparison of {len(metrics)} results")
     print(table)
     return 0

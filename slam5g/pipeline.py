@@ -34,12 +34,14 @@ from slam5g.frontend.hypotheses import BEST, Selection
 from slam5g.frontend.params import PmbmParams
 from slam5g.frontend.particles import ParticleParams
 from slam5g.metrics import evaluate, summary_row, table_text
+from slam5g.model.documents import write_atomic
 from slam5g.model.estimator import EstimatorConfig, estimator_to_dict
 from slam5g.model.fields import UsageError
 from slam5g.model.likelihood_file import LikelihoodTable
 from slam5g.model.measurements import Measurements, read_measurements
 from slam5g.model.scenario import Scenario
 from slam5g.model.simulate import SIMULATOR_STREAM, seed_stream, simulate
+from slam5g.publish import check_out, staged
 from slam5g.results import result_name, write_result
 
 ESTIMATOR_STREAM = {"all-paths": 1, "specular": 2}
@@ -344,7 +346,9 @@ def run(request: RunRequest, progress: bool = False) -> list[dict[str, Any]]:
     """Everything ``slam5g run`` does; returns the metrics of each result (when truth is known).
     ``progress`` shows a progress bar over the steps of each SLAM run.  The smoother refines the
     filter's hypothesis, so the filter runs whenever either backend is asked for; with a known
-    vehicle there is nothing to smooth and only the filter runs."""
+    vehicle there is nothing to smooth and only the filter runs.  The outputs (results,
+    ``metrics.json``, plots) replace those of ``request.out`` together or not at all
+    (:func:`slam5g.publish.staged`): a failing or interrupted run leaves the folder as it was."""
     for backend in request.backends:
         if backend not in BACKENDS_AVAILABLE:
             raise UsageError(f"--backend: found {backend!r}, expected one of {', '.join(BACKENDS_AVAILABLE)}")
@@ -373,39 +377,37 @@ def run(request: RunRequest, progress: bool = False) -> list[dict[str, Any]]:
             "--known-blockage: the estimator configuration given with --estimator has its own "
             f"known_los_blocked {[list(r) for r in request.estimator.known_los_blocked]}; use one of them"
         )
+    check_out(request.out)  # before any work: a folder that cannot be published is refused now
     measurements = load_measurements(request, progress)
     if request.associations == "truth" and (measurements.truth is None or not labelled(measurements)):
         raise UsageError(
             "--associations truth needs the measurements' truth and a source label on every cluster"
         )
-    request.out.mkdir(parents=True, exist_ok=True)
     estimates, metrics = [], []
-    for likelihood in request.likelihoods:
-        filtered = run_filter(request, measurements, likelihood, progress)
-        runs = []
-        if "filter" in request.backends:
-            runs.append(filtered)
-        if "smoother" in request.backends and not request.known_vehicle:
-            for stale in request.out.glob(f"result-smoother-{likelihood}-rank*.json"):
-                stale.unlink()  # ranks of an earlier run with more hypotheses
-            runs.extend(run_smoother(request, measurements, filtered))
-        if "hybrid" in request.backends and not request.known_vehicle:
-            runs.append(run_hybrid(request, measurements, filtered))
-        for estimate in runs:
-            name = result_name(estimate.backend, likelihood, estimate.rank or 1)
-            path = write_result(estimate, request.out / name)
-            estimates.append(estimate)
-            if estimate.truth is not None:
-                metrics.append(evaluate(estimate, str(path)))
-    if metrics:
-        write_metrics(metrics, request.out / "metrics.json")
-        draw(metrics, estimates, request.out)
+    with staged(request.out) as folder:
+        for likelihood in request.likelihoods:
+            filtered = run_filter(request, measurements, likelihood, progress)
+            runs = []
+            if "filter" in request.backends:
+                runs.append(filtered)
+            if "smoother" in request.backends and not request.known_vehicle:
+                runs.extend(run_smoother(request, measurements, filtered))
+            if "hybrid" in request.backends and not request.known_vehicle:
+                runs.append(run_hybrid(request, measurements, filtered))
+            for estimate in runs:
+                name = result_name(estimate.backend, likelihood, estimate.rank or 1)
+                write_result(estimate, folder / name)
+                estimates.append(estimate)
+                if estimate.truth is not None:
+                    metrics.append(evaluate(estimate, str(request.out / name)))
+        if metrics:
+            write_metrics(metrics, folder / "metrics.json")
+            draw(metrics, estimates, folder)
     return metrics
 
 
 def write_metrics(metrics: list[dict[str, Any]], path: Path) -> Path:
-    path.write_text(json.dumps({"results": metrics}, indent=1, allow_nan=False))
-    return path
+    return write_atomic(path, json.dumps({"results": metrics}, indent=1, allow_nan=False))
 
 
 def draw(metrics: list[dict[str, Any]], estimates: list[Estimate], out: Path) -> list[Path]:
