@@ -5,13 +5,7 @@ One import root: the repository's folders ``model/``, ``phy/``, ``frontend/``, `
 ``slam5g.factors`` and ``slam5g.backend`` (docs/conventions.md §Layout and import root).
 """
 
-from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
-
-try:
-    __version__ = version("slam5g")
-except PackageNotFoundError:  # running from a source tree that was never installed
-    __version__ = "0+unknown"
 
 
 def _source_tree_path() -> list[str]:
@@ -70,7 +64,19 @@ _API = {
 __all__ = ["__version__", *_API]
 
 
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("slam5g")
+    except PackageNotFoundError:  # running from a source tree that was never installed
+        return "0+unknown"
+
+
 def __getattr__(name: str) -> object:
+    if name == "__version__":  # looked up on first use, so that importing slam5g costs nothing
+        globals()[name] = _version()
+        return globals()[name]
     if name not in _API:
         raise AttributeError(f"module 'slam5g' has no attribute {name!r}")
     import importlib

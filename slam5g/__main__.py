@@ -2,6 +2,6 @@
 
 import sys
 
-from slam5g.cli import main
+from slam5g.entry import main
 
 sys.exit(main())

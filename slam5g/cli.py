@@ -10,11 +10,14 @@ from __future__ import annotations
 
 import argparse
 import os
+import signal
 import sys
+import threading
 import warnings
 from collections import Counter
 from collections.abc import Sequence
 from pathlib import Path
+from types import FrameType
 from typing import TextIO
 
 from slam5g import __version__
@@ -523,9 +526,36 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+#: Set by the first Ctrl-C of a command: an error raised after it (an extension module turns an
+#: interrupt during its import into ``ImportError``) is reported as the interruption it is.
+INTERRUPTED = threading.Event()
 
+
+def _interrupt_once(signum: int, frame: FrameType | None) -> None:
+    """The first Ctrl-C raises :class:`KeyboardInterrupt`; later ones are ignored while the
+    command cleans up (removes its staging folder, stops its workers), which a second
+    interrupt would otherwise cut short with a traceback."""
+    INTERRUPTED.set()
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    raise KeyboardInterrupt
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """The ``slam5g`` command: one line and an exit status for every error and for Ctrl-C."""
+    args = build_parser().parse_args(argv)
+    handles = threading.current_thread() is threading.main_thread()
+    previous = signal.getsignal(signal.SIGINT) if handles else None
+    if previous in (None, signal.SIG_IGN):  # not ours to change, or started ignoring it
+        return _run(args)
+    INTERRUPTED.clear()
+    signal.signal(signal.SIGINT, _interrupt_once)
+    try:
+        return _run(args)
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+def _run(args: argparse.Namespace) -> int:
     def show(
         message: Warning | str,
         category: type[Warning],
@@ -541,33 +571,29 @@ def main(argv: Sequence[str] | None = None) -> int:
         with warnings.catch_warnings():
             warnings.showwarning = show  # one line per warning; restored on exit
             return int(args.run(args))
-    except (FormatError, OSError, UsageError) as e:
-        if debug:
+    except BaseException as e:
+        if debug or isinstance(e, SystemExit):
             raise
+        status, message = _failure(e)
+        print(f"slam5g {args.command}: {message}", file=sys.stderr)
+        return status
+
+
+def _failure(e: BaseException) -> tuple[int, str]:
+    """The exit status and the one line of an exception that ended a command."""
+    if isinstance(e, KeyboardInterrupt) or INTERRUPTED.is_set():
+        return EXIT_INTERRUPTED, "interrupted"
+    if isinstance(e, (FormatError, OSError, UsageError)):
         message = e.strerror + f": {e.filename}" if isinstance(e, OSError) and e.strerror else str(e)
-        print(f"slam5g {args.command}: error: {message}", file=sys.stderr)
-        return EXIT_USAGE if isinstance(e, UsageError) else EXIT_FILE_ERROR
-    except FilterError as e:  # the data and the estimator configuration do not fit together
-        if debug:
-            raise
-        print(f"slam5g {args.command}: error: {e}", file=sys.stderr)
-        return EXIT_FILE_ERROR
-    except KeyboardInterrupt:
-        if debug:
-            raise
-        print(f"slam5g {args.command}: interrupted", file=sys.stderr)
-        return EXIT_INTERRUPTED
-    except Exception as e:  # numerical failures, GTSAM's RuntimeErrors, bugs
-        if debug:
-            raise
-        text = " ".join(str(e).split())  # GTSAM's messages run over several lines
-        text = text if len(text) <= 300 else text[:297] + "..."
-        print(
-            f"slam5g {args.command}: internal error: {type(e).__name__}: {text} "
-            "(set SLAM5G_DEBUG=1 for the traceback, and please report it)",
-            file=sys.stderr,
-        )
-        return EXIT_INTERNAL
+        return (EXIT_USAGE if isinstance(e, UsageError) else EXIT_FILE_ERROR), f"error: {message}"
+    if isinstance(e, FilterError):  # the data and the estimator configuration do not fit together
+        return EXIT_FILE_ERROR, f"error: {e}"
+    if not isinstance(e, Exception):
+        raise e
+    text = " ".join(str(e).split())  # numerical failures, GTSAM's RuntimeErrors (several lines), bugs
+    text = text if len(text) <= 300 else text[:297] + "..."
+    hint = "set SLAM5G_DEBUG=1 for the traceback, and please report it"
+    return EXIT_INTERNAL, f"internal error: {type(e).__name__}: {text} ({hint})"
 
 
 if __name__ == "__main__":

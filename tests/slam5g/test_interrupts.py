@@ -1,0 +1,45 @@
+"""Ctrl-C prints one line and exits 130, at any moment of a command (issue 16, item 6)."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from slam5g.cli import EXIT_INTERRUPTED
+
+
+def interrupt(args: list[str], delay: float, cwd) -> tuple[int, str]:
+    """Start ``python -m slam5g ARGS`` in its own process group, send the group SIGINT after
+    ``delay`` seconds (as a terminal's Ctrl-C does), and return the status and stderr."""
+    process = subprocess.Popen(
+        [sys.executable, "-m", "slam5g", *args],
+        cwd=cwd,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+    )
+    time.sleep(delay)
+    os.killpg(process.pid, signal.SIGINT)
+    _, err = process.communicate(timeout=60)
+    return process.returncode, err
+
+
+# From the interpreter's first imports (numpy, GTSAM) to the middle of the simulation.
+@pytest.mark.parametrize("delay", [0.15, 0.4, 0.8, 1.3, 2.5])
+def test_ctrl_c_during_simulate_is_one_line(delay, tmp_path):
+    status, err = interrupt(["simulate", "paper", "--channel", "phy", "--out", "m.json"], delay, tmp_path)
+    assert status == EXIT_INTERRUPTED, err
+    assert err.strip() in ("slam5g: interrupted", "slam5g simulate: interrupted"), err
+    assert list(tmp_path.iterdir()) == []  # nothing half-written
+
+
+def test_ctrl_c_during_run_is_one_line_and_leaves_no_staging_folder(tmp_path):
+    args = ["run", "paper", "--particles", "300", "--out", "out"]
+    status, err = interrupt(args, 4.0, tmp_path)
+    assert status == EXIT_INTERRUPTED, err
+    assert err.strip() == "slam5g run: interrupted", err
+    assert list(tmp_path.iterdir()) == []
