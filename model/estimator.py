@@ -43,6 +43,19 @@ from slam5g.model.environment import LANDMARK_TYPES
 from slam5g.model.fields import Place, entry, format_field, integer, number, sequence, table, text, vector
 from slam5g.model.likelihood import TABLE_I, ClutterModel, LikelihoodModel
 from slam5g.model.likelihood_file import overrides_to_tables, parse_likelihood_tables
+from slam5g.model.limits import (
+    MAX_CLOCK_BIAS,
+    MAX_CLUTTER_RATE,
+    MAX_COORDINATE,
+    MAX_DT,
+    MAX_SPEED,
+    MAX_TOA,
+    MAX_TURN_RATE,
+    MIN_DETECTION_PROBABILITY,
+    bounded,
+    position,
+    state_std,
+)
 from slam5g.model.toml_writer import dumps
 from slam5g.model.vehicle import ESTIMATED, ESTIMATED_FIELDS, SPEED, TURN_RATE, Z
 
@@ -182,6 +195,8 @@ def toa_range(value: Any, place: Place) -> tuple[float, float]:
     low, high = vector(value, place, 2)
     if high <= low:
         place.fail(value, "[min, max] with max > min")
+    if max(abs(low), abs(high)) > MAX_TOA:
+        place.fail(value, f"[min, max] within ±{MAX_TOA:g} m")
     return (float(low), float(high))
 
 
@@ -194,31 +209,35 @@ def parse_fields(data: Any, place: Place, base: EstimatorConfig, allowed: tuple[
     data = table(data, place, allowed)
     fields: dict[str, Any] = {}
 
-    def vec(key: str, low: float = -math.inf, low_open: bool = False) -> tuple[float, ...]:
-        values = vector(data[key], place.at(key), 4, names=ESTIMATED_FIELDS, low=low, low_open=low_open)
-        return tuple(float(x) for x in values)
-
-    for key in ("height", "speed", "turn_rate"):
+    for key, limit in (("height", MAX_COORDINATE), ("speed", MAX_SPEED), ("turn_rate", MAX_TURN_RATE)):
         if key in data:
-            fields[key] = number(data[key], place.at(key))
+            fields[key] = bounded(data[key], place.at(key), limit)
     if "dt" in data:
-        fields["dt"] = number(data["dt"], place.at("dt"), low=0, low_open=True)
+        fields["dt"] = number(data["dt"], place.at("dt"), low=0, high=MAX_DT, low_open=True)
     if "base_station" in data:
-        x, y, z = vector(data["base_station"], place.at("base_station"), 3)
+        x, y, z = position(data["base_station"], place.at("base_station"))
         fields["base_station"] = (float(x), float(y), float(z))
     if "prior_mean" in data:
-        fields["prior_mean"] = vec("prior_mean")
-    if "prior_std" in data:
-        fields["prior_std"] = vec("prior_std", low=0.0, low_open=True)
-    if "process_noise_std" in data:
-        fields["process_noise_std"] = vec("process_noise_std", low=0.0)
+        mean = vector(data["prior_mean"], place.at("prior_mean"), 4, names=ESTIMATED_FIELDS)
+        limits = (MAX_COORDINATE, MAX_COORDINATE, math.inf, MAX_CLOCK_BIAS)
+        for name, x, limit in zip(ESTIMATED_FIELDS, mean, limits, strict=True):
+            bounded(x, place.at("prior_mean").at(name), limit)
+        fields["prior_mean"] = tuple(float(x) for x in mean)
+    for key, low_open in (("prior_std", True), ("process_noise_std", False)):
+        if key in data:
+            fields[key] = tuple(
+                float(x) for x in state_std(data[key], place.at(key), ESTIMATED_FIELDS, low_open=low_open)
+            )
     if "detection_probability" in data:
         fields["detection_probability"] = number(
-            data["detection_probability"], place.at("detection_probability"), low=0, high=1, low_open=True
+            data["detection_probability"],
+            place.at("detection_probability"),
+            low=MIN_DETECTION_PROBABILITY,
+            high=1,
         )
     rate = base.clutter.rate
     if "clutter_rate" in data:
-        rate = number(data["clutter_rate"], place.at("clutter_rate"), low=0)
+        rate = number(data["clutter_rate"], place.at("clutter_rate"), low=0, high=MAX_CLUTTER_RATE)
     box = (
         toa_range(data["toa_range"], place.at("toa_range")) if "toa_range" in data else base.clutter.toa_range
     )
@@ -227,7 +246,11 @@ def parse_fields(data: Any, place: Place, base: EstimatorConfig, allowed: tuple[
     fields["clutter"] = ClutterModel(rate, box)
     if "visibility_radius" in data:
         fields["visibility_radius"] = number(
-            data["visibility_radius"], place.at("visibility_radius"), low=0, low_open=True
+            data["visibility_radius"],
+            place.at("visibility_radius"),
+            low=0,
+            high=2 * MAX_COORDINATE,
+            low_open=True,
         )
     if "types" in data:
         where = place.at("types")

@@ -207,6 +207,25 @@ def matrix(value: Any, place: Place, rows: int, cols: int, *, low: float = -math
     )
 
 
+#: Relative tolerances of :func:`covariance`: asymmetry |P − Pᵀ| and a negative eigenvalue, both
+#: against the largest |entry| (rounding in a writer's arithmetic, never a wrong sign).
+COVARIANCE_RTOL = 1e-6
+
+
+def covariance(value: Any, place: Place, n: int) -> Array:
+    """An ``n`` × ``n`` covariance: finite, symmetric and positive semi-definite (to
+    :data:`COVARIANCE_RTOL` of its largest entry).  An indefinite "covariance" would give a
+    negative NEES and a negative Mahalanobis distance, so it is refused where it is read."""
+    p = matrix(value, place, n, n)
+    scale = float(np.abs(p).max(initial=0.0))
+    if np.abs(p - p.T).max(initial=0.0) > COVARIANCE_RTOL * scale:
+        place.fail(value, "a symmetric covariance matrix")
+    smallest = float(np.linalg.eigvalsh(0.5 * (p + p.T))[0])
+    if smallest < -COVARIANCE_RTOL * scale:
+        place.fail(value, f"a positive semi-definite covariance (its smallest eigenvalue is {smallest:.3g})")
+    return p
+
+
 def format_field(data: Any, place: Place, expected_format: str) -> None:
     """Check the top-level ``format`` field: a known version of the expected kind."""
     if not isinstance(data, Mapping):

@@ -28,6 +28,7 @@ A table may give only some fields of a row; the others keep Table I's values.  A
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -37,10 +38,17 @@ from slam5g.model.documents import load_toml
 from slam5g.model.environment import LANDMARK_TYPES
 from slam5g.model.fields import Place, entry, format_field, integer, number, table, text, vector
 from slam5g.model.likelihood import TABLE_I, LikelihoodModel, TypeLikelihood
+from slam5g.model.limits import MAX_DELAY_SPREAD, MAX_MIN_PATHS, MIN_GEOMETRIC_P, bounded
 
 LIKELIHOOD_FORMAT = "slam5g-likelihood/1"
 ROW_FIELDS = ("min_paths", "geometric_p", "first_path_bias", "first_path_std", "diffuse_mean", "diffuse_std")
 _DIFFUSE_FIELDS = ("diffuse_mean", "diffuse_std")
+
+
+def _bounded_channel(values: Any, place: Place) -> None:
+    """A first-path bias or std: within ±MAX_DELAY_SPREAD in delay [m] and ±2π in each angle [rad]."""
+    for name, x, limit in zip(CHANNEL_FIELDS, values, (MAX_DELAY_SPREAD, *(2 * math.pi,) * 4), strict=True):
+        bounded(float(x), place.at(name), limit)
 
 
 def parse_row(value: Any, place: Place, landmark_type: str, base: TypeLikelihood) -> TypeLikelihood:
@@ -55,23 +63,27 @@ def parse_row(value: Any, place: Place, landmark_type: str, base: TypeLikelihood
         "diffuse_std": base.diffuse_std,
     }
     if "min_paths" in data:
-        merged["min_paths"] = integer(data["min_paths"], place.at("min_paths"), low=1)
+        merged["min_paths"] = integer(data["min_paths"], place.at("min_paths"), low=1, high=MAX_MIN_PATHS)
     if "geometric_p" in data:
         merged["geometric_p"] = number(
-            data["geometric_p"], place.at("geometric_p"), low=0, high=1, low_open=True
+            data["geometric_p"], place.at("geometric_p"), low=MIN_GEOMETRIC_P, high=1
         )
     if "first_path_bias" in data:
         bias = vector(data["first_path_bias"], place.at("first_path_bias"), 5, names=CHANNEL_FIELDS)
+        _bounded_channel(bias, place.at("first_path_bias"))
         merged["first_path_bias"] = tuple(float(x) for x in bias)
     if "first_path_std" in data:
         std = vector(
             data["first_path_std"], place.at("first_path_std"), 5, low=0, low_open=True, names=CHANNEL_FIELDS
         )
+        _bounded_channel(std, place.at("first_path_std"))
         merged["first_path_std"] = tuple(float(x) for x in std)
     if "diffuse_mean" in data:
-        merged["diffuse_mean"] = number(data["diffuse_mean"], place.at("diffuse_mean"))
+        merged["diffuse_mean"] = bounded(data["diffuse_mean"], place.at("diffuse_mean"), MAX_DELAY_SPREAD)
     if "diffuse_std" in data:
-        merged["diffuse_std"] = number(data["diffuse_std"], place.at("diffuse_std"), low=0, low_open=True)
+        merged["diffuse_std"] = number(
+            data["diffuse_std"], place.at("diffuse_std"), low=0, high=MAX_DELAY_SPREAD, low_open=True
+        )
     multipath = merged["min_paths"] > 1 or merged["geometric_p"] < 1
     if landmark_type in ("BS", "SP") and multipath:
         where = place.at("min_paths" if merged["min_paths"] > 1 else "geometric_p")

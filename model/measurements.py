@@ -45,7 +45,16 @@ from slam5g.model.fields import (
     vector,
 )
 from slam5g.model.geometry import wrap
-from slam5g.model.vehicle import STATE_FIELDS
+from slam5g.model.limits import (
+    MAX_AZIMUTH,
+    MAX_CLUSTERS_PER_STEP,
+    MAX_DT,
+    MAX_PATHS_PER_CLUSTER,
+    MAX_TOA,
+    bounded,
+    position,
+    state,
+)
 
 Array = NDArray[np.float64]
 
@@ -111,10 +120,15 @@ def parse_source(label: str) -> tuple[str, int | None]:
 
 def _parse_paths(value: Any, place: Place) -> Array:
     items = sequence(value, place.at("paths"), min_length=1)
+    if len(items) > MAX_PATHS_PER_CLUSTER:
+        place.at("paths").fail(f"{len(items)} paths", f"at most {MAX_PATHS_PER_CLUSTER} paths in a cluster")
     paths = np.empty((len(items), 5))
     for i, item in enumerate(items):
         where = place.at(f"path {i}")
         paths[i] = vector(item, where, 5, names=CHANNEL_FIELDS)
+        bounded(paths[i, 0], where.at(CHANNEL_FIELDS[0]), MAX_TOA)
+        for j in (1, 3):
+            bounded(paths[i, j], where.at(CHANNEL_FIELDS[j]), MAX_AZIMUTH)
         for j in (2, 4):
             if abs(paths[i, j]) > math.pi / 2:
                 where.at(CHANNEL_FIELDS[j]).fail(item[j], "an elevation in [-pi/2, pi/2]")
@@ -126,9 +140,7 @@ def parse_truth(value: Any, place: Place, n_steps: int) -> Truth:
     """The ``truth`` block: ``n_steps`` states and the true landmarks."""
     data = table(value, place, ("trajectory", "landmarks"))
     rows = sequence(entry(data, "trajectory", place), place.at("trajectory"), length=n_steps)
-    trajectory = np.array(
-        [vector(r, place.at("trajectory").at(i), 7, names=STATE_FIELDS) for i, r in enumerate(rows)]
-    )
+    trajectory = np.array([state(r, place.at("trajectory").at(i)) for i, r in enumerate(rows)])
     landmarks = []
     for j, item in enumerate(sequence(entry(data, "landmarks", place, []), place.at("landmarks"))):
         where = place.at("landmarks").at(j)
@@ -136,7 +148,7 @@ def parse_truth(value: Any, place: Place, n_steps: int) -> Truth:
         kind = text(entry(record, "type", where), where.at("type"), LANDMARK_TYPES[1:])
         key = "position" if kind == "SP" else "virtual_anchor"
         table(record, where, ("type", key))
-        landmarks.append((kind, vector(entry(record, key, where), where.at(key), 3)))
+        landmarks.append((kind, position(entry(record, key, where), where.at(key))))
     return Truth(trajectory.reshape(n_steps, 7), tuple(landmarks))
 
 
@@ -157,8 +169,8 @@ def parse_measurements(data: Any, file: str) -> Measurements:
     top = Place(file)
     format_field(data, top, MEASUREMENTS_FORMAT)
     table(data, top, ("format", "dt", "base_station", "steps", "truth", "channel"))
-    dt = number(entry(data, "dt", top), top.at("dt"), low=0, low_open=True)
-    bs = vector(entry(data, "base_station", top), top.at("base_station"), 3)
+    dt = number(entry(data, "dt", top), top.at("dt"), low=0, high=MAX_DT, low_open=True)
+    bs = position(entry(data, "base_station", top), top.at("base_station"))
     raw_steps = sequence(entry(data, "steps", top), top.at("steps"), min_length=1)
     truth = parse_truth(data["truth"], top.at("truth"), len(raw_steps)) if "truth" in data else None
     steps = []
@@ -167,7 +179,12 @@ def parse_measurements(data: Any, file: str) -> Measurements:
         record = table(raw, where, ("k", "clusters"))
         integer(entry(record, "k", where), where.at("k"), low=i + 1, high=i + 1)
         clusters = []
-        for c, raw_cluster in enumerate(sequence(entry(record, "clusters", where), where.at("clusters"))):
+        raw_clusters = sequence(entry(record, "clusters", where), where.at("clusters"))
+        if len(raw_clusters) > MAX_CLUSTERS_PER_STEP:
+            where.at("clusters").fail(
+                f"{len(raw_clusters)} clusters", f"at most {MAX_CLUSTERS_PER_STEP} clusters in a step"
+            )
+        for c, raw_cluster in enumerate(raw_clusters):
             at = where.at(f"cluster {c}")
             cl = table(raw_cluster, at, ("paths", "source"))
             source = None

@@ -86,8 +86,21 @@ from slam5g.model.fields import (
 )
 from slam5g.model.likelihood import TABLE_I, ClutterModel, LikelihoodModel
 from slam5g.model.likelihood_file import overrides_to_tables, parse_likelihood_tables
+from slam5g.model.limits import (
+    MAX_CLUTTER_RATE,
+    MAX_COORDINATE,
+    MAX_DT,
+    MAX_LANDMARKS,
+    MAX_STATE_STD,
+    MIN_DETECTION_PROBABILITY,
+    bounded,
+    distinct,
+    position,
+    state,
+    state_std,
+)
 from slam5g.model.toml_writer import dumps
-from slam5g.model.vehicle import ESTIMATED, ESTIMATED_FIELDS, SPEED, STATE_FIELDS, TURN_RATE, Z
+from slam5g.model.vehicle import ESTIMATED, ESTIMATED_FIELDS, SPEED, TURN_RATE, Z
 
 Array = NDArray[np.float64]
 
@@ -235,7 +248,8 @@ class Scenario:
 
 
 def _vector3(value: Any, place: Place) -> tuple[float, float, float]:
-    x, y, z = vector(value, place, 3)
+    """A position, within ±MAX_COORDINATE (docs/files.md §Ranges)."""
+    x, y, z = position(value, place)
     return (float(x), float(y), float(z))
 
 
@@ -251,14 +265,22 @@ def _parse_vehicle(value: Any, place: Place) -> VehicleSetup:
         values = vector(raw, place.at(key), len(names), names=names, low=low, low_open=low_open)
         return tuple(float(x) for x in values)
 
+    def std(key: str, low_open: bool) -> tuple[float, ...]:
+        values = state_std(entry(data, key, place), place.at(key), ESTIMATED_FIELDS, low_open=low_open)
+        return tuple(float(x) for x in values)
+
+    initial = tuple(float(x) for x in state(entry(data, "initial_state", place), place.at("initial_state")))
+    offset = vec("prior_offset", ESTIMATED_FIELDS, default=[0.0, 0.0, 0.0, 0.0])
+    for name, x, limit in zip(ESTIMATED_FIELDS, offset, MAX_STATE_STD, strict=True):
+        bounded(x, place.at("prior_offset").at(name), limit)
     return VehicleSetup(
-        initial_state=vec("initial_state", STATE_FIELDS),
-        process_noise_std=vec("process_noise_std", ESTIMATED_FIELDS, low=0.0),
-        prior_std=vec("prior_std", ESTIMATED_FIELDS, low=0.0, low_open=True),
+        initial_state=initial,
+        process_noise_std=std("process_noise_std", low_open=False),
+        prior_std=std("prior_std", low_open=True),
         truth_process_noise=boolean(
             entry(data, "truth_process_noise", place, False), place.at("truth_process_noise")
         ),
-        prior_offset=vec("prior_offset", ESTIMATED_FIELDS, default=[0.0, 0.0, 0.0, 0.0]),
+        prior_offset=offset,
     )
 
 
@@ -271,11 +293,12 @@ def _parse_sensor(value: Any, place: Place, steps: int, has_scatterers: bool) ->
     p_d = number(
         entry(data, "detection_probability", place),
         place.at("detection_probability"),
-        low=0,
+        low=MIN_DETECTION_PROBABILITY,
         high=1,
-        low_open=True,
     )
-    rate = number(entry(data, "clutter_rate", place, 0.0), place.at("clutter_rate"), low=0)
+    rate = number(
+        entry(data, "clutter_rate", place, 0.0), place.at("clutter_rate"), low=0, high=MAX_CLUTTER_RATE
+    )
     box = None
     if "toa_range" in data:
         box = toa_range(data["toa_range"], place.at("toa_range"))
@@ -283,7 +306,13 @@ def _parse_sensor(value: Any, place: Place, steps: int, has_scatterers: bool) ->
         place.at("toa_range").fail(None, "a TOA range [min, max] when clutter_rate > 0")
     radius = None
     if "visibility_radius" in data:
-        radius = number(data["visibility_radius"], place.at("visibility_radius"), low=0, low_open=True)
+        radius = number(
+            data["visibility_radius"],
+            place.at("visibility_radius"),
+            low=0,
+            high=2 * MAX_COORDINATE,
+            low_open=True,
+        )
     elif has_scatterers:
         place.at("visibility_radius").fail(None, "a visibility radius when the scenario has scatterers")
     blocked = step_ranges(entry(data, "los_blocked", place, []), place.at("los_blocked"), steps)
@@ -357,15 +386,22 @@ def _parse_surfaces(value: Any, place: Place, bs: Array) -> tuple[Surface, ...]:
                 data["diffuse_points"], where.at("diffuse_points"), low=1, high=MAX_DIFFUSE_POINTS
             )
         out.append(Surface(kind, va, roughness, extent, points))
+    distinct([np.asarray(s.virtual_anchor) for s in out], place, "virtual_anchor", "virtual anchor")
     return tuple(out)
 
 
-def _parse_scatterers(value: Any, place: Place) -> tuple[Scatterer, ...]:
+def _parse_scatterers(value: Any, place: Place, bs: Array) -> tuple[Scatterer, ...]:
     out = []
     for i, item in enumerate(sequence(value, place)):
         where = place.at(i)
         data = table(item, where, ("position",))
-        out.append(Scatterer(_vector3(entry(data, "position", where), where.at("position"))))
+        point = _vector3(entry(data, "position", where), where.at("position"))
+        if np.linalg.norm(np.asarray(point) - bs) < MIN_VA_DISTANCE:
+            where.at("position").fail(
+                list(point), f"a scatterer at least {MIN_VA_DISTANCE:g} m from the base station"
+            )
+        out.append(Scatterer(point))
+    distinct([np.asarray(s.position) for s in out], place, "position", "scatterer")
     return tuple(out)
 
 
@@ -392,10 +428,15 @@ def parse_scenario(data: Any, file: str) -> Scenario:
     table(data, top, _TOP_FIELDS)
     name = text(entry(data, "name", top), top.at("name"))
     steps = integer(entry(data, "steps", top), top.at("steps"), low=1, high=MAX_STEPS)
-    dt = number(entry(data, "dt", top), top.at("dt"), low=0, low_open=True)
+    dt = number(entry(data, "dt", top), top.at("dt"), low=0, high=MAX_DT, low_open=True)
     bs_table = table(entry(data, "base_station", top), top.at("base_station"), ("position",))
     bs = _vector3(entry(bs_table, "position", top.at("base_station")), top.at("base_station").at("position"))
-    scatterers = _parse_scatterers(data.get("scatterers", []), top.at("scatterers"))
+    count = len(sequence(data.get("surfaces", []), top.at("surfaces"))) + len(
+        sequence(data.get("scatterers", []), top.at("scatterers"))
+    )
+    if count > MAX_LANDMARKS:
+        top.at("surfaces").fail(f"{count} surfaces and scatterers", f"at most {MAX_LANDMARKS} landmarks")
+    scatterers = _parse_scatterers(data.get("scatterers", []), top.at("scatterers"), np.asarray(bs))
     scenario = Scenario(
         name=name,
         steps=steps,

@@ -33,6 +33,7 @@ from slam5g.model.environment import incidence_point, surface_plane
 from slam5g.model.fields import FormatError
 from slam5g.model.geometry import wrap
 from slam5g.model.likelihood import TypeLikelihood
+from slam5g.model.limits import MAX_CLOCK_BIAS, MAX_COORDINATE, MIN_BS_DISTANCE
 from slam5g.model.measurements import Cluster, Measurements, Step, Truth
 from slam5g.model.scenario import Scenario
 from slam5g.model.vehicle import trajectory
@@ -43,9 +44,6 @@ SIMULATOR_STREAM = 0
 #: Redraws of one diffuse path before the generator gives up (with the spread doubling every
 #: ``redraws_before_widening`` of them, 1000 redraws reach 2^50 times the initial spread).
 MAX_REDRAWS = 1000
-#: The farthest a true vehicle position may be from the BS [m]: 10,000 km, beyond any radio
-#: scenario, and far below where squared distances overflow.
-MAX_RANGE = 1e7
 
 
 def seed_stream(seed: int, index: int) -> np.random.Generator:
@@ -146,25 +144,38 @@ def true_trajectory(scenario: Scenario, rng: np.random.Generator) -> Array:
     Raises
     ------
     FormatError
-        naming the scenario and the first step whose state is not finite or lies farther than
-        ``MAX_RANGE`` from the BS (a speed, turn rate or process noise so large that the delays
-        overflow): nothing downstream could use it.
+        naming the scenario and the first step whose state is not finite or outside the ranges
+        of docs/files.md §Ranges (a speed, turn rate or process noise so large that the delays
+        overflow), or that is at the base station (closer than ``MIN_BS_DISTANCE``): nothing
+        downstream could use it.
     """
     v = scenario.vehicle
     noise = v.process_noise_std if v.truth_process_noise else None
     with np.errstate(over="ignore", invalid="ignore"):
         states = trajectory(v.initial_state, scenario.dt, scenario.steps, noise, rng if noise else None)
-    with np.errstate(invalid="ignore"):
-        far = np.linalg.norm(states[:, 0:3] - np.asarray(scenario.bs, dtype=float), axis=1)
-    bad = np.flatnonzero(~np.all(np.isfinite(states), axis=1) | ~(far <= MAX_RANGE))
+    bad = np.flatnonzero(
+        ~np.all(np.isfinite(states), axis=1)
+        | ~(np.abs(states[:, 0:3]).max(axis=1) <= MAX_COORDINATE)
+        | ~(np.abs(states[:, 6]) <= MAX_CLOCK_BIAS)
+    )
     if bad.size:
         k = int(bad[0])
         raise FormatError(
             f"scenario {scenario.name!r}",
             "vehicle",
             f"a true state {states[k].tolist()} at step {k + 1}",
-            f"finite states within {MAX_RANGE:g} m of the BS along the trajectory (a smaller speed, "
-            "turn rate, dt or process noise)",
+            f"finite states with coordinates within ±{MAX_COORDINATE:g} m and a clock bias within "
+            f"±{MAX_CLOCK_BIAS:g} m along the trajectory (a smaller speed, turn rate, dt or process noise)",
+        )
+    near = np.linalg.norm(states[:, 0:3] - np.asarray(scenario.bs, dtype=float), axis=1) < MIN_BS_DISTANCE
+    if near.any():
+        k = int(np.flatnonzero(near)[0])
+        raise FormatError(
+            f"scenario {scenario.name!r}",
+            "vehicle",
+            f"a true position {states[k, 0:3].tolist()} at step {k + 1}, at the base station",
+            f"a trajectory at least {MIN_BS_DISTANCE:g} m from the base station (the LOS angles are "
+            "undefined there)",
         )
     return states
 

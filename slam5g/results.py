@@ -19,6 +19,7 @@ from slam5g.model.environment import LANDMARK_TYPES
 from slam5g.model.fields import (
     Place,
     boolean,
+    covariance,
     entry,
     format_field,
     integer,
@@ -30,6 +31,7 @@ from slam5g.model.fields import (
     vector,
 )
 from slam5g.model.likelihood import VARIANTS
+from slam5g.model.limits import position, state
 from slam5g.model.measurements import parse_truth, truth_to_dict
 
 RESULT_FORMAT = "slam5g-result/1"
@@ -114,8 +116,8 @@ def _parse_map(value: Any, place: Place) -> tuple[MapEntry, ...]:
         out.append(
             MapEntry(
                 text(entry(data, "type", at), at.at("type"), LANDMARK_TYPES[1:]),
-                vector(entry(data, "position", at), at.at("position"), 3),
-                matrix(entry(data, "cov", at), at.at("cov"), 3, 3),
+                position(entry(data, "position", at), at.at("position")),
+                covariance(entry(data, "cov", at), at.at("cov"), 3),
                 number(entry(data, "existence", at), at.at("existence"), low=0, high=1),
                 posterior,
             )
@@ -140,8 +142,8 @@ def parse_result(data: Any, file: str) -> Estimate:
         steps.append(
             StepEstimate(
                 integer(entry(s, "k", at), at.at("k"), low=i + 1, high=i + 1),
-                vector(entry(s, "vehicle", at), at.at("vehicle"), 7),
-                matrix(entry(s, "vehicle_cov", at), at.at("vehicle_cov"), 4, 4),
+                state(entry(s, "vehicle", at), at.at("vehicle")),
+                covariance(entry(s, "vehicle_cov", at), at.at("vehicle_cov"), 4),
                 _parse_map(entry(s, "map", at), at.at("map")),
                 number(entry(s, "time_s", at), at.at("time_s"), low=0),
             )
@@ -151,8 +153,15 @@ def parse_result(data: Any, file: str) -> Estimate:
     fin = table(entry(data, "final", top), fin_at, ("trajectory", "trajectory_cov", "map"))
     covs = sequence(entry(fin, "trajectory_cov", fin_at), fin_at.at("trajectory_cov"), length=n)
     final = FinalEstimate(
-        matrix(entry(fin, "trajectory", fin_at), fin_at.at("trajectory"), n, 7),
-        np.array([matrix(c, fin_at.at("trajectory_cov").at(i), 4, 4) for i, c in enumerate(covs)]).reshape(
+        np.array(
+            [
+                state(row, fin_at.at("trajectory").at(i))
+                for i, row in enumerate(
+                    sequence(entry(fin, "trajectory", fin_at), fin_at.at("trajectory"), length=n)
+                )
+            ]
+        ).reshape(n, 7),
+        np.array([covariance(c, fin_at.at("trajectory_cov").at(i), 4) for i, c in enumerate(covs)]).reshape(
             n, 4, 4
         ),
         _parse_map(entry(fin, "map", fin_at), fin_at.at("map")),

@@ -122,7 +122,7 @@ def test_a_standalone_file_needs_what_a_scenario_takes_from_its_world(tmp_path):
             parse_estimator(broken, "e.toml")
     with pytest.raises(FormatError, match=r"e\.toml: format"):
         parse_estimator({**doc, "format": "slam5g-estimator/2"}, "e.toml")
-    with pytest.raises(FormatError, match=r"e\.toml: dt: found -1, expected a finite number > 0"):
+    with pytest.raises(FormatError, match=r"e\.toml: dt: found -1, expected a finite number in \(0, 3600\]"):
         parse_estimator({**doc, "dt": -1}, "e.toml")
     with pytest.raises(FormatError, match=r"e\.toml: height: found 'high', expected a finite number"):
         parse_estimator({**doc, "height": "high"}, "e.toml")

@@ -66,7 +66,7 @@ def test_scenario_round_trip(tmp_path):
         sensor=replace(s.sensor, los_blocked=((15, 25), (30, 30))),
         vehicle=replace(s.vehicle, truth_process_noise=True),
         likelihood=s.likelihood.with_fields("VR", min_paths=3, diffuse_std=0.25),
-        scatterers=(*s.scatterers, Scatterer((1e-05, -0.0, 123456789.125))),
+        scatterers=(*s.scatterers, Scatterer((1e-05, -0.0, 123456.789125))),
     )
     write_scenario(s, tmp_path / "s.toml")
     assert read_scenario(tmp_path / "s.toml") == s
@@ -170,7 +170,7 @@ def _error(fn, doc, name):
         (lambda d: d.pop("dt"), "s.toml: dt: found nothing, expected this required field"),
         (
             lambda d: d["sensor"].update(detection_probability=1.5),
-            "s.toml: sensor, detection_probability: found 1.5, expected a finite number in (0, 1]",
+            "s.toml: sensor, detection_probability: found 1.5, expected a finite number in [0.001, 1]",
         ),
         (
             lambda d: d["sensor"].update(clutter_rte=1.0),
@@ -276,7 +276,7 @@ def test_json_nan_and_garbage_are_errors(tmp_path):
 
 def test_likelihood_document_errors():
     doc = {"format": "slam5g-likelihood/1", "likelihood": {"VR": {"geometric_p": 0.0}}}
-    assert "likelihood, VR, geometric_p: found 0.0, expected a finite number in (0, 1]" in _error(
+    assert "likelihood, VR, geometric_p: found 0.0, expected a finite number in [0.001, 1]" in _error(
         parse_likelihood, doc, "l.toml"
     )
     doc = {"format": "slam5g-likelihood/1", "likelihood": {"SM": {"min_paths": 2}}}

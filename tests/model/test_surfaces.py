@@ -146,7 +146,7 @@ def test_the_fields_round_trip_and_are_written_only_when_set(tmp_path):
         ),
         (
             {"extent": {**WALL, "corner": [0.0, 1e308, 0.0]}},
-            "surfaces[1], extent, corner: found [0.0, 1e+308, 0.0], expected a point on the surface plane",
+            "surfaces[1], extent, corner: found [0.0, 1e+308, 0.0], expected a position with coordinates",
         ),
         (
             {"diffuse_points": 0},

@@ -66,7 +66,7 @@ def test_check_reports_each_file(tmp_path, capsys):
     assert main(["check", *files]) == 1
     out, err = capsys.readouterr()
     assert out.count("valid") == 3 and "slam5g-likelihood/1" in out
-    assert err.strip() == f"slam5g check: {bad}: dt: found -0.5, expected a finite number > 0"
+    assert err.strip() == f"slam5g check: {bad}: dt: found -0.5, expected a finite number in (0, 3600]"
     assert main(["check", *files[:3]]) == 0
 
 
