@@ -21,6 +21,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 from tqdm import tqdm
 
 from slam5g import __version__
@@ -31,6 +32,7 @@ from slam5g.backend.hybrid import HybridModel, smooth_hybrid
 from slam5g.backend.hypothesis import from_truth
 from slam5g.backend.smoothing import GraphModel, smooth
 from slam5g.frontend.hypotheses import BEST, Selection
+from slam5g.frontend.memory import check_memory
 from slam5g.frontend.params import PmbmParams
 from slam5g.frontend.particles import ParticleParams
 from slam5g.metrics import evaluate, summary_row, table_text
@@ -38,7 +40,7 @@ from slam5g.model.documents import write_atomic
 from slam5g.model.estimator import EstimatorConfig, estimator_to_dict
 from slam5g.model.fields import UsageError
 from slam5g.model.likelihood_file import LikelihoodTable
-from slam5g.model.measurements import Measurements, read_measurements
+from slam5g.model.measurements import Measurements, Truth, read_measurements
 from slam5g.model.scenario import Scenario
 from slam5g.model.simulate import SIMULATOR_STREAM, seed_stream, simulate
 from slam5g.publish import check_out, staged
@@ -139,12 +141,31 @@ def load_measurements(request: RunRequest, progress: bool = False) -> Measuremen
         m = m.truncated(request.steps) if request.steps is not None else m
     whose = "the estimator configuration's, --estimator" if request.estimator else "the scenario's"
     check_measurements(m, request.estimator_config, name, whose)
+    if request.measurements is not None and m.truth is not None:
+        other = truth_mismatch(scenario, m.truth)
+        if other:
+            warnings.warn(f"{name}: {other}; the metrics use the file's truth", stacklevel=2)
     if request.likelihood_table is not None:
         radio = measurement_radio(m, name, request.channel if request.measurements is None else None)
         mismatch = radio_mismatch(request.likelihood_table, radio)
         if mismatch:
             warnings.warn(f"{name}: {mismatch}", stacklevel=2)
     return m
+
+
+def truth_mismatch(scenario: Scenario, truth: Truth) -> str | None:
+    """Why a measurement file's truth is not the world of ``scenario`` (other landmarks, another
+    start), or None: measurements of another scenario are usable but should not pass unnoticed."""
+    ours = scenario.landmarks()
+    world = f"scenario {scenario.name!r}"
+    if [k for k, _ in truth.landmarks] != [k for k, _ in ours]:
+        found = ", ".join(k for k, _ in truth.landmarks) or "none"
+        return f"its truth has the landmarks {found}, {world} has {', '.join(k for k, _ in ours) or 'none'}"
+    for j, ((kind, x), (_, y)) in enumerate(zip(truth.landmarks, ours, strict=True)):
+        if not np.allclose(x, y, rtol=0, atol=1e-6):
+            where = f"{np.asarray(x).tolist()}, {world} has it at {np.asarray(y).tolist()}"
+            return f"its truth's landmark {j} ({kind}) is at {where}"
+    return None
 
 
 def measurement_radio(m: Measurements, name: str, simulated: str | None) -> str | None:
@@ -186,6 +207,8 @@ def run_filter(
     variant; with the truth and its bound attached when the measurements carry the truth."""
     estimator = request.estimator_config
     params = PmbmParams.from_config(estimator, likelihood)
+    clusters = max((len(step.clusters) for step in measurements.steps), default=0)
+    check_memory(1 if request.known_vehicle else request.particles, clusters, "--particles")
     config: dict[str, Any] = {
         "scenario": request.scenario_label,
         "seed": request.seed,

@@ -136,6 +136,13 @@ def _colour(backend: str, rank: int | None = None) -> tuple[float, ...]:
 def plot_gospa_per_type(metrics: list[dict], path: str | Path) -> Path:
     """GOSPA per landmark type over time, every result in one figure (the paper's Fig. "GOSPA")."""
     types = list(dict.fromkeys(t for m in metrics for t in m["gospa"]["per_type"]))
+    if not types:  # a world without surfaces: nothing to split by type
+        fig, ax = plt.subplots(figsize=(4.2, 3.6))
+        ax.text(0.5, 0.5, "no landmarks in the truth:\nno GOSPA per type", ha="center", va="center")
+        ax.set_axis_off()
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+        return Path(path)
     fig, axes = plt.subplots(1, len(types), figsize=(4.2 * len(types), 3.6), sharey=True, squeeze=False)
     for ax, t in zip(axes[0], types, strict=True):
         for m in metrics:

@@ -36,7 +36,7 @@ def test_a_small_sweep_on_a_two_worker_cluster(tmp_path):
     ]
     r = read_result(tmp_path / TRIALS / "paper-all-paths-n15-k3-seed1" / "result-smoother-all-paths.json")
     assert r.config["seed"] == 1 and len(r.steps) == 3
-    assert "| paper | filter, all-paths, 15 particles | 3 |" in report(tmp_path)
+    assert "| paper | filter, all-paths, 15 particles, 3 steps | 3 |" in report(tmp_path)
     assert (tmp_path / "report.md").exists() and (tmp_path / "report-positioning.png").exists()
     again = run_sweep(trials(), tmp_path, workers=2)
     assert again["skipped"] == 3 and again["done"] == 0
