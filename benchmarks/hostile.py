@@ -35,6 +35,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from slam5g.model.estimator import ESTIMATOR_FORMAT, estimator_to_dict
+from slam5g.model.scenario import read_scenario
 from slam5g.model.toml_writer import dumps
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -216,7 +218,8 @@ def scenario_cases() -> list[Case]:
     for name, edit, expect in structural:
         mutated = copy.deepcopy(paper)
         edit(mutated)
-        args = ("run", "s.toml", *SMALL_RUN, "--out", "o")
+        steps = () if name == "one step" else ("--steps", "3")
+        args = ("run", "s.toml", "--particles", "20", *steps, "--out", "o")
         out.append(Case("scenario run", name, args, expect, {"s.toml": toml_bytes(mutated)}))
     raw = PAPER.read_bytes()
     for name, data, expect in [
@@ -304,15 +307,30 @@ def likelihood_cases() -> list[Case]:
     for i, path in enumerate(leaves(doc)):
         for value in rotation((*NONSENSE, 0, -1, 1e-300, 10**6), i, 4):
             data = toml_bytes(with_value(doc, path, value))
+            spread = any(p in ("first_path_std", "diffuse_std", "geometric_p") for p in path)
+            expect = "any" if value in (0, -1) or (value == 1e-300 and not spread) else "refuse"
             out.append(
-                Case(
-                    "likelihood",
-                    f"{label(path)}={value!r}",
-                    ("check", "l.toml"),
-                    "any" if value in (0, -1) else "refuse",
-                    {"l.toml": data},
-                )
+                Case("likelihood", f"{label(path)}={value!r}", ("check", "l.toml"), expect, {"l.toml": data})
             )
+    return out
+
+
+def estimator_cases() -> list[Case]:
+    """Every number of the paper scenario's estimator configuration (a ``slam5g-estimator/1``
+    file) replaced by nonsense (checked) and by edge values (run with it)."""
+    config = read_scenario(PAPER).estimator
+    doc = {"format": ESTIMATOR_FORMAT, **estimator_to_dict(config)}
+    out = []
+    for i, path in enumerate(leaves(doc)):
+        for value in rotation(NONSENSE, i, 2):
+            data = toml_bytes(with_value(doc, path, value))
+            out.append(
+                Case("estimator", f"{label(path)}={value!r}", ("check", "e.toml"), "refuse", {"e.toml": data})
+            )
+        (value,) = rotation(EDGES, i, 1)
+        data = toml_bytes(with_value(doc, path, value))
+        args = ("run", "paper", "--estimator", "e.toml", *SMALL_RUN, "--likelihood", "specular", "--out", "o")
+        out.append(Case("estimator run", f"{label(path)}={value!r} (run)", args, "any", {"e.toml": data}))
     return out
 
 
@@ -401,7 +419,14 @@ def flag_cases() -> list[Case]:
 
 
 def all_cases(tmp: Path) -> list[Case]:
-    return scenario_cases() + measurement_cases(tmp) + likelihood_cases() + result_cases(tmp) + flag_cases()
+    return (
+        scenario_cases()
+        + measurement_cases(tmp)
+        + likelihood_cases()
+        + estimator_cases()
+        + result_cases(tmp)
+        + flag_cases()
+    )
 
 
 # -- running them --------------------------------------------------------------------------------

@@ -48,10 +48,12 @@ from slam5g.model.limits import (
     MAX_CLUTTER_RATE,
     MAX_COORDINATE,
     MAX_DT,
+    MAX_HEADING,
     MAX_SPEED,
     MAX_TOA,
     MAX_TURN_RATE,
     MIN_DETECTION_PROBABILITY,
+    MIN_PRIOR_STD,
     bounded,
     position,
     state_std,
@@ -219,14 +221,14 @@ def parse_fields(data: Any, place: Place, base: EstimatorConfig, allowed: tuple[
         fields["base_station"] = (float(x), float(y), float(z))
     if "prior_mean" in data:
         mean = vector(data["prior_mean"], place.at("prior_mean"), 4, names=ESTIMATED_FIELDS)
-        limits = (MAX_COORDINATE, MAX_COORDINATE, math.inf, MAX_CLOCK_BIAS)
+        limits = (MAX_COORDINATE, MAX_COORDINATE, MAX_HEADING, MAX_CLOCK_BIAS)
         for name, x, limit in zip(ESTIMATED_FIELDS, mean, limits, strict=True):
             bounded(x, place.at("prior_mean").at(name), limit)
         fields["prior_mean"] = tuple(float(x) for x in mean)
-    for key, low_open in (("prior_std", True), ("process_noise_std", False)):
+    for key, low in (("prior_std", MIN_PRIOR_STD), ("process_noise_std", 0.0)):
         if key in data:
             fields[key] = tuple(
-                float(x) for x in state_std(data[key], place.at(key), ESTIMATED_FIELDS, low_open=low_open)
+                float(x) for x in state_std(data[key], place.at(key), ESTIMATED_FIELDS, low=low)
             )
     if "detection_probability" in data:
         fields["detection_probability"] = number(

@@ -212,12 +212,15 @@ def matrix(value: Any, place: Place, rows: int, cols: int, *, low: float = -math
 COVARIANCE_RTOL = 1e-6
 
 
-def covariance(value: Any, place: Place, n: int) -> Array:
-    """An ``n`` × ``n`` covariance: finite, symmetric and positive semi-definite (to
-    :data:`COVARIANCE_RTOL` of its largest entry).  An indefinite "covariance" would give a
-    negative NEES and a negative Mahalanobis distance, so it is refused where it is read."""
+def covariance(value: Any, place: Place, n: int, largest: float = math.inf) -> Array:
+    """An ``n`` × ``n`` covariance: finite, no entry larger than ``largest`` in magnitude,
+    symmetric and positive semi-definite (to :data:`COVARIANCE_RTOL` of its largest entry).  An
+    indefinite "covariance" would give a negative NEES and a negative Mahalanobis distance, so
+    it is refused where it is read."""
     p = matrix(value, place, n, n)
     scale = float(np.abs(p).max(initial=0.0))
+    if scale > largest:
+        place.fail(value, f"a covariance with entries within ±{largest:g}")
     if np.abs(p - p.T).max(initial=0.0) > COVARIANCE_RTOL * scale:
         place.fail(value, "a symmetric covariance matrix")
     smallest = float(np.linalg.eigvalsh(0.5 * (p + p.T))[0])

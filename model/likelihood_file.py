@@ -38,7 +38,14 @@ from slam5g.model.documents import load_toml
 from slam5g.model.environment import LANDMARK_TYPES
 from slam5g.model.fields import Place, entry, format_field, integer, number, table, text, vector
 from slam5g.model.likelihood import TABLE_I, LikelihoodModel, TypeLikelihood
-from slam5g.model.limits import MAX_DELAY_SPREAD, MAX_MIN_PATHS, MIN_GEOMETRIC_P, bounded
+from slam5g.model.limits import (
+    MAX_DELAY_SPREAD,
+    MAX_MIN_PATHS,
+    MIN_CHANNEL_STD,
+    MIN_DIFFUSE_STD,
+    MIN_GEOMETRIC_P,
+    bounded,
+)
 
 LIKELIHOOD_FORMAT = "slam5g-likelihood/1"
 ROW_FIELDS = ("min_paths", "geometric_p", "first_path_bias", "first_path_std", "diffuse_mean", "diffuse_std")
@@ -74,7 +81,7 @@ def parse_row(value: Any, place: Place, landmark_type: str, base: TypeLikelihood
         merged["first_path_bias"] = tuple(float(x) for x in bias)
     if "first_path_std" in data:
         std = vector(
-            data["first_path_std"], place.at("first_path_std"), 5, low=0, low_open=True, names=CHANNEL_FIELDS
+            data["first_path_std"], place.at("first_path_std"), 5, low=MIN_CHANNEL_STD, names=CHANNEL_FIELDS
         )
         _bounded_channel(std, place.at("first_path_std"))
         merged["first_path_std"] = tuple(float(x) for x in std)
@@ -82,7 +89,7 @@ def parse_row(value: Any, place: Place, landmark_type: str, base: TypeLikelihood
         merged["diffuse_mean"] = bounded(data["diffuse_mean"], place.at("diffuse_mean"), MAX_DELAY_SPREAD)
     if "diffuse_std" in data:
         merged["diffuse_std"] = number(
-            data["diffuse_std"], place.at("diffuse_std"), low=0, high=MAX_DELAY_SPREAD, low_open=True
+            data["diffuse_std"], place.at("diffuse_std"), low=MIN_DIFFUSE_STD, high=MAX_DELAY_SPREAD
         )
     multipath = merged["min_paths"] > 1 or merged["geometric_p"] < 1
     if landmark_type in ("BS", "SP") and multipath:

@@ -36,6 +36,14 @@ MAX_TURN_RATE = 10.0
 MAX_CLOCK_BIAS = 1e6
 #: Standard deviations of [x, y, heading, clock bias] (process noise per step, prior) [m, m, rad, m].
 MAX_STATE_STD = (1e4, 1e4, 2 * math.pi, 1e5)
+#: The smallest prior standard deviation [m or rad]: a prior tighter than a micrometre is a
+#: known value, and its information (1/σ²) would overflow.
+MIN_PRIOR_STD = 1e-6
+#: |heading| of an initial state or a prior mean [rad] (two turns; estimates are not wrapped).
+MAX_HEADING = 4 * math.pi
+#: The smallest first-path std of a likelihood table [m or rad] and diffuse std [m].
+MIN_CHANNEL_STD = 1e-9
+MIN_DIFFUSE_STD = 1e-6
 #: The smallest detection probability: below it a landmark is never seen in a run.
 MIN_DETECTION_PROBABILITY = 1e-3
 #: Mean number of clutter clusters per step.
@@ -65,10 +73,12 @@ def _coordinates(p: Array, value: Any, place: Place) -> Array:
     return p
 
 
-def state(value: Any, place: Place) -> Array:
-    """A vehicle state [x, y, z, heading, speed, turn rate, clock bias] within the ranges above."""
+def state(value: Any, place: Place, heading: float = math.inf) -> Array:
+    """A vehicle state [x, y, z, heading, speed, turn rate, clock bias] within the ranges above
+    (|heading| <= ``heading``: an initial state's, not an estimate's, which is not wrapped)."""
     x = vector(value, place, 7, names=STATE_FIELDS)
     _coordinates(x[0:3], value, place)
+    bounded(x[3], place.at("heading"), heading)
     for name, limit in (("speed", MAX_SPEED), ("turn_rate", MAX_TURN_RATE), ("clock_bias", MAX_CLOCK_BIAS)):
         bounded(x[STATE_FIELDS.index(name)], place.at(name), limit)
     return x
@@ -80,10 +90,9 @@ def bounded(value: Any, place: Place, limit: float) -> float:
     return number(value, place, low=-limit, high=limit)
 
 
-def state_std(value: Any, place: Place, names: tuple[str, ...], *, low_open: bool) -> Array:
-    """Standard deviations of [x, y, heading, clock bias], each in [0, MAX_STATE_STD] (> 0 with
-    ``low_open``)."""
-    std = vector(value, place, 4, names=names, low=0.0, low_open=low_open)
+def state_std(value: Any, place: Place, names: tuple[str, ...], *, low: float) -> Array:
+    """Standard deviations of [x, y, heading, clock bias], each in [low, MAX_STATE_STD]."""
+    std = vector(value, place, 4, names=names, low=low)
     for i, (s, top) in enumerate(zip(std, MAX_STATE_STD, strict=True)):
         if s > top:
             place.at(names[i]).fail(float(s), f"a standard deviation of at most {top:g}")

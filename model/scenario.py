@@ -90,9 +90,11 @@ from slam5g.model.limits import (
     MAX_CLUTTER_RATE,
     MAX_COORDINATE,
     MAX_DT,
+    MAX_HEADING,
     MAX_LANDMARKS,
     MAX_STATE_STD,
     MIN_DETECTION_PROBABILITY,
+    MIN_PRIOR_STD,
     bounded,
     distinct,
     position,
@@ -265,18 +267,19 @@ def _parse_vehicle(value: Any, place: Place) -> VehicleSetup:
         values = vector(raw, place.at(key), len(names), names=names, low=low, low_open=low_open)
         return tuple(float(x) for x in values)
 
-    def std(key: str, low_open: bool) -> tuple[float, ...]:
-        values = state_std(entry(data, key, place), place.at(key), ESTIMATED_FIELDS, low_open=low_open)
+    def std(key: str, low: float) -> tuple[float, ...]:
+        values = state_std(entry(data, key, place), place.at(key), ESTIMATED_FIELDS, low=low)
         return tuple(float(x) for x in values)
 
-    initial = tuple(float(x) for x in state(entry(data, "initial_state", place), place.at("initial_state")))
+    raw = entry(data, "initial_state", place)
+    initial = tuple(float(x) for x in state(raw, place.at("initial_state"), heading=MAX_HEADING))
     offset = vec("prior_offset", ESTIMATED_FIELDS, default=[0.0, 0.0, 0.0, 0.0])
     for name, x, limit in zip(ESTIMATED_FIELDS, offset, MAX_STATE_STD, strict=True):
         bounded(x, place.at("prior_offset").at(name), limit)
     return VehicleSetup(
         initial_state=initial,
-        process_noise_std=std("process_noise_std", low_open=False),
-        prior_std=std("prior_std", low_open=True),
+        process_noise_std=std("process_noise_std", low=0.0),
+        prior_std=std("prior_std", low=MIN_PRIOR_STD),
         truth_process_noise=boolean(
             entry(data, "truth_process_noise", place, False), place.at("truth_process_noise")
         ),

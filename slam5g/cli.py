@@ -18,7 +18,7 @@ from collections import Counter
 from collections.abc import Sequence
 from pathlib import Path
 from types import FrameType
-from typing import TextIO
+from typing import NoReturn, TextIO
 
 from slam5g import __version__
 from slam5g.catalog import checked, load_likelihood_table, load_scenario, shipped_names
@@ -69,6 +69,9 @@ def _source_counts(m: Measurements) -> str:
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
+    out = Path(args.out)
+    if not out.name or out.is_dir():
+        raise UsageError(f"--out: found {args.out!r}, expected the name of a measurement file to write")
     scenario = load_scenario(args.scenario)
     if args.steps is not None:
         scenario = scenario.truncated(args.steps)
@@ -113,23 +116,25 @@ def cmd_run(args: argparse.Namespace) -> int:
     from slam5g.model.estimator import read_estimator
     from slam5g.pipeline import BACKENDS_AVAILABLE, BACKENDS_DEFAULT, RunRequest, run, summary
 
+    table = args.likelihood_table  # "" is a name to refuse, not "no table"
+
     request = RunRequest(
         scenario=load_scenario(args.scenario),
         scenario_label=args.scenario,
         out=Path(args.out),
         backends={"both": BACKENDS_AVAILABLE, None: BACKENDS_DEFAULT}.get(args.backend, (args.backend,)),
         likelihoods=_choice(args.likelihood, ("all-paths", "specular"), "--likelihood"),
-        measurements=Path(args.measurements) if args.measurements else None,
+        measurements=Path(args.measurements) if args.measurements is not None else None,
         particles=args.particles,
         known_vehicle=args.known_vehicle,
         associations=args.associations,
         hypotheses=Selection.parse(args.hypotheses),
         steps=args.steps,
         seed=args.seed,
-        estimator=read_estimator(args.estimator) if args.estimator else None,
+        estimator=read_estimator(args.estimator) if args.estimator is not None else None,
         known_blockage=args.known_blockage,
         channel=args.channel,
-        likelihood_table=load_likelihood_table(args.likelihood_table) if args.likelihood_table else None,
+        likelihood_table=None if table is None else load_likelihood_table(table),
         outliers=args.outliers,
         max_leaves=args.max_leaves,
     )
@@ -349,8 +354,15 @@ def _add_dask_options(parser: argparse.ArgumentParser) -> None:
     )
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with its errors in one line, like every other error of the command."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(EXIT_USAGE, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="slam5g",
         description="5G mmWave SLAM exploiting diffuse multipath: simulate, estimate and compare.",
     )

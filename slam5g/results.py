@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 
 from slam5g.backend.estimate import Bound, Estimate, FinalEstimate, MapEntry, Runtime, StepEstimate
+from slam5g.frontend.pmbm import FilterError
 from slam5g.model.documents import load_json, write_atomic
 from slam5g.model.environment import LANDMARK_TYPES
 from slam5g.model.fields import (
@@ -31,11 +32,15 @@ from slam5g.model.fields import (
     vector,
 )
 from slam5g.model.likelihood import VARIANTS
-from slam5g.model.limits import position, state
+from slam5g.model.limits import MAX_COORDINATE, position, state
 from slam5g.model.measurements import parse_truth, truth_to_dict
 
 RESULT_FORMAT = "slam5g-result/1"
 BACKENDS = ("filter", "smoother", "smoother-hybrid")
+
+
+#: The largest variance a result may hold [m² or rad²]: a standard deviation of MAX_COORDINATE.
+LARGEST_VARIANCE = MAX_COORDINATE**2
 
 
 def result_name(backend: str, likelihood: str, rank: int = 1) -> str:
@@ -98,9 +103,38 @@ def estimate_to_dict(estimate: Estimate) -> dict[str, Any]:
     return doc
 
 
+def _non_finite(doc: Any, place: Place) -> tuple[Place, float] | None:
+    """The first place in a document that holds a NaN or an infinity, and its value."""
+    if isinstance(doc, float):
+        return None if math.isfinite(doc) else (place, doc)
+    items = doc.items() if isinstance(doc, dict) else enumerate(doc) if isinstance(doc, list) else ()
+    for key, value in items:
+        step = f"step {key + 1}" if place.trail == ("steps",) else key
+        found = _non_finite(
+            value, place.at(step) if place.trail != ("steps",) else Place(place.file, (step,))
+        )
+        if found is not None:
+            return found
+    return None
+
+
 def write_result(estimate: Estimate, path: str | Path) -> Path:
-    """Write an estimate atomically; returns the path."""
-    return write_atomic(path, json.dumps(estimate_to_dict(estimate), allow_nan=False))
+    """Write an estimate atomically; returns the path.
+
+    Raises
+    ------
+    FilterError
+        when the estimate holds a NaN or an infinity (the estimator diverged on its inputs),
+        naming the file and the first such place; nothing is written."""
+    doc = estimate_to_dict(estimate)
+    found = _non_finite(doc, Place(str(path)))
+    if found is not None:
+        where, value = found
+        raise FilterError(
+            f"{path}: {where}: the {estimate.backend} estimate ({estimate.likelihood}) is {value}: the "
+            "estimator diverged on these inputs, and nothing was written"
+        )
+    return write_atomic(path, json.dumps(doc, allow_nan=False))
 
 
 def _parse_map(value: Any, place: Place) -> tuple[MapEntry, ...]:
@@ -117,7 +151,7 @@ def _parse_map(value: Any, place: Place) -> tuple[MapEntry, ...]:
             MapEntry(
                 text(entry(data, "type", at), at.at("type"), LANDMARK_TYPES[1:]),
                 position(entry(data, "position", at), at.at("position")),
-                covariance(entry(data, "cov", at), at.at("cov"), 3),
+                covariance(entry(data, "cov", at), at.at("cov"), 3, LARGEST_VARIANCE),
                 number(entry(data, "existence", at), at.at("existence"), low=0, high=1),
                 posterior,
             )
@@ -143,7 +177,7 @@ def parse_result(data: Any, file: str) -> Estimate:
             StepEstimate(
                 integer(entry(s, "k", at), at.at("k"), low=i + 1, high=i + 1),
                 state(entry(s, "vehicle", at), at.at("vehicle")),
-                covariance(entry(s, "vehicle_cov", at), at.at("vehicle_cov"), 4),
+                covariance(entry(s, "vehicle_cov", at), at.at("vehicle_cov"), 4, LARGEST_VARIANCE),
                 _parse_map(entry(s, "map", at), at.at("map")),
                 number(entry(s, "time_s", at), at.at("time_s"), low=0),
             )
@@ -161,9 +195,12 @@ def parse_result(data: Any, file: str) -> Estimate:
                 )
             ]
         ).reshape(n, 7),
-        np.array([covariance(c, fin_at.at("trajectory_cov").at(i), 4) for i, c in enumerate(covs)]).reshape(
-            n, 4, 4
-        ),
+        np.array(
+            [
+                covariance(c, fin_at.at("trajectory_cov").at(i), 4, LARGEST_VARIANCE)
+                for i, c in enumerate(covs)
+            ]
+        ).reshape(n, 4, 4),
         _parse_map(entry(fin, "map", fin_at), fin_at.at("map")),
     )
     rt_at = top.at("runtime")

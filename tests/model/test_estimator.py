@@ -83,7 +83,7 @@ def test_a_los_blockage_of_the_world_is_not_known_to_the_estimator():
         ({"types": ["SP"]}, "estimator, visibility_radius: found None, expected a visibility radius"),
         (
             {"prior_std": [0.3, 0.0, 0.03, 0.3]},
-            "estimator, prior_std, y: found 0.0, expected a finite number > 0",
+            "estimator, prior_std, y: found 0.0, expected a finite number >= 1e-06",
         ),
         ({"prior_mean": [1, 2, 3]}, "estimator, prior_mean: found [1, 2, 3], expected a list of 4 items"),
         (

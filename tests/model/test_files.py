@@ -195,7 +195,7 @@ def _error(fn, doc, name):
         ),
         (
             lambda d: d["vehicle"].update(prior_std=[0.3, 0.0, 0.03, 0.3]),
-            "vehicle, prior_std, y: found 0.0, expected a finite number > 0",
+            "vehicle, prior_std, y: found 0.0, expected a finite number >= 1e-06",
         ),
         (
             lambda d: d["vehicle"].update(initial_state=[1, 2, 3]),

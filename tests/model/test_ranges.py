@@ -85,6 +85,18 @@ def surfaces(n: int) -> list[dict]:
             "base station",
         ),
         (
+            lambda d: d["vehicle"].update(prior_std=[0.3, 0.3, 1e-300, 0.3]),
+            "vehicle, prior_std, heading: found 1e-300, expected a finite number >= 1e-06",
+        ),
+        (
+            lambda d: d["vehicle"].update(initial_state=[70.0, 0.0, 0.0, 1e300, 22.2, 0.31, 300.0]),
+            "vehicle, initial_state, heading: found 1e+300, expected a finite number in [-12.5664, 12.5664]",
+        ),
+        (
+            lambda d: d.update(likelihood={"VR": {"first_path_std": [1e-300, 0.1, 0.1, 0.1, 0.1]}}),
+            "likelihood, VR, first_path_std, tau: found 1e-300, expected a finite number >= 1e-09",
+        ),
+        (
             lambda d: d["sensor"].update(toa_range=[0.0, 1e300]),
             "sensor, toa_range: found [0.0, 1e+300], expected [min, max] within ±1e+07 m",
         ),

@@ -107,3 +107,68 @@ def test_measurements_of_another_scenario_are_run_with_a_warning(tmp_path, capsy
     capsys.readouterr()
     assert main(["run", "paper", "--measurements", str(own), "--known-vehicle", "--out", str(out)]) == 0
     assert "warning" not in capsys.readouterr().err
+
+
+def exit_status(args: list[str]) -> int:
+    """``main``'s status, whether it returns it or argparse exits with it."""
+    try:
+        return main(args)
+    except SystemExit as e:
+        return int(e.code)
+
+
+ONE_LINE_ERRORS = [
+    (
+        ["run", "paper", "--particles", "abc"],
+        "slam5g run: error: argument --particles: found 'abc', expected a whole number "
+        "(see slam5g run --help)",
+    ),
+    (["check"], "slam5g check: error: the following arguments are required: FILE (see slam5g check --help)"),
+    (
+        ["run", "paper", "--likelihood-table", ""],
+        "slam5g run: error: argument: --likelihood-table: found '', expected a TOML file or one of "
+        "paper, paper-robust",
+    ),
+    (
+        ["simulate", "paper", "--out", ""],
+        "slam5g simulate: error: --out: found '', expected the name of a measurement file to write",
+    ),
+    (
+        ["run", "paper", "--measurements", "", "--out", "o"],
+        "slam5g run: error: .: found a folder, expected a regular file",
+    ),
+]
+
+
+@pytest.mark.parametrize(("args", "line"), ONE_LINE_ERRORS)
+def test_argument_errors_are_one_line_and_empty_names_are_not_ignored(
+    args, line, tmp_path, monkeypatch, capsys
+):
+    monkeypatch.chdir(tmp_path)
+    assert exit_status(args) in (1, 2)
+    assert capsys.readouterr().err.strip() == line
+
+
+def test_a_diverged_estimate_is_named_and_not_written(tmp_path):
+    from dataclasses import replace
+
+    from slam5g.frontend.pmbm import FilterError
+    from slam5g.results import read_result, write_result
+
+    out = tmp_path / "out"
+    run = "run paper --particles 20 --steps 3 --likelihood specular --backend filter --out".split()
+    assert main([*run, str(out)]) == 0
+    estimate = read_result(out / "result-filter-specular.json")
+    bad = replace(
+        estimate,
+        steps=(
+            estimate.steps[0],
+            replace(estimate.steps[1], vehicle=estimate.steps[1].vehicle * np.inf),
+            *estimate.steps[2:],
+        ),
+    )
+    target = tmp_path / "r.json"
+    words = r"r.json: step 2, vehicle\[0\]: the filter estimate \(specular\) is inf: the estimator"
+    with pytest.raises(FilterError, match=words):
+        write_result(bad, target)
+    assert not target.exists()
