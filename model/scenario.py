@@ -164,7 +164,9 @@ class Scenario:
     ``estimator_table`` is the ``[estimator]`` table in the normalised form of
     :func:`~slam5g.model.estimator.explicit_fields` (:attr:`estimator` resolves it over the
     world's defaults); ``phy_table`` is the ``[phy]`` table as read, which the physical layer
-    validates and resolves (:func:`slam5g.phy.config.phy_config`): this floor cannot import it.
+    validates and resolves (:func:`slam5g.phy.config.phy_config`): this floor cannot import it;
+    ``raytrace_table``, the ``[raytrace]`` table as read, likewise
+    (:func:`slam5g.phy.raytrace.raytrace_config`).
     """
 
     name: str
@@ -178,6 +180,7 @@ class Scenario:
     likelihood: LikelihoodModel = TABLE_I
     estimator_table: dict[str, Any] = field(default_factory=dict, hash=False)
     phy_table: dict[str, Any] = field(default_factory=dict, hash=False)
+    raytrace_table: dict[str, Any] = field(default_factory=dict, hash=False)
 
     @property
     def bs(self) -> Array:
@@ -382,6 +385,7 @@ _TOP_FIELDS = (
     "likelihood",
     "estimator",
     "phy",
+    "raytrace",
 )
 
 
@@ -407,6 +411,7 @@ def parse_scenario(data: Any, file: str) -> Scenario:
         scatterers=scatterers,
         likelihood=parse_likelihood_tables(data.get("likelihood", {}), top.at("likelihood")),
         phy_table=dict(table(data.get("phy", {}), top.at("phy"))),
+        raytrace_table=dict(table(data.get("raytrace", {}), top.at("raytrace"))),
     )
     raw = table(data.get("estimator", {}), top.at("estimator"), TABLE_FIELDS)
     world = scenario.world_estimator
@@ -471,6 +476,8 @@ def scenario_to_dict(scenario: Scenario) -> dict[str, Any]:
         doc["estimator"] = scenario.estimator_table
     if scenario.phy_table:
         doc["phy"] = scenario.phy_table
+    if scenario.raytrace_table:
+        doc["raytrace"] = scenario.raytrace_table
     return doc
 
 

@@ -16,8 +16,8 @@ Array = NDArray[np.float64]
 Index = NDArray[np.int64]
 
 #: Path kinds.
-LOS, SPECULAR, DIFFUSE, SCATTERED = 0, 1, 2, 3
-KIND_NAMES = ("LOS", "specular", "diffuse", "scattered")
+LOS, SPECULAR, DIFFUSE, SCATTERED, MULTI = 0, 1, 2, 3, 4
+KIND_NAMES = ("LOS", "specular", "diffuse", "scattered", "multi-bounce")
 #: ``source`` of the LOS path (the BS); other paths carry the index of their landmark in
 #: :meth:`slam5g.model.scenario.Scenario.landmarks` order.
 BS_SOURCE = -1
@@ -34,7 +34,8 @@ class PathSet:
     aoa_az, aoa_el : (L,) angle of arrival in the vehicle frame [rad].
     aod_az, aod_el : (L,) angle of departure in the world frame [rad].
     source : (L,) the BS (-1) or the landmark's index in the scenario's landmark order.
-    kind : (L,) LOS, SPECULAR, DIFFUSE or SCATTERED (a point scatterer's path).
+    kind : (L,) LOS, SPECULAR, DIFFUSE, SCATTERED (a point scatterer's path) or MULTI (two bounces
+        or more, from a ray tracer).
     point : (L, 3) the true interaction point [m] (the BS for the LOS path).
     """
 
