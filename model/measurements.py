@@ -181,15 +181,18 @@ def parse_measurements(data: Any, file: str) -> Measurements:
 
 
 #: What can make measurements, as a file's ``channel.kind`` records it.
-CHANNEL_KINDS = ("table", "phy")
+CHANNEL_KINDS = ("table", "phy", "sionna")
 
 
 def _parse_channel(value: Any, place: Place) -> dict[str, Any]:
     """``{"kind": "phy", "phy": {...}}``: the kind checked here, the radio record (a table) by
-    the physical layer when it is used."""
-    record = table(value, place, ("kind", "phy"))
+    the physical layer when it is used; ``sionna`` (ray-traced paths) also records its
+    ``raytrace`` settings."""
+    record = table(value, place, ("kind", "phy", "raytrace"))
     kind = text(entry(record, "kind", place), place.at("kind"), CHANNEL_KINDS)
-    if kind == "phy":
+    if kind != "sionna" and "raytrace" in record:
+        place.at("raytrace").fail(record["raytrace"], f"no ray-tracer settings for the {kind} channel")
+    if kind != "table":
         table(entry(record, "phy", place), place.at("phy"))
     elif "phy" in record:
         place.at("phy").fail(record["phy"], "no radio record for the table channel")

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from threadpoolctl import threadpool_limits
@@ -29,6 +30,11 @@ from slam5g.phy.geometric import geometric_paths
 from slam5g.phy.labels import LabelParams, cluster_labels
 from slam5g.phy.paths import PathSet
 from slam5g.phy.signal import channel_tensor, observe
+
+#: A path source: (scenario, phy, k, state, rng) -> the true paths of step k at the state (7,);
+#: :func:`~slam5g.phy.geometric.geometric_paths` or a ray tracer's
+#: (:func:`~slam5g.phy.raytrace.raytrace_source`).
+PathSource = Callable[[Scenario, PhyConfig, int, np.ndarray, np.random.Generator], PathSet]
 
 
 @dataclass(frozen=True, eq=False)
@@ -59,9 +65,11 @@ def phy_step(
     rng: np.random.Generator,
     clustering: ClusterParams | None = None,
     labelling: LabelParams | None = None,
+    paths_of: PathSource = geometric_paths,
 ) -> PhyStep:
-    """One step of the physical layer at the true state (7,) of step k (1-based)."""
-    paths = geometric_paths(scenario, phy, k, state, rng)
+    """One step of the physical layer at the true state (7,) of step k (1-based), with the paths
+    of ``paths_of`` (default the geometric model)."""
+    paths = paths_of(scenario, phy, k, state, rng)
     observation = observe(channel_tensor(paths, phy), phy, rng)
     estimated = estimate_paths(observation, phy)
     clusters = cluster_paths(estimated, clustering)
@@ -74,6 +82,8 @@ def simulate_phy(
     phy: PhyConfig,
     rng: np.random.Generator,
     on_step: Callable[[PhyStep], None] | None = None,
+    paths_of: PathSource = geometric_paths,
+    channel: dict[str, Any] | None = None,
 ) -> Measurements:
     """Measurements of a scenario through the physical layer, with truth, labels and the radio
     configuration (the ``channel`` block of the measurement file).
@@ -81,6 +91,8 @@ def simulate_phy(
     ``rng`` should be the simulator stream of the seed (``seed_stream(seed, 0)``): the true
     trajectory is drawn first, as by the table generator, so both channels of a seed share it.
     ``on_step`` is called with each finished step (progress, or keeping one for a picture).
+    ``paths_of`` is the path source (default the geometric model); ``channel`` the measurement
+    file's ``channel`` block (default ``{"kind": "phy", "phy": <the radio record>}``).
     """
     states = true_trajectory(scenario, rng)
     steps = []
@@ -88,11 +100,10 @@ def simulate_phy(
     # than on threads that compete for the machine's cores
     with threadpool_limits(limits=1, user_api="blas"):
         for k in range(1, scenario.steps + 1):
-            done = phy_step(scenario, phy, k, states[k - 1], rng)
+            done = phy_step(scenario, phy, k, states[k - 1], rng, paths_of=paths_of)
             steps.append(done.step())
             if on_step is not None:
                 on_step(done)
     truth = Truth(states, tuple((kind, x) for kind, x in scenario.landmarks()))
-    return Measurements(
-        scenario.dt, scenario.bs, tuple(steps), truth, {"kind": "phy", "phy": phy_record(phy)}
-    )
+    channel = channel if channel is not None else {"kind": "phy", "phy": phy_record(phy)}
+    return Measurements(scenario.dt, scenario.bs, tuple(steps), truth, channel)

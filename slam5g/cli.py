@@ -356,9 +356,10 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument(
         "--channel",
         default="table",
-        choices=("table", "phy"),
+        choices=("table", "phy", "sionna"),
         help="table: clusters drawn from the likelihood table (default); phy: the physical layer's "
-        "signal and channel-parameter estimator",
+        "signal and channel-parameter estimator; sionna: the same on Sionna RT's ray-traced paths "
+        "(the raytrace extra)",
     )
     sim.add_argument("--plot", metavar="PNG", help="also draw the scenario and one step's paths")
     sim.add_argument(
@@ -425,8 +426,9 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument(
         "--channel",
         default="table",
-        choices=("table", "phy"),
-        help="simulated measurements from the likelihood table (default) or the physical layer",
+        choices=("table", "phy", "sionna"),
+        help="simulated measurements from the likelihood table (default), the physical layer, or "
+        "the physical layer on Sionna RT's ray-traced paths (the raytrace extra)",
     )
     run.add_argument(
         "--likelihood-table",
@@ -464,8 +466,9 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument(
         "--channel",
         default="table",
-        choices=("table", "phy"),
-        help="simulated measurements from the likelihood table (default) or the physical layer",
+        choices=("table", "phy", "sionna"),
+        help="simulated measurements from the likelihood table (default), the physical layer, or "
+        "the physical layer on Sionna RT's ray-traced paths (the raytrace extra)",
     )
     sw.add_argument(
         "--likelihood-table",

@@ -87,8 +87,9 @@ class RunRequest:
         return config
 
 
-#: Where simulated measurements come from: the Table I generator, or the physical layer.
-CHANNELS = ("table", "phy")
+#: Where simulated measurements come from: the Table I generator, the physical layer on the
+#: geometric paths, or the physical layer on ray-traced paths (docs/raytrace.md §Commands).
+CHANNELS = ("table", "phy", "sionna")
 
 
 def simulate_measurements(
@@ -100,15 +101,25 @@ def simulate_measurements(
 ) -> tuple[Measurements, Any]:
     """A scenario's measurements on the simulator stream of ``seed``: drawn from the likelihood
     table (``table``, docs/likelihood.md §Simulating clusters) or made by the physical layer's
-    channel and estimator (``phy``, docs/phy.md §Measurements); both share the true trajectory.
+    channel and estimator (``phy``, docs/phy.md §Measurements), or by the same on Sionna's
+    ray-traced paths (``sionna``, docs/raytrace.md §Commands); all share the true trajectory.
     Also returns, for the physical layer, its record of step ``keep_step`` (else None)."""
     rng = seed_stream(seed, SIMULATOR_STREAM)
     if channel == "table":
         return simulate(scenario, rng), None
-    if channel != "phy":
+    if channel not in CHANNELS:
         raise UsageError(f"--channel: found {channel!r}, expected one of {', '.join(CHANNELS)}")
-    from slam5g.phy.config import phy_config
+    from slam5g.phy.config import phy_config, phy_record
     from slam5g.phy.simulate import simulate_phy
+
+    phy = phy_config(scenario)
+    options: dict[str, Any] = {}
+    if channel == "sionna":
+        from slam5g.phy.raytrace import raytrace_config, raytrace_record, raytrace_source
+
+        config = raytrace_config(scenario)
+        scenario, options["paths_of"] = raytrace_source(scenario, phy, config)
+        options["channel"] = {"kind": "sionna", "phy": phy_record(phy), "raytrace": raytrace_record(config)}
 
     kept = []
 
@@ -118,7 +129,7 @@ def simulate_measurements(
             kept.append(step)
 
     with tqdm(total=scenario.steps, desc="phy", unit="step", disable=not progress, leave=False) as bar:
-        m = simulate_phy(scenario, phy_config(scenario), rng, on_step)
+        m = simulate_phy(scenario, phy, rng, on_step, **options)
     return m, (kept[0] if kept else None)
 
 
@@ -157,7 +168,8 @@ def measurement_radio(m: Measurements, name: str, simulated: str | None) -> str 
     from slam5g.model.fields import Place
     from slam5g.phy.config import parse_phy, phy_fingerprint
 
-    return "phy:" + phy_fingerprint(parse_phy(channel["phy"], Place(name).at("channel").at("phy")))
+    radio = phy_fingerprint(parse_phy(channel["phy"], Place(name).at("channel").at("phy")))
+    return f"{channel['kind']}:{radio}"
 
 
 def radio_mismatch(table: LikelihoodTable, radio: str | None) -> str | None:
