@@ -92,7 +92,9 @@ def cluster_labels(
     params: LabelParams | None = None,
 ) -> tuple[list[str], list[float]]:
     """The ``source`` label of each cluster: "BS", "TYPE:j" (landmark j of ``landmarks``, the
-    scenario's order) or "clutter", and its purity (module docstring; 1 for clutter)."""
+    scenario's order) or "clutter", and its purity (module docstring; 1 for clutter).  A cluster
+    whose strongest source is negative but not the BS's (−1), a ray tracer's unmodelled paths
+    (docs/raytrace.md §Labels), is clutter too."""
     params = params or LabelParams()
     if not len(clusters):
         return [], []
@@ -108,6 +110,9 @@ def cluster_labels(
             purity.append(1.0)
             continue
         source = int(sources[int(np.argmax(totals))])
-        labels.append("BS" if source == BS_SOURCE else f"{landmarks[source][0]}:{source}")
+        if source == BS_SOURCE:
+            labels.append("BS")
+        else:  # a negative source other than the BS is no landmark (a ray tracer's multi-bounce paths)
+            labels.append(CLUTTER if source < 0 else f"{landmarks[source][0]}:{source}")
         purity.append(float(totals.max() / totals.sum()))
     return labels, purity

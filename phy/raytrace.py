@@ -20,10 +20,11 @@ depolarises; the geometric model's power is the same scalar total).  The phase o
 of its stronger polarisation.
 
 Labels: ``source`` is the landmark (face group) of the first interaction, −1 for the LOS and
-:data:`UNMODELLED` (−2) for a path whose first interaction is on an object that is no landmark
-(the ground, a dropped face); ``kind`` is LOS, SPECULAR or DIFFUSE from the first interaction,
-SCATTERED off a point scatterer, and MULTI for every path of two bounces or more (its source is
-the first bounce's landmark, its ``point`` the first bounce).
+:data:`UNMODELLED` (−2) for a path the model cannot explain: two bounces or more, or a first
+interaction on an object that is no landmark (the ground, a small face); ``kind`` is LOS,
+SPECULAR or DIFFUSE from the first interaction, SCATTERED off a point scatterer, and MULTI for
+every path of two bounces or more (its ``point`` the first bounce).  A cluster whose energy is
+mostly unmodelled is labelled clutter (:func:`~slam5g.phy.labels.cluster_labels`).
 """
 
 from __future__ import annotations
@@ -390,6 +391,7 @@ class RayTracer:
         kind = np.where(inter[0] == _SPECULAR, SPECULAR, DIFFUSE)
         kind = np.where(self._scatterer[first], SCATTERED, kind)
         kind = np.where(bounces > 1, MULTI, kind)
+        source = np.where(bounces > 1, UNMODELLED, source)
         kind = np.where(bounces == 0, LOS, kind)
         keep = (bounces > 0) | los_visible
         power = np.sum(np.abs(raw["a"]) ** 2, axis=0)

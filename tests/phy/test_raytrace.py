@@ -16,6 +16,7 @@ from slam5g.phy.config import phy_config
 from slam5g.phy.geometric import diffuse_points
 from slam5g.phy.paths import BS_SOURCE, DIFFUSE, LOS, MULTI, SPECULAR
 from slam5g.phy.raytrace import (
+    UNMODELLED,
     Material,
     RaytraceConfig,
     material,
@@ -92,7 +93,7 @@ def test_double_reflections_are_multi_with_the_image_geometry(paper, tracer):
     state = _states(paper)[0]
     paths = tracer.paths(state, seed=2)
     multi = paths.select(paths.kind == MULTI)
-    assert len(multi) > 0
+    assert len(multi) > 0 and np.all(multi.source == UNMODELLED)
     # the corner path SM then MR(y=+100): VA of the VA, b mirrored in x = 100 then y = 100
     image = np.array([200.0, 200.0, 40.0])
     expect = np.linalg.norm(image - state[0:3]) + state[6]
@@ -188,7 +189,6 @@ def test_scene_file_round_trip(paper, tmp_path):
 
     from slam5g.model.environment import Scatterer
     from slam5g.phy.geometric import surface_extent
-    from slam5g.phy.raytrace import UNMODELLED
     from slam5g.phy.scene_file import read_scene, write_scene
 
     world = replace(paper, scatterers=(Scatterer((20.0, -30.0, 2.0)),))
