@@ -1,9 +1,13 @@
 """Mitsuba/Sionna scene files as the ray tracer's world (docs/raytrace.md §Scene files).
 
 Reading (:func:`read_scene`): every object's triangles are grouped into planar faces (equal
-outward normal and offset), each face group of at least ``min_face_area`` becomes a surface whose
+normal and offset), and each face group of at least ``min_face_area`` becomes a surface whose
 plane, fitted by SVD to its vertices, gives the virtual anchor v = b − 2 (nᵀb − c) n and whose
-bounding rectangle in the plane gives its extent; its type comes from the object's material (the
+bounding rectangle in the plane gives its extent.  Coplanar faces of the same type, on several
+objects (the façades of a street), are one surface, since they share one VA; the faces of a
+closed mesh (a solid) that face away from the BS (outward normals: the winding, turned by the
+sign of the mesh's volume) are no surface, since the BS
+cannot light them (roofs above it, floors, back walls); its type comes from the object's material (the
 ``[raytrace.materials]`` table, else a material named SM, MR or VR, else SM for a material that
 does not scatter and VR for one that does; a material named ``ground-material`` is
 unmodelled).  An object with no face group that large is a point scatterer at its
@@ -107,6 +111,43 @@ def fit_surface(vertices: Array, bs: Array, kind: str) -> tuple[Surface, float]:
     return Surface(kind, tuple(float(v) for v in va), None, extent), float(n @ (centre - bs))  # type: ignore[arg-type]
 
 
+def is_closed(vertices: Array, faces: NDArray[np.uint32]) -> bool:
+    """Whether a triangle mesh is closed (a solid): every edge, between vertices identified by
+    their positions to 1 mm, is shared by exactly two triangles."""
+    key = np.unique(np.round(np.asarray(vertices, dtype=float) * 1e3), axis=0, return_inverse=True)[1]
+    f = key.reshape(-1)[np.asarray(faces, dtype=np.int64)]
+    edges = np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1)
+    _, counts = np.unique(edges, axis=0, return_counts=True)
+    return bool(np.all(counts == 2))
+
+
+def signed_volume(vertices: Array, faces: NDArray[np.uint32]) -> float:
+    """Σ x_0ᵀ(x_1 × x_2) / 6 over the triangles: the volume of a closed mesh, negative when its
+    winding makes the normals point inwards."""
+    v = np.asarray(vertices, dtype=float)[np.asarray(faces, dtype=np.int64)]
+    return float(np.sum(v[:, 0] * np.cross(v[:, 1], v[:, 2])) / 6.0)
+
+
+def surface_plane_of(surface: Surface, bs: Array) -> tuple[Array, float]:
+    """The unit normal n (away from the BS) and offset c = nᵀx of a surface's plane."""
+    va = np.asarray(surface.virtual_anchor, dtype=float)
+    n = (va - bs) / np.linalg.norm(va - bs)
+    return n, float(n @ (0.5 * (va + bs)))
+
+
+def _merge(
+    planes: list[tuple[str, Array, float, list[Array]]], kind: str, n: Array, c: float, x: Array
+) -> int:
+    """The index of the surface of type ``kind`` in the plane (n, c), added when there is none
+    (coplanar faces of several objects are one surface: they share one VA); its vertices grow."""
+    for j, (other, m, d, points) in enumerate(planes):
+        if other == kind and n @ m > math.cos(COPLANAR_ANGLE) and abs(c - d) < COPLANAR_OFFSET:
+            points.append(x)
+            return j
+    planes.append((kind, n, c, [x]))
+    return len(planes) - 1
+
+
 def _type_of(name: str, scattering: float, config: RaytraceConfig) -> str:
     if name in config.materials:
         return config.materials[name]
@@ -136,7 +177,7 @@ def read_scene(path: str, bs: ArrayLike, config: RaytraceConfig) -> SceneRead:
 
     b = np.asarray(bs, dtype=float)
     scene = rt.load_scene(path, merge_shapes=False)
-    surfaces: list[Surface] = []
+    planes: list[tuple[str, Array, float, list[Array]]] = []  # type, n, c, vertices of each surface
     pending: list[
         tuple[str, Array, NDArray[np.uint32], Material, NDArray[np.int64] | None, Array | None]
     ] = []
@@ -160,20 +201,27 @@ def read_scene(path: str, bs: ArrayLike, config: RaytraceConfig) -> SceneRead:
         group = face_groups(vertices, faces, b)
         area = np.bincount(group, weights=_triangle_areas(vertices, faces))
         landmark = np.full(len(faces), UNMODELLED, dtype=np.int64)
-        made = 0
+        closed = is_closed(vertices, faces)
+        winding, _ = triangle_planes(vertices, faces)
+        winding *= np.sign(signed_volume(vertices, faces)) or 1.0  # outward normals
+        made = back = 0
         for g in np.flatnonzero(area >= config.min_face_area):
-            rows = faces[group == g].astype(np.int64).ravel()
-            surface, distance = fit_surface(vertices[np.unique(rows)], b, kind)
+            rows = np.flatnonzero(group == g)
+            x = vertices[np.unique(faces[rows].astype(np.int64))]
+            if closed and winding[rows[0]] @ (b - x.mean(axis=0)) <= 0.0:
+                back += 1  # the inside of a solid: the BS cannot light it
+                continue
+            surface, distance = fit_surface(x, b, kind)
             if distance < MIN_BS_DISTANCE:
                 continue
-            landmark[group == g] = len(surfaces)
-            surfaces.append(surface)
+            n, c = surface_plane_of(surface, b)
+            landmark[rows] = _merge(planes, kind, n, c, x)
             made += 1
-        if made:
+        if made or back:
             pending.append((name, vertices, faces, traced, landmark, None))
             notes.append(
-                f"{name}: {made} {kind} surface(s), "
-                f"{int(np.sum(landmark == UNMODELLED))} small faces unmodelled"
+                f"{name}: {made} {kind} face(s), {back} facing away from the BS and "
+                f"{int(np.sum(area < config.min_face_area))} small ones unmodelled"
             )
         else:
             weights = _triangle_areas(vertices, faces)
@@ -184,6 +232,7 @@ def read_scene(path: str, bs: ArrayLike, config: RaytraceConfig) -> SceneRead:
                 (name, vertices, faces, Material(1.0, "lambertian", 0, math.sqrt(0.8)), None, centroid)
             )
             notes.append(f"{name}: non-planar, a point scatterer at {np.round(centroid, 2).tolist()}")
+    surfaces = [fit_surface(np.vstack(x), b, kind)[0] for kind, _, _, x in planes]
     scatterers = []
     objects = []
     for name, vertices, faces, traced, landmark, centroid in pending:
