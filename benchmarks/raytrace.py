@@ -74,20 +74,31 @@ def main() -> None:
     parser.add_argument("--one", type=int, help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.one is not None:
-        print(json.dumps(one(args.one, args.steps, args.samples)))
+        print(json.dumps(one(args.scenes, args.one, args.steps, args.samples)))
         return
-    print(f"paper scenario, {args.samples} rays per step, {args.steps} steps per depth")
-    print("depth  build [s]  step [s]  paths  multi-bounce power share  peak RSS [GB]")
-    for depth in (int(d) for d in args.depths.split(",")):
-        cmd = [sys.executable, __file__, "--one", str(depth), "--steps", str(args.steps)]
-        out = subprocess.run(
-            [*cmd, "--samples", str(args.samples)], capture_output=True, text=True, check=True
-        )
-        r = json.loads(out.stdout.strip().splitlines()[-1])
-        print(
-            f"{r['depth']:5d}  {r['build_s']:9.2f}  {r['step_s']:8.2f}  {r['paths']:5.0f}  "
-            f"{r['multi_power_share']:24.3f}  {r['peak_rss_gb']:13.2f}"
-        )
+    print(f"{args.samples} rays per step, {args.steps} steps per depth")
+    print("scene   depth  build [s]  step [s]  paths  multi-bounce power share  peak RSS [GB]")
+    for scene in args.scenes.split(","):
+        for depth in (int(d) for d in args.depths.split(",")):
+            cmd = [
+                sys.executable,
+                __file__,
+                "--one",
+                str(depth),
+                "--steps",
+                str(args.steps),
+                "--scenes",
+                scene,
+            ]
+            out = subprocess.run(
+                [*cmd, "--samples", str(args.samples)], capture_output=True, text=True, check=True
+            )
+            r = json.loads(out.stdout.strip().splitlines()[-1])
+            print(
+                f"{scene:6s}  {r['depth']:5d}  {r['build_s']:9.2f}  {r['step_s']:8.2f}  {r['paths']:5.0f}  "
+                f"{r['multi_power_share']:24.3f}  {r['peak_rss_gb']:13.2f}",
+                flush=True,
+            )
 
 
 if __name__ == "__main__":
