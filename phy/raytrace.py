@@ -42,7 +42,7 @@ from slam5g.model.fields import Place, boolean, integer, number, table, text
 from slam5g.model.geometry import az_el, wrap
 from slam5g.model.scenario import Scenario
 from slam5g.phy.config import SPEED_OF_LIGHT, PhyConfig
-from slam5g.phy.geometric import surface_extent, surface_roughness
+from slam5g.phy.geometric import DEFAULT_ROUGHNESS, surface_extent, surface_roughness
 from slam5g.phy.paths import BS_SOURCE, DIFFUSE, LOS, MULTI, SCATTERED, SPECULAR, PathSet
 from slam5g.phy.sionna_env import sionna_rt
 
@@ -265,17 +265,11 @@ def scenario_objects(scenario: Scenario, config: RaytraceConfig) -> list[SceneOb
                 "ground",
                 vertices,
                 np.array([[0, 1, 2], [0, 2, 3]], dtype=np.uint32),
-                material(_type_roughness(config.ground_type), "ground"),
+                material(DEFAULT_ROUGHNESS[config.ground_type], "ground"),
                 np.full(2, UNMODELLED, dtype=np.int64),
             )
         )
     return out
-
-
-def _type_roughness(kind: str) -> tuple[float, float, float]:
-    from slam5g.phy.geometric import DEFAULT_ROUGHNESS
-
-    return DEFAULT_ROUGHNESS[kind]
 
 
 class RayTracer:

@@ -219,3 +219,27 @@ def test_a_missing_scene_file_is_one_clear_error(tmp_path):
 
     with pytest.raises(FileNotFoundError, match="no such scene file"):
         read_scene(str(tmp_path / "none.xml"), np.zeros(3), RaytraceConfig())
+
+
+@needs_sionna
+def test_the_ground_is_unmodelled_and_a_scatterer_scatters(paper):
+    """A ground plane at z = −1 m gives a specular path off it, as long as b's image in it, with
+    source −2; a point scatterer's cube gives paths labelled with its landmark."""
+    from dataclasses import replace
+
+    from slam5g.model.environment import Scatterer
+    from slam5g.phy.paths import SCATTERED
+    from slam5g.phy.raytrace import RayTracer, scenario_objects
+
+    world = replace(paper, surfaces=paper.surfaces[:1], scatterers=(Scatterer((40.0, 20.0, 3.0)),))
+    # a 1 m cube 50 m from the BS catches about one ray in 2e4: a 4 m cube about 16
+    config = RaytraceConfig(ground=-1.0, samples=20_000, scatterer_size=4.0)
+    tracer = RayTracer(scenario_objects(world, config), world.bs, phy_config(world), config)
+    state = _states(world)[0]
+    paths = tracer.paths(state, seed=6)
+    ground = paths.select((paths.source == UNMODELLED) & (paths.kind == SPECULAR))
+    image = world.bs * [1.0, 1.0, -1.0] + [0.0, 0.0, -2.0]
+    np.testing.assert_allclose(ground.toa, np.linalg.norm(image - state[0:3]) + state[6], atol=1e-6)
+    scattered = paths.select(paths.kind == SCATTERED)
+    assert len(scattered) > 0 and np.all(scattered.source == 1)
+    assert np.all(np.abs(scattered.point - [40.0, 20.0, 3.0]) <= 2.0 + 1e-3)  # on the cube
