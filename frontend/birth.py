@@ -52,6 +52,17 @@ class Newborns:
     existence: Array
     type_weights: Array
 
+    @staticmethod
+    def concatenate(parts: list[Newborns]) -> Newborns:
+        """The newborns of consecutive slices of the particles as one."""
+        if len(parts) == 1:
+            return parts[0]
+        return Newborns(
+            np.concatenate([b.log_weight for b in parts]),
+            np.concatenate([b.existence for b in parts]),
+            np.concatenate([b.type_weights for b in parts]),
+        )
+
 
 def _inverse(kind: str, z: Array, state: Array, bs: Array) -> Array:
     if kind == "SP":

@@ -70,6 +70,10 @@ class ParticleParams:
     proposal_min_existence, proposal_min_type_weight : a landmark is used by the proposal when
         its existence and its dominant type weight reach these.
     proposal_iterations : Gauss-Newton linearisations of the proposal.
+    threads : the batched maths of a step (proposal, map update) runs on slices of the
+        particles in this many threads (docs/particles.md §Speed); the result does not depend
+        on it.  1 by default, for runs that share the machine (sweeps run one trial per core);
+        :func:`slam5g.frontend.parallel.default_threads` for a run that has it to itself.
     """
 
     particles: int = 2000
@@ -82,10 +86,13 @@ class ParticleParams:
     proposal_min_existence: float = 0.99
     proposal_min_type_weight: float = 0.99
     proposal_iterations: int = 2
+    threads: int = 1
 
     def __post_init__(self) -> None:
         if self.particles < 1:
             raise ValueError(f"ParticleParams: particles is {self.particles}, expected >= 1")
+        if self.threads < 1:
+            raise ValueError(f"ParticleParams: threads is {self.threads}, expected >= 1")
         if self.proposal not in ("informed", "bootstrap"):
             raise ValueError(f"ParticleParams: proposal {self.proposal!r}, expected informed or bootstrap")
         if self.resampling not in ("systematic", "redraw"):
@@ -180,7 +187,7 @@ class ParticleSlam:
         rng: np.random.Generator,
     ) -> None:
         self.params = particles
-        self.map = PmbmFilter(pmbm, particles.particles)
+        self.map = PmbmFilter(pmbm, particles.particles, particles.threads)
         self.prior_state = np.asarray(prior_state, dtype=float)
         self.prior_cov = np.diag(np.asarray(prior_std, dtype=float) ** 2)
         self.process_cov = np.diag(np.asarray(process_noise_std, dtype=float) ** 2)
@@ -261,6 +268,7 @@ class ParticleSlam:
                     self.params.proposal_los_gate,
                     self.params.proposal_iterations,
                     spread=weighted_estimate(template, self.weights)[1],
+                    threads=self.params.threads,
                 )
             drawn = sample_gaussian(self.rng, mean, q_cov)
             correction = log_gaussian(drawn, predicted, cov) - log_gaussian(drawn, mean, q_cov)

@@ -30,10 +30,11 @@ from numpy.typing import NDArray
 
 from slam5g.frontend.assignment import kbest_iter
 from slam5g.frontend.bernoulli import AssociationLog, Bernoullis
-from slam5g.frontend.birth import newborn_gaussians, newborns
+from slam5g.frontend.birth import Newborns, newborn_gaussians, newborns
+from slam5g.frontend.parallel import map_slices
 from slam5g.frontend.params import PmbmParams
 from slam5g.frontend.sensor import StepClusters
-from slam5g.frontend.update import bs_detections, detect, detection_probabilities, misdetect
+from slam5g.frontend.update import Detections, bs_detections, detect, detection_probabilities, misdetect
 
 Array = NDArray[np.float64]
 Index = NDArray[np.int64]
@@ -104,12 +105,18 @@ class PmbmFilter:
     ----------
     params : filter parameters (:meth:`PmbmParams.from_config`).
     particles : N.
+    threads : the batched maths of an update runs on slices of the Bernoullis and of the
+        particles in this many threads (:mod:`slam5g.frontend.parallel`; the result does not
+        depend on it).
     """
 
-    def __init__(self, params: PmbmParams, particles: int = 1) -> None:
+    def __init__(self, params: PmbmParams, particles: int = 1, threads: int = 1) -> None:
         if particles < 1:
             raise ValueError(f"PmbmFilter: particles is {particles}, expected >= 1")
+        if threads < 1:
+            raise ValueError(f"PmbmFilter: threads is {threads}, expected >= 1")
         self.params = params
+        self.threads = threads
         self.bernoullis = Bernoullis.empty(len(params.types))
         self.hypotheses = [GlobalHypotheses.initial() for _ in range(particles)]
         self.log = AssociationLog()
@@ -151,20 +158,33 @@ class PmbmFilter:
         miss = misdetect(store.existence, store.type_weights, p_d)
         log_miss = np.maximum(miss.log_weight, LOG_MISS_FLOOR)
         # the scatter points of the diffuse paths, shared by each particle's landmarks and newborns
-        scatter = clusters.scatter_points(states, p.bs) if p.batched and p.variant == "all-paths" else None
-        det = detect(
-            p,
-            store.existence,
-            store.type_weights,
-            store.mean,
-            store.cov,
-            row_states,
-            p_d,
-            clusters,
-            store.particle,
-            scatter,
+        shared = p.batched and p.variant == "all-paths"
+        scatter = clusters.scatter_points(states, p.bs, self.threads) if shared else None
+        det = Detections.concatenate(
+            map_slices(
+                lambda rows: detect(
+                    p,
+                    store.existence[rows],
+                    store.type_weights[rows],
+                    store.mean[rows],
+                    store.cov[rows],
+                    row_states[rows],
+                    p_d[rows],
+                    clusters,
+                    store.particle[rows],
+                    scatter,
+                ),
+                len(store),
+                self.threads,
+            )
         )
-        born = newborns(p, clusters, states, scatter)
+        born = Newborns.concatenate(
+            map_slices(
+                lambda part: newborns(p, clusters, states[part], None if scatter is None else scatter[part]),
+                self.particles,
+                self.threads,
+            )
+        )
         bs_log, bs_miss = bs_detections(p, k, clusters, states)
         bs_miss = max(bs_miss, LOG_MISS_FLOOR)
 
@@ -258,7 +278,13 @@ class PmbmFilter:
             d_cov,
             self.log.extend(k, d_j, store.history[d_src]),
         )
-        born_mean, born_cov = newborn_gaussians(p, clusters, states[b_n], b_j, b_n, scatter)
+        gaussians = map_slices(
+            lambda t: newborn_gaussians(p, clusters, states[b_n[t]], b_j[t], b_n[t], scatter),
+            len(b_n),
+            self.threads,
+        )
+        born_mean = np.concatenate([mean for mean, _ in gaussians])
+        born_cov = np.concatenate([cov for _, cov in gaussians])
         newborn = Bernoullis(
             b_n,
             born.existence[b_n, b_j],

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from slam5g.frontend.parallel import map_slices
 from slam5g.frontend.params import PmbmParams
 from slam5g.frontend.sensor import StepClusters
 from slam5g.model.channel import channel
@@ -41,6 +42,13 @@ class MappedLandmarks:
     kind: Index
     mean: Array
     cov: Array
+
+    def of(self, part: slice) -> MappedLandmarks:
+        """The landmarks of the particles ``part`` (a slice of them), numbered from its start."""
+        keep = (self.particle >= part.start) & (self.particle < part.stop)
+        return MappedLandmarks(
+            self.particle[keep] - part.start, self.kind[keep], self.mean[keep], self.cov[keep]
+        )
 
 
 def log_gaussian(x: Array, mean: Array, cov: Array) -> Array:
@@ -93,6 +101,7 @@ def informed_proposal(
     los_gate: float,
     iterations: int = 2,
     spread: Array | None = None,
+    threads: int = 1,
 ) -> tuple[Array, Array, Index]:
     """The informed proposal N(μ_n, P_n) of every particle, built in two stages.
 
@@ -114,30 +123,40 @@ def informed_proposal(
     spread : (4, 4) covariance of the predictions across the particles, added to C for the LOS
         association only: Q is the noise of one step, and a cloud that drifted as a whole (say
         after a step without LOS) is farther from the LOS than Q says.
+    threads : the particles are cut into this many slices, each in its own thread
+        (:mod:`slam5g.frontend.parallel`; each particle's proposal is its own, so the result
+        does not depend on it).
 
     Returns
     -------
     mean (N, 4), cov (N, 4, 4), and the number of paths used per particle (N,).
     """
-    n = len(predicted)
+    single = clusters.size == 1
     no_los = MappedLandmarks(
         np.empty(0, np.int64), np.empty(0, np.int64), np.empty((0, 3)), np.empty((0, 3, 3))
     )
-    los = no_los
-    if params.bs_detection_probability(k) > 0:
-        los = MappedLandmarks(
-            np.arange(n), np.full(n, -1), np.broadcast_to(params.bs, (n, 3)), np.zeros((n, 3, 3))
+
+    def one(part: slice) -> tuple[Array, Array, Index]:
+        """The proposal of the particles ``part``."""
+        m, c, known = predicted[part], predicted_cov[part], template[part]
+        n = len(m)
+        los = no_los
+        if params.bs_detection_probability(k) > 0:
+            los = MappedLandmarks(
+                np.arange(n), np.full(n, -1), np.broadcast_to(params.bs, (n, 3)), np.zeros((n, 3, 3))
+            )
+        gate_cov = c if spread is None else c + spread
+        stage1 = _associate(params, los, m, gate_cov, known, clusters, los_gate, single)
+        mean1, cov1 = _posterior(params, stage1, m, c, known, iterations)
+        stage2 = _associate(
+            params, mapped.of(part), mean1, cov1, known, clusters, gate, np.ones(clusters.count, bool), stage1
         )
-    single = clusters.size == 1
-    gate_cov = predicted_cov if spread is None else predicted_cov + spread
-    stage1 = _associate(params, los, predicted, gate_cov, template, clusters, los_gate, single)
-    mean1, cov1 = _posterior(params, stage1, predicted, predicted_cov, template, iterations)
-    stage2 = _associate(
-        params, mapped, mean1, cov1, template, clusters, gate, np.ones(clusters.count, bool), stage1
-    )
-    chosen = _Chosen.concatenate(stage1, stage2)
-    mean, cov = _posterior(params, chosen, predicted, predicted_cov, template, iterations)
-    return mean, cov, np.bincount(chosen.owner, minlength=n)
+        chosen = _Chosen.concatenate(stage1, stage2)
+        mean, cov = _posterior(params, chosen, m, c, known, iterations)
+        return mean, cov, np.bincount(chosen.owner, minlength=n)
+
+    mean, cov, used = zip(*map_slices(one, len(predicted), threads), strict=True)
+    return np.concatenate(mean), np.concatenate(cov), np.concatenate(used)
 
 
 @dataclass(frozen=True, eq=False)

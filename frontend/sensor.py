@@ -17,6 +17,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from slam5g.frontend.gaussian import RowSums, inverse, row_sums, update
+from slam5g.frontend.parallel import map_slices
 from slam5g.model.channel import channel
 from slam5g.model.environment import scatterer_visible, surface_plane, surface_visible
 from slam5g.model.geometry import wrap_channel
@@ -69,17 +70,22 @@ class StepClusters:
     def count(self) -> int:
         return len(self.first)
 
-    def scatter_points(self, states: Array, bs: Array) -> Array:
+    def scatter_points(self, states: Array, bs: Array, threads: int = 1) -> Array:
         """The scatter point x̂(z^l, s) of every diffuse path of the step at every state (N, 7)
-        -> (N, P, 3) (:func:`slam5g.model.inverse.scatter_point`).
+        -> (N, P, 3) (:func:`slam5g.model.inverse.scatter_point`), in blocks of
+        :data:`SCATTER_BLOCK` states shared by ``threads`` threads.
 
         x̂ depends on the path and the vehicle state only, so one particle's landmarks, types,
         linearisations and newborns share it (:meth:`pairs` hands it to :func:`cluster_sums`).
         """
         out = np.empty((len(states), len(self.diffuse), 3))
-        for start in range(0, len(states), SCATTER_BLOCK):
-            block = states[start : start + SCATTER_BLOCK, None, :]
-            out[start : start + SCATTER_BLOCK] = scatter_point(self.diffuse[None], block, bs)[0]
+
+        def fill(part: slice) -> None:
+            for start in range(part.start, part.stop, SCATTER_BLOCK):
+                stop = min(start + SCATTER_BLOCK, part.stop)
+                out[start:stop] = scatter_point(self.diffuse[None], states[start:stop, None, :], bs)[0]
+
+        map_slices(fill, len(states), threads)
         return out
 
     def pairs(self, cluster: Index, particle: Index | None = None, scatter: Array | None = None) -> PairPaths:

@@ -68,6 +68,25 @@ class Detections:
     mean: Array
     cov: Array
 
+    @staticmethod
+    def concatenate(parts: list[Detections]) -> Detections:
+        """The detections of consecutive slices of the Bernoullis as one (their posteriors
+        renumbered into one list)."""
+        if len(parts) == 1:
+            return parts[0]
+        offsets = np.cumsum([0] + [len(d.mean) for d in parts[:-1]]).tolist()
+        return Detections(
+            np.concatenate([d.log_weight for d in parts]),
+            np.concatenate([d.type_weights for d in parts]),
+            np.concatenate([d.prior_mean for d in parts]),
+            np.concatenate([d.prior_cov for d in parts]),
+            np.concatenate(
+                [np.where(d.updated >= 0, d.updated + o, -1) for d, o in zip(parts, offsets, strict=True)]
+            ),
+            np.concatenate([d.mean for d in parts]),
+            np.concatenate([d.cov for d in parts]),
+        )
+
     def gaussians(self, bernoulli: Index, cluster: Index) -> tuple[Array, Array]:
         """The Gaussians (T, M, 3) and (T, M, 3, 3) of Bernoullis (T,) detected by clusters (T,)."""
         mean, cov = self.prior_mean[bernoulli], self.prior_cov[bernoulli]

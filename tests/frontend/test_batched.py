@@ -2,14 +2,12 @@
 
 import itertools
 import math
-from dataclasses import replace
 
 import numpy as np
+from slam_runs import assert_identical, run_slam
 
-from slam5g.backend.filtering import step_clusters
-from slam5g.catalog import load_scenario
 from slam5g.frontend.params import PmbmParams
-from slam5g.frontend.particles import ParticleParams, ParticleSlam
+from slam5g.frontend.particles import ParticleParams
 from slam5g.frontend.pmbm import (
     GlobalHypotheses,
     _bs_links,
@@ -20,7 +18,6 @@ from slam5g.frontend.pmbm import (
 )
 from slam5g.frontend.proposal import _greedy
 from slam5g.model.likelihood import TABLE_I, ClutterModel
-from slam5g.model.simulate import SIMULATOR_STREAM, seed_stream, simulate
 
 BS = (0.0, 0.0, 40.0)
 
@@ -85,25 +82,8 @@ def test_single_assignments_are_what_murty_gives_bit_for_bit(rng):
 
 
 def test_batched_slam_equals_the_murty_path_bit_for_bit():
-    scenario = load_scenario("paper").truncated(6)
-    m = simulate(scenario, seed_stream(3, SIMULATOR_STREAM))
-    runs = []
-    for batched in (True, False):
-        pmbm = replace(PmbmParams.from_config(scenario.estimator), batched=batched)
-        slam = ParticleSlam.from_config(
-            scenario.estimator, pmbm, ParticleParams(particles=40), np.random.default_rng(5)
-        )
-        out = [slam.step(s.k, step_clusters(m, s.k)) for s in m.steps]
-        runs.append((slam, out))
-    (a, steps_a), (b, steps_b) = runs
-    for x, y in zip(steps_a, steps_b, strict=True):
-        assert np.array_equal(x.mean, y.mean) and np.array_equal(x.cov, y.cov) and x.map == y.map
-    assert np.array_equal(a.log_weights, b.log_weights)
-    for field in ("particle", "existence", "type_weights", "mean", "cov", "history"):
-        assert np.array_equal(getattr(a.map.bernoullis, field), getattr(b.map.bernoullis, field))
-    for h, g in zip(a.map.hypotheses, b.map.hypotheses, strict=True):
-        assert np.array_equal(h.table, g.table) and np.array_equal(h.log_weight, g.log_weight)
-        assert np.array_equal(h.bs_history, g.bs_history)
+    particles = ParticleParams(particles=40)
+    assert_identical(run_slam(3, particles, batched=True), run_slam(3, particles, batched=False))
 
 
 def sequential_greedy(owner, d2, gate):
