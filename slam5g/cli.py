@@ -19,6 +19,7 @@ from typing import TextIO
 
 from slam5g import __version__
 from slam5g.catalog import checked, load_likelihood_table, load_scenario, shipped_names
+from slam5g.frontend.parallel import default_threads
 from slam5g.frontend.pmbm import FilterError
 from slam5g.model.documents import load_document
 from slam5g.model.estimator import ESTIMATOR_FORMAT, parse_estimator
@@ -129,6 +130,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         likelihood_table=load_likelihood_table(args.likelihood_table) if args.likelihood_table else None,
         outliers=args.outliers,
         max_leaves=args.max_leaves,
+        workers=args.workers,
     )
     metrics = run(request, progress=sys.stderr.isatty())
     print(f"{args.out}: results of scenario {request.scenario.name!r}, seed {args.seed}")
@@ -436,6 +438,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     run.add_argument("--steps", type=_positive, help="truncate to the first K steps")
     run.add_argument("--seed", type=_non_negative, default=0, help="random seed (default 0)")
+    run.add_argument(
+        "--workers",
+        type=_positive,
+        default=default_threads(),
+        help="cores to use: the likelihoods in parallel processes, the rest as the filter's threads; "
+        f"the results do not depend on it (default {default_threads()}: this machine's cores, at most 2)",
+    )
     run.add_argument("--out", default="slam5g-out", help="output folder (default slam5g-out)")
     run.set_defaults(run=cmd_run)
 

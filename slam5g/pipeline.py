@@ -5,7 +5,9 @@ Seed streams (docs/conventions.md §Randomness): stream 0 simulates; the estimat
 likelihood variant take a fixed stream each (all-paths 1, specular 2), so every backend and both
 likelihoods of a seed see the same measurements, and a run of one variant reproduces that variant
 of a run of both.
-Runs execute one after another, so their per-step times are comparable.
+The runs of the likelihood variants execute one after another (``workers`` 1), so their
+per-step times are comparable; with ``workers`` >= 2 they run at the same time in separate
+processes, one core each (:func:`estimate_all`), and the results are the same.
 
 The estimators see the measurements and the estimator configuration only; this module is where
 the truth meets them: it passes the true trajectory to the known-vehicle filter and the source
@@ -16,7 +18,9 @@ attaches them, with the truth, to each estimate (docs/conventions.md §Estimator
 from __future__ import annotations
 
 import json
+import multiprocessing as mp
 import warnings
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -73,6 +77,7 @@ class RunRequest:
     outliers: bool = False
     max_leaves: int | None = None
     hybrid_online: bool = True
+    workers: int = 1
 
     @property
     def estimator_config(self) -> EstimatorConfig:
@@ -210,7 +215,7 @@ def run_filter(
             measurements,
             estimator,
             params,
-            ParticleParams(particles=request.particles),
+            ParticleParams(particles=request.particles, threads=request.workers),
             seed_stream(request.seed, ESTIMATOR_STREAM[likelihood]),
             config,
             progress=progress,
@@ -380,17 +385,12 @@ def run(request: RunRequest, progress: bool = False) -> list[dict[str, Any]]:
         )
     request.out.mkdir(parents=True, exist_ok=True)
     estimates, metrics = [], []
-    for likelihood in request.likelihoods:
-        filtered = run_filter(request, measurements, likelihood, progress)
-        runs = []
-        if "filter" in request.backends:
-            runs.append(filtered)
+    for likelihood, runs in zip(
+        request.likelihoods, estimate_all(request, measurements, progress), strict=True
+    ):
         if "smoother" in request.backends and not request.known_vehicle:
             for stale in request.out.glob(f"result-smoother-{likelihood}-rank*.json"):
                 stale.unlink()  # ranks of an earlier run with more hypotheses
-            runs.extend(run_smoother(request, measurements, filtered))
-        if "hybrid" in request.backends and not request.known_vehicle:
-            runs.append(run_hybrid(request, measurements, filtered))
         for estimate in runs:
             name = result_name(estimate.backend, likelihood, estimate.rank or 1)
             path = write_result(estimate, request.out / name)
@@ -401,6 +401,65 @@ def run(request: RunRequest, progress: bool = False) -> list[dict[str, Any]]:
         write_metrics(metrics, request.out / "metrics.json")
         draw(metrics, estimates, request.out)
     return metrics
+
+
+def estimate_all(
+    request: RunRequest, measurements: Measurements, progress: bool = False
+) -> list[list[Estimate]]:
+    """The estimates of every requested likelihood variant (:func:`estimate_variant`), in the
+    order of ``request.likelihoods``.
+
+    With ``request.workers`` >= 2 and more than one variant, the variants run at the same time
+    in up to ``workers`` forked processes (each variant's filter, smoothers and bounds in one
+    process; the request and the measurements are inherited, the estimates come back as plain
+    data), each filter with the cores left over as threads (``workers`` // processes);
+    otherwise, or where processes cannot be forked, one after another in this process, the
+    filter with ``workers`` threads.  Each variant has its own seed stream and the threads do
+    not change a number, so the estimates are the same whatever ``workers``; only the times
+    differ.
+    """
+    variants = request.likelihoods
+    processes = min(request.workers, len(variants))
+    if processes <= 1 or "fork" not in mp.get_all_start_methods():
+        return [estimate_variant(request, measurements, v, progress) for v in variants]
+    each = replace(request, workers=max(1, request.workers // processes))
+    with ProcessPoolExecutor(
+        processes, mp_context=mp.get_context("fork"), initializer=_inherit, initargs=(each, measurements)
+    ) as pool:
+        jobs = [pool.submit(_estimate_inherited, v, progress and i == 0) for i, v in enumerate(variants)]
+        return [job.result() for job in jobs]
+
+
+#: The request and measurements of :func:`estimate_all`'s worker processes, set in each worker by
+#: :func:`_inherit` (a forked child's copy of its arguments: the request holds read-only mappings
+#: that do not pickle).
+_INHERITED: list[tuple[RunRequest, Measurements]] = []
+
+
+def _inherit(request: RunRequest, measurements: Measurements) -> None:
+    _INHERITED[:] = [(request, measurements)]
+
+
+def _estimate_inherited(likelihood: str, progress: bool) -> list[Estimate]:
+    request, measurements = _INHERITED[0]
+    return estimate_variant(request, measurements, likelihood, progress)
+
+
+def estimate_variant(
+    request: RunRequest, measurements: Measurements, likelihood: str, progress: bool = False
+) -> list[Estimate]:
+    """The estimates of one likelihood variant: the filter run (when the filter is asked for),
+    then the smoother's ranks and the hybrid smoother of its hypothesis (unless the vehicle
+    is known)."""
+    filtered = run_filter(request, measurements, likelihood, progress)
+    runs = []
+    if "filter" in request.backends:
+        runs.append(filtered)
+    if "smoother" in request.backends and not request.known_vehicle:
+        runs.extend(run_smoother(request, measurements, filtered))
+    if "hybrid" in request.backends and not request.known_vehicle:
+        runs.append(run_hybrid(request, measurements, filtered))
+    return runs
 
 
 def write_metrics(metrics: list[dict[str, Any]], path: Path) -> Path:

@@ -178,6 +178,28 @@ def test_slam_runs_reproduce_by_seed(tmp_path):
     assert docs[0] == docs[1]
 
 
+def test_workers_change_no_result(tmp_path):
+    # --workers 2: the two likelihoods in two forked processes; the result files and metrics
+    # are those of the runs one after another in this process (the threads: test_parallel.py)
+    args = ["run", "paper", "--particles", "20", "--steps", "3", "--seed", "3"]
+    docs = {}
+    for workers in ("1", "2"):
+        out = tmp_path / workers
+        assert main([*args, "--workers", workers, "--out", str(out)]) == 0
+        docs[workers] = {p.name: _untimed(json.loads(p.read_text())) for p in sorted(out.glob("*.json"))}
+    assert len(docs["1"]) == 5 and docs["1"] == docs["2"]
+
+
+def _untimed(doc):
+    """A result or metrics document without its times, memory, file name and version."""
+    if isinstance(doc, dict):
+        skip = {"time_s", "runtime", "file", "version"}
+        return {k: _untimed(v) for k, v in doc.items() if k not in skip}
+    if isinstance(doc, list):
+        return [_untimed(v) for v in doc]
+    return doc
+
+
 def test_run_with_both_backends_and_the_true_associations(tmp_path):
     out = tmp_path / "both"
     args = ["run", "paper", "--particles", "40", "--steps", "8", "--likelihood", "all-paths", "--seed", "2"]
