@@ -3,26 +3,29 @@ count, the current code beside the previous approach.
 
 For each particle count and likelihood the same workload (paper scenario, seed 1, the same
 measurements and estimator stream) runs twice, interleaved, each in a fresh process (so the
-peak memory is its own): the current code and, as the baseline, ``PmbmParams(batched=False)``
-— every particle through Murty's enumeration and the scatter points computed per pair, the
-previous approach (docs/pmbm.md §Cost).  Printed: the wall time per step, its ratio (the
-speed-up), the peak resident memory, whether the two runs' estimates are bit-identical, the
-position MAE (k >= 3) and the final GOSPA, and the current code's time per step by stage:
+peak memory is its own): the current code with ``--threads`` threads (default: this machine's
+cores, at most 2; docs/particles.md §Speed) and, as the baseline, the previous approach
+(``--previous``): ``threads`` (the same code on one thread, the default) or ``murty``
+(one thread and ``PmbmParams(batched=False)``: every particle through Murty's enumeration and
+the scatter points computed per pair, docs/pmbm.md §Cost).  Printed: the wall time per step,
+its ratio (the speed-up), the CPU time per step of both (all threads), the peak resident
+memory, whether the two runs' estimates are bit-identical, the position MAE (k >= 3) and the
+final GOSPA, and the current code's wall time per step by stage:
 
 - proposal: the informed proposal (:func:`slam5g.frontend.proposal.informed_proposal`);
 - numerics: the batched map-update maths (detection, newborns and their Gaussians, the
-  scatter points);
+  scatter points, the misdetections);
 - bookkeeping: the rest of the map update (cost matrices, the batched single assignments or
   Murty, child keys, the new store and tables);
 - resampling, and the rest of the step (weights, estimate, best pair).
 
 Also the scaling exponent b of time ~ N^b between the smallest and the largest count.  The
 machine's load (``os.getloadavg``) is printed with the table: on a shared machine absolute
-times are pessimistic, the interleaved ratio is the comparison.  ``--out DIR`` writes the
-table to ``DIR/slam.md`` too.
+times are pessimistic, and threads only gain when a core is free; the interleaved ratio is the
+comparison.  ``--out DIR`` writes the table to ``DIR/slam.md`` too.
 
     python benchmarks/slam.py [--particles 100,500,2000] [--likelihood all-paths,specular]
-        [--seed 1] [--steps 40] [--out DIR]
+        [--threads T] [--previous threads|murty] [--seed 1] [--steps 40] [--out DIR]
 """
 
 from __future__ import annotations
@@ -39,6 +42,8 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+
+from slam5g.frontend.parallel import default_threads
 
 STAGES = ("proposal", "numerics", "bookkeeping", "resampling", "other")
 
@@ -58,8 +63,8 @@ def _timed(owner, name: str, clock: Counter, key: str) -> None:
     setattr(owner, name, wrapper)
 
 
-def run_config(args: tuple[int, str, int, int, bool]) -> dict:
-    particles, variant, seed, steps, batched = args
+def run_config(args: tuple[int, str, int, int, bool, int]) -> dict:
+    particles, variant, seed, steps, batched, threads = args
     import slam5g
     import slam5g.frontend.particles as particles_module
     import slam5g.frontend.pmbm as pmbm_module
@@ -72,7 +77,8 @@ def run_config(args: tuple[int, str, int, int, bool]) -> dict:
     _timed(particles_module.ParticleSlam, "_apply_resampling", clock, "resampling")
     _timed(particles_module.ParticleSlam, "step", clock, "step")
     _timed(pmbm_module.PmbmFilter, "update", clock, "update")
-    for name in ("detect", "newborns", "newborn_gaussians", "misdetect", "detection_probabilities"):
+    # map_slices runs detect, newborns and newborn_gaussians (on threads: timed around them)
+    for name in ("map_slices", "misdetect", "detection_probabilities"):
         _timed(pmbm_module, name, clock, "numerics")
     _timed(StepClusters, "scatter_points", clock, "numerics")
 
@@ -80,15 +86,15 @@ def run_config(args: tuple[int, str, int, int, bool]) -> dict:
     estimator = scenario.estimator
     m = slam5g.simulate(scenario, slam5g.seed_stream(seed, SIMULATOR_STREAM))
     params = replace(slam5g.PmbmParams.from_config(estimator, variant), batched=batched)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     est = slam5g.filter_slam(
         m,
         estimator,
         params,
-        slam5g.ParticleParams(particles=particles),
+        slam5g.ParticleParams(particles=particles, threads=threads),
         slam5g.seed_stream(seed, ESTIMATOR_STREAM[variant]),
     )
-    wall = time.perf_counter() - t0
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     metrics = slam5g.evaluate(est, "benchmark", truth=m.truth)
     stages = {
         "proposal": clock["proposal"],
@@ -99,6 +105,7 @@ def run_config(args: tuple[int, str, int, int, bool]) -> dict:
     stages["other"] = clock["step"] - sum(stages.values())
     return {
         "wall_per_step": wall / steps,
+        "cpu_per_step": cpu / steps,
         "stages": {k: v / steps for k, v in stages.items()},
         "peak_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
         "mae": metrics["vehicle"]["position_mae"],
@@ -119,6 +126,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--particles", default="100,500,2000")
     parser.add_argument("--likelihood", default="all-paths,specular")
+    parser.add_argument("--threads", type=int, default=default_threads())
+    parser.add_argument("--previous", choices=("threads", "murty"), default="threads")
     parser.add_argument("--seed", type=int, default=1)
     parser.add_argument("--steps", type=int, default=40)
     parser.add_argument("--out", type=Path, default=None, help="also write the table to OUT/slam.md")
@@ -126,25 +135,27 @@ def main() -> None:
     counts = [int(n) for n in args.particles.split(",")]
     lines = [
         f"Load average at the start: {' '.join(f'{x:.2f}' for x in os.getloadavg())} "
-        f"({os.cpu_count()} cores)",
+        f"({os.cpu_count()} cores); current: {args.threads} thread(s), previous: "
+        + ("one thread" if args.previous == "threads" else "one thread, batched=False (Murty for all)"),
         "",
-        "| particles | likelihood | s/step | s/step, previous | speed-up | peak MB | peak MB, previous "
-        "| identical | position MAE [m] | final GOSPA [m] | "
+        "| particles | likelihood | s/step | s/step, previous | speed-up | CPU s/step | CPU s/step, previous "
+        "| peak MB | peak MB, previous | identical | position MAE [m] | final GOSPA [m] | "
         + " | ".join(f"{s} s/step" for s in STAGES)
         + " |",
-        "|---" * (10 + len(STAGES)) + "|",
+        "|---" * (12 + len(STAGES)) + "|",
     ]
     print("\n".join(lines), flush=True)
     times: dict[str, list[float]] = {}
     for variant in args.likelihood.split(","):
         for n in counts:
-            new = fresh((n, variant, args.seed, args.steps, True))
-            old = fresh((n, variant, args.seed, args.steps, False))
+            new = fresh((n, variant, args.seed, args.steps, True, args.threads))
+            old = fresh((n, variant, args.seed, args.steps, args.previous == "threads", 1))
             times.setdefault(variant, []).append(new["wall_per_step"])
             same = np.array_equal(new["estimate"], old["estimate"])
             lines.append(
                 f"| {n} | {variant} | {new['wall_per_step']:.3f} | {old['wall_per_step']:.3f} "
-                f"| {old['wall_per_step'] / new['wall_per_step']:.2f} | {new['peak_mb']:.0f} "
+                f"| {old['wall_per_step'] / new['wall_per_step']:.2f} | {new['cpu_per_step']:.3f} "
+                f"| {old['cpu_per_step']:.3f} | {new['peak_mb']:.0f} "
                 f"| {old['peak_mb']:.0f} | {'yes' if same else 'NO'} | {new['mae']:.4f} "
                 f"| {new['gospa']:.3f} | " + " | ".join(f"{new['stages'][s]:.3f}" for s in STAGES) + " |"
             )
