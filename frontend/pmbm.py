@@ -372,38 +372,46 @@ class PmbmFilter:
         """Resampling: new particle p gets a copy of the map of old particle ``indices[p]``.
 
         Rows are duplicated per new particle (each particle's rows are updated at its own state);
-        association histories are immutable and stay shared.
+        association histories are immutable and stay shared.  Each copy holds its ancestor's
+        referenced rows in increasing order, its tables renumbered to them; done for all
+        particles at once, with the rows keyed by (ancestor, row).
         """
-        cache: dict[int, tuple[Index, Index]] = {}
-        rows, owners, hypotheses = [], [], []
-        offset = 0
-        for p, i in enumerate(np.asarray(indices).tolist()):
-            if i not in cache:
-                table = self.hypotheses[i].table
-                used, inverse = np.unique(table[table >= 0], return_inverse=True)
-                relative = np.full(table.shape, -1, np.int64)
-                relative[table >= 0] = inverse
-                cache[i] = (used, relative)
-            used, relative = cache[i]
-            rows.append(used)
-            owners.append(np.full(len(used), p, np.int64))
-            old = self.hypotheses[i]
-            hypotheses.append(
-                GlobalHypotheses(
-                    np.where(relative >= 0, relative + offset, -1), old.log_weight, old.bs_history
-                )
-            )
-            offset += len(used)
-        store = self.bernoullis.take(np.concatenate(rows + [np.empty(0, np.int64)]))
+        indices = np.asarray(indices, dtype=np.int64)
+        old = self.hypotheses
+        ancestors, which = np.unique(indices, return_inverse=True)
+        tables = [old[a].table for a in ancestors.tolist()]
+        size = np.array([t.size for t in tables], dtype=np.int64)
+        flat = np.concatenate([t.ravel() for t in tables] + [np.empty(0, np.int64)])
+        owner = np.repeat(np.arange(len(ancestors)), size)
+        present = flat >= 0
+        n_rows = max(len(self.bernoullis), 1)
+        keys, position = np.unique(owner[present] * n_rows + flat[present], return_inverse=True)
+        count = np.bincount(keys // n_rows, minlength=len(ancestors))
+        start = np.cumsum(count) - count
+        relative = np.full(len(flat), -1, np.int64)
+        relative[present] = position.reshape(-1) - start[owner[present]]
+        # the copies, in the order of the new particles: rows, then the flattened tables
+        copies, flat_copies = count[which], size[which]
+        offset, flat_offset = np.cumsum(copies) - copies, np.cumsum(flat_copies) - flat_copies
+        rows = keys[np.repeat(start[which] - offset, copies) + np.arange(copies.sum())] % n_rows
+        flat_start = np.cumsum(size) - size
+        table = relative[
+            np.repeat(flat_start[which] - flat_offset, flat_copies) + np.arange(flat_copies.sum())
+        ]
+        table = np.where(table >= 0, table + np.repeat(offset, flat_copies), -1)
+        store = self.bernoullis.take(rows)
         self.bernoullis = Bernoullis(
-            np.concatenate(owners + [np.empty(0, np.int64)]),
+            np.repeat(np.arange(len(indices)), copies),
             store.existence,
             store.type_weights,
             store.mean,
             store.cov,
             store.history,
         )
-        self.hypotheses = hypotheses
+        self.hypotheses = [
+            GlobalHypotheses(t.reshape(old[i].table.shape), old[i].log_weight, old[i].bs_history)
+            for i, t in zip(indices.tolist(), _split(table, flat_copies), strict=True)
+        ]
 
     def bs_detections(self, particle: int = 0, hypothesis: int | None = None) -> list[tuple[int, int]]:
         """The (step, cluster) detections of the BS in one global hypothesis (default: the best)."""

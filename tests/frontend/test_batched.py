@@ -1,4 +1,5 @@
-"""The batched update of single-assignment particles against Murty's path (docs/pmbm.md §Cost)."""
+"""The batched update of single-assignment particles against Murty's path, and the batched
+resampling against one particle at a time (docs/pmbm.md §Cost)."""
 
 import itertools
 import math
@@ -6,10 +7,12 @@ import math
 import numpy as np
 from slam_runs import assert_identical, run_slam
 
+from slam5g.frontend.bernoulli import Bernoullis
 from slam5g.frontend.params import PmbmParams
 from slam5g.frontend.particles import ParticleParams
 from slam5g.frontend.pmbm import (
     GlobalHypotheses,
+    PmbmFilter,
     _bs_links,
     _child_keys,
     _cost_matrices,
@@ -106,3 +109,55 @@ def test_greedy_association_in_rounds_is_the_sequential_greedy_pass(rng):
             d2 = np.round(d2)  # ties are broken by the order of the pairs
         rows, cols = _greedy(owner, d2, 4.0)
         assert list(zip(rows.tolist(), cols.tolist(), strict=True)) == sequential_greedy(owner, d2, 4.0)
+
+
+def looped_select(pmbm, indices):
+    """Resampling one new particle at a time: each copy holds its ancestor's referenced rows
+    in increasing order (np.unique), its tables renumbered to them."""
+    rows, owners, tables = [], [], []
+    offset = 0
+    for p, i in enumerate(indices.tolist()):
+        table = pmbm.hypotheses[i].table
+        used, inverse = np.unique(table[table >= 0], return_inverse=True)
+        relative = np.full(table.shape, -1, np.int64)
+        relative[table >= 0] = inverse.reshape(-1) + offset
+        rows.append(used)
+        owners.append(np.full(len(used), p))
+        tables.append(relative)
+        offset += len(used)
+    return np.concatenate(rows), np.concatenate(owners), tables
+
+
+def test_resampling_copies_the_maps_as_one_particle_at_a_time(rng):
+    for _ in range(20):
+        particles, n_rows = int(rng.integers(1, 12)), int(rng.integers(1, 40))
+        pmbm = PmbmFilter(PmbmParams(BS, TABLE_I, ClutterModel(1.0, (0.0, 600.0)), 0.9), particles)
+        pmbm.bernoullis = Bernoullis(
+            rng.integers(0, particles, n_rows),
+            rng.random(n_rows),
+            rng.random((n_rows, 3)),
+            rng.normal(size=(n_rows, 3, 3)),
+            rng.normal(size=(n_rows, 3, 3, 3)),
+            rng.integers(-1, 50, n_rows),
+        )
+        pmbm.hypotheses = [
+            GlobalHypotheses(
+                np.where(rng.random((h, t)) < 0.3, -1, rng.integers(0, n_rows, (h, t))),
+                rng.normal(size=h),
+                rng.integers(-1, 9, h),
+            )
+            for h, t in rng.integers(1, 4, (particles, 2)).tolist()
+        ]
+        pmbm.hypotheses[0] = GlobalHypotheses(
+            np.full((1, 2), -1), np.zeros(1), np.full(1, -1)
+        )  # an empty map
+        indices = rng.integers(0, particles, particles)
+        rows, owners, tables = looped_select(pmbm, indices)
+        prior, store = list(pmbm.hypotheses), pmbm.bernoullis
+        pmbm.select(indices)
+        assert np.array_equal(pmbm.bernoullis.particle, owners)
+        for field in ("existence", "type_weights", "mean", "cov", "history"):
+            assert np.array_equal(getattr(pmbm.bernoullis, field), getattr(store, field)[rows])
+        for h, table, i in zip(pmbm.hypotheses, tables, indices.tolist(), strict=True):
+            assert np.array_equal(h.table, table)
+            assert h.log_weight is prior[i].log_weight and h.bs_history is prior[i].bs_history
