@@ -187,6 +187,8 @@ def _trajectory(slam: ParticleSlam, particle: int) -> Array:
 def best_pair(slam: ParticleSlam) -> tuple[float, int, int]:
     """The heaviest (log posterior weight, particle, global hypothesis) of the last step, before
     its resampling (after which every particle weighs 1/N)."""
-    best = np.array([h.log_weight.max() for h in slam.map.hypotheses]) + slam.log_weights
+    # a particle has one hypothesis almost always: index it rather than pay a reduction each
+    best = np.array([w[0] if len(w) == 1 else w.max() for w in (h.log_weight for h in slam.map.hypotheses)])
+    best += slam.log_weights
     n = int(np.argmax(best))
     return float(best[n]), n, slam.map.hypotheses[n].best
