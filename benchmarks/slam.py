@@ -22,10 +22,11 @@ final GOSPA, and the current code's wall time per step by stage:
 Also the scaling exponent b of time ~ N^b between the smallest and the largest count.  The
 machine's load (``os.getloadavg``) is printed with the table: on a shared machine absolute
 times are pessimistic, and threads only gain when a core is free; the interleaved ratio is the
-comparison.  ``--out DIR`` writes the table to ``DIR/slam.md`` too.
+comparison, and ``--repeats R`` runs R interleaved pairs and keeps the fastest run of each side
+(the one least disturbed by other jobs).  ``--out DIR`` writes the table to ``DIR/slam.md`` too.
 
     python benchmarks/slam.py [--particles 100,500,2000] [--likelihood all-paths,specular]
-        [--threads T] [--previous threads|murty] [--seed 1] [--steps 40] [--out DIR]
+        [--threads T] [--previous threads|murty] [--repeats R] [--seed 1] [--steps 40] [--out DIR]
 """
 
 from __future__ import annotations
@@ -128,6 +129,9 @@ def main() -> None:
     parser.add_argument("--likelihood", default="all-paths,specular")
     parser.add_argument("--threads", type=int, default=default_threads())
     parser.add_argument("--previous", choices=("threads", "murty"), default="threads")
+    parser.add_argument(
+        "--repeats", type=int, default=1, help="interleaved pairs of runs; the fastest of each is shown"
+    )
     parser.add_argument("--seed", type=int, default=1)
     parser.add_argument("--steps", type=int, default=40)
     parser.add_argument("--out", type=Path, default=None, help="also write the table to OUT/slam.md")
@@ -148,8 +152,15 @@ def main() -> None:
     times: dict[str, list[float]] = {}
     for variant in args.likelihood.split(","):
         for n in counts:
-            new = fresh((n, variant, args.seed, args.steps, True, args.threads))
-            old = fresh((n, variant, args.seed, args.steps, args.previous == "threads", 1))
+            runs = [
+                (
+                    fresh((n, variant, args.seed, args.steps, True, args.threads)),
+                    fresh((n, variant, args.seed, args.steps, args.previous == "threads", 1)),
+                )
+                for _ in range(args.repeats)
+            ]
+            new = min((a for a, _ in runs), key=lambda r: r["wall_per_step"])
+            old = min((b for _, b in runs), key=lambda r: r["wall_per_step"])
             times.setdefault(variant, []).append(new["wall_per_step"])
             same = np.array_equal(new["estimate"], old["estimate"])
             lines.append(
