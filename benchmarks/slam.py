@@ -44,7 +44,7 @@ from pathlib import Path
 
 import numpy as np
 
-from slam5g.frontend.parallel import default_threads
+from slam5g.frontend.parallel import default_cores
 
 STAGES = ("proposal", "numerics", "bookkeeping", "resampling", "other")
 
@@ -127,7 +127,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--particles", default="100,500,2000")
     parser.add_argument("--likelihood", default="all-paths,specular")
-    parser.add_argument("--threads", type=int, default=default_threads())
+    parser.add_argument("--threads", type=int, default=default_cores())
     parser.add_argument("--previous", choices=("threads", "murty"), default="threads")
     parser.add_argument(
         "--repeats", type=int, default=1, help="interleaved pairs of runs; the fastest of each is shown"

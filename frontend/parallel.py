@@ -25,8 +25,8 @@ T = TypeVar("T")
 MIN_SLICE = 256
 
 
-def default_threads() -> int:
-    """Threads for a run that has the machine to itself: one per core, at most two (what the
+def default_cores() -> int:
+    """Cores for a run that has the machine to itself: the machine's, at most two (what the
     speed was measured with, docs/particles.md §Speed)."""
     return max(1, min(2, os.cpu_count() or 1))
 

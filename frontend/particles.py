@@ -72,8 +72,8 @@ class ParticleParams:
     proposal_iterations : Gauss-Newton linearisations of the proposal.
     threads : the batched maths of a step (proposal, map update) runs on slices of the
         particles in this many threads (docs/particles.md §Speed); the result does not depend
-        on it.  1 by default, for runs that share the machine (sweeps run one trial per core);
-        :func:`slam5g.frontend.parallel.default_threads` for a run that has it to itself.
+        on it.  1 by default: on the shared two-core machine the threads were measured slower
+        than one thread (docs/particles.md §Speed), and sweeps run one trial per core.
     """
 
     particles: int = 2000

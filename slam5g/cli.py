@@ -19,7 +19,7 @@ from typing import TextIO
 
 from slam5g import __version__
 from slam5g.catalog import checked, load_likelihood_table, load_scenario, shipped_names
-from slam5g.frontend.parallel import default_threads
+from slam5g.frontend.parallel import default_cores
 from slam5g.frontend.pmbm import FilterError
 from slam5g.model.documents import load_document
 from slam5g.model.estimator import ESTIMATOR_FORMAT, parse_estimator
@@ -441,9 +441,9 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument(
         "--workers",
         type=_positive,
-        default=default_threads(),
-        help="cores to use: the likelihoods in parallel processes, the rest as the filter's threads; "
-        f"the results do not depend on it (default {default_threads()}: this machine's cores, at most 2)",
+        default=default_cores(),
+        help="processes: the likelihoods run at the same time, one per process; the results do not "
+        f"depend on it (default {default_cores()}: this machine's cores, at most 2)",
     )
     run.add_argument("--out", default="slam5g-out", help="output folder (default slam5g-out)")
     run.set_defaults(run=cmd_run)

@@ -78,6 +78,7 @@ class RunRequest:
     max_leaves: int | None = None
     hybrid_online: bool = True
     workers: int = 1
+    threads: int = 1
 
     @property
     def estimator_config(self) -> EstimatorConfig:
@@ -215,7 +216,7 @@ def run_filter(
             measurements,
             estimator,
             params,
-            ParticleParams(particles=request.particles, threads=request.workers),
+            ParticleParams(particles=request.particles, threads=request.threads),
             seed_stream(request.seed, ESTIMATOR_STREAM[likelihood]),
             config,
             progress=progress,
@@ -412,19 +413,17 @@ def estimate_all(
     With ``request.workers`` >= 2 and more than one variant, the variants run at the same time
     in up to ``workers`` forked processes (each variant's filter, smoothers and bounds in one
     process; the request and the measurements are inherited, the estimates come back as plain
-    data), each filter with the cores left over as threads (``workers`` // processes);
-    otherwise, or where processes cannot be forked, one after another in this process, the
-    filter with ``workers`` threads.  Each variant has its own seed stream and the threads do
-    not change a number, so the estimates are the same whatever ``workers``; only the times
-    differ.
+    data); otherwise, or where processes cannot be forked, one after another in this process.
+    The filter runs with ``request.threads`` threads (docs/particles.md §Speed).  Each variant
+    has its own seed stream and the threads do not change a number, so the estimates are the
+    same whatever ``workers`` and ``threads``; only the times differ.
     """
     variants = request.likelihoods
     processes = min(request.workers, len(variants))
     if processes <= 1 or "fork" not in mp.get_all_start_methods():
         return [estimate_variant(request, measurements, v, progress) for v in variants]
-    each = replace(request, workers=max(1, request.workers // processes))
     with ProcessPoolExecutor(
-        processes, mp_context=mp.get_context("fork"), initializer=_inherit, initargs=(each, measurements)
+        processes, mp_context=mp.get_context("fork"), initializer=_inherit, initargs=(request, measurements)
     ) as pool:
         jobs = [pool.submit(_estimate_inherited, v, progress and i == 0) for i, v in enumerate(variants)]
         return [job.result() for job in jobs]
