@@ -72,8 +72,8 @@ class ParticleParams:
     proposal_iterations : Gauss-Newton linearisations of the proposal.
     threads : the batched maths of a step (proposal, map update) runs on slices of the
         particles in this many threads (docs/particles.md §Speed); the result does not depend
-        on it.  1 by default: on the shared two-core machine the threads were measured slower
-        than one thread (docs/particles.md §Speed), and sweeps run one trial per core.
+        on it.  1 by default: on the shared two-core machine two threads showed no consistent
+        gain over one (docs/particles.md §Speed), and sweeps run one trial per core.
     """
 
     particles: int = 2000
