@@ -30,10 +30,11 @@ from numpy.typing import NDArray
 
 from slam5g.frontend.assignment import kbest_iter
 from slam5g.frontend.bernoulli import AssociationLog, Bernoullis
-from slam5g.frontend.birth import newborn_gaussians, newborns
+from slam5g.frontend.birth import Newborns, newborn_gaussians, newborns
+from slam5g.frontend.parallel import map_slices
 from slam5g.frontend.params import PmbmParams
 from slam5g.frontend.sensor import StepClusters
-from slam5g.frontend.update import bs_detections, detect, detection_probabilities, misdetect
+from slam5g.frontend.update import Detections, bs_detections, detect, detection_probabilities, misdetect
 
 Array = NDArray[np.float64]
 Index = NDArray[np.int64]
@@ -104,12 +105,18 @@ class PmbmFilter:
     ----------
     params : filter parameters (:meth:`PmbmParams.from_config`).
     particles : N.
+    threads : the batched maths of an update runs on slices of the Bernoullis and of the
+        particles in this many threads (:mod:`slam5g.frontend.parallel`; the result does not
+        depend on it).
     """
 
-    def __init__(self, params: PmbmParams, particles: int = 1) -> None:
+    def __init__(self, params: PmbmParams, particles: int = 1, threads: int = 1) -> None:
         if particles < 1:
             raise ValueError(f"PmbmFilter: particles is {particles}, expected >= 1")
+        if threads < 1:
+            raise ValueError(f"PmbmFilter: threads is {threads}, expected >= 1")
         self.params = params
+        self.threads = threads
         self.bernoullis = Bernoullis.empty(len(params.types))
         self.hypotheses = [GlobalHypotheses.initial() for _ in range(particles)]
         self.log = AssociationLog()
@@ -151,20 +158,33 @@ class PmbmFilter:
         miss = misdetect(store.existence, store.type_weights, p_d)
         log_miss = np.maximum(miss.log_weight, LOG_MISS_FLOOR)
         # the scatter points of the diffuse paths, shared by each particle's landmarks and newborns
-        scatter = clusters.scatter_points(states, p.bs) if p.batched and p.variant == "all-paths" else None
-        det = detect(
-            p,
-            store.existence,
-            store.type_weights,
-            store.mean,
-            store.cov,
-            row_states,
-            p_d,
-            clusters,
-            store.particle,
-            scatter,
+        shared = p.batched and p.variant == "all-paths"
+        scatter = clusters.scatter_points(states, p.bs, self.threads) if shared else None
+        det = Detections.concatenate(
+            map_slices(
+                lambda rows: detect(
+                    p,
+                    store.existence[rows],
+                    store.type_weights[rows],
+                    store.mean[rows],
+                    store.cov[rows],
+                    row_states[rows],
+                    p_d[rows],
+                    clusters,
+                    store.particle[rows],
+                    scatter,
+                ),
+                len(store),
+                self.threads,
+            )
         )
-        born = newborns(p, clusters, states, scatter)
+        born = Newborns.concatenate(
+            map_slices(
+                lambda part: newborns(p, clusters, states[part], None if scatter is None else scatter[part]),
+                self.particles,
+                self.threads,
+            )
+        )
         bs_log, bs_miss = bs_detections(p, k, clusters, states)
         bs_miss = max(bs_miss, LOG_MISS_FLOOR)
 
@@ -258,7 +278,13 @@ class PmbmFilter:
             d_cov,
             self.log.extend(k, d_j, store.history[d_src]),
         )
-        born_mean, born_cov = newborn_gaussians(p, clusters, states[b_n], b_j, b_n, scatter)
+        gaussians = map_slices(
+            lambda t: newborn_gaussians(p, clusters, states[b_n[t]], b_j[t], b_n[t], scatter),
+            len(b_n),
+            self.threads,
+        )
+        born_mean = np.concatenate([mean for mean, _ in gaussians])
+        born_cov = np.concatenate([cov for _, cov in gaussians])
         newborn = Bernoullis(
             b_n,
             born.existence[b_n, b_j],
@@ -346,38 +372,46 @@ class PmbmFilter:
         """Resampling: new particle p gets a copy of the map of old particle ``indices[p]``.
 
         Rows are duplicated per new particle (each particle's rows are updated at its own state);
-        association histories are immutable and stay shared.
+        association histories are immutable and stay shared.  Each copy holds its ancestor's
+        referenced rows in increasing order, its tables renumbered to them; done for all
+        particles at once, with the rows keyed by (ancestor, row).
         """
-        cache: dict[int, tuple[Index, Index]] = {}
-        rows, owners, hypotheses = [], [], []
-        offset = 0
-        for p, i in enumerate(np.asarray(indices).tolist()):
-            if i not in cache:
-                table = self.hypotheses[i].table
-                used, inverse = np.unique(table[table >= 0], return_inverse=True)
-                relative = np.full(table.shape, -1, np.int64)
-                relative[table >= 0] = inverse
-                cache[i] = (used, relative)
-            used, relative = cache[i]
-            rows.append(used)
-            owners.append(np.full(len(used), p, np.int64))
-            old = self.hypotheses[i]
-            hypotheses.append(
-                GlobalHypotheses(
-                    np.where(relative >= 0, relative + offset, -1), old.log_weight, old.bs_history
-                )
-            )
-            offset += len(used)
-        store = self.bernoullis.take(np.concatenate(rows + [np.empty(0, np.int64)]))
+        indices = np.asarray(indices, dtype=np.int64)
+        old = self.hypotheses
+        ancestors, which = np.unique(indices, return_inverse=True)
+        tables = [old[a].table for a in ancestors.tolist()]
+        size = np.array([t.size for t in tables], dtype=np.int64)
+        flat = np.concatenate([t.ravel() for t in tables] + [np.empty(0, np.int64)])
+        owner = np.repeat(np.arange(len(ancestors)), size)
+        present = flat >= 0
+        n_rows = max(len(self.bernoullis), 1)
+        keys, position = np.unique(owner[present] * n_rows + flat[present], return_inverse=True)
+        count = np.bincount(keys // n_rows, minlength=len(ancestors))
+        start = np.cumsum(count) - count
+        relative = np.full(len(flat), -1, np.int64)
+        relative[present] = position.reshape(-1) - start[owner[present]]
+        # the copies, in the order of the new particles: rows, then the flattened tables
+        copies, flat_copies = count[which], size[which]
+        offset, flat_offset = np.cumsum(copies) - copies, np.cumsum(flat_copies) - flat_copies
+        rows = keys[np.repeat(start[which] - offset, copies) + np.arange(copies.sum())] % n_rows
+        flat_start = np.cumsum(size) - size
+        table = relative[
+            np.repeat(flat_start[which] - flat_offset, flat_copies) + np.arange(flat_copies.sum())
+        ]
+        table = np.where(table >= 0, table + np.repeat(offset, flat_copies), -1)
+        store = self.bernoullis.take(rows)
         self.bernoullis = Bernoullis(
-            np.concatenate(owners + [np.empty(0, np.int64)]),
+            np.repeat(np.arange(len(indices)), copies),
             store.existence,
             store.type_weights,
             store.mean,
             store.cov,
             store.history,
         )
-        self.hypotheses = hypotheses
+        self.hypotheses = [
+            GlobalHypotheses(t.reshape(old[i].table.shape), old[i].log_weight, old[i].bs_history)
+            for i, t in zip(indices.tolist(), _split(table, flat_copies), strict=True)
+        ]
 
     def bs_detections(self, particle: int = 0, hypothesis: int | None = None) -> list[tuple[int, int]]:
         """The (step, cluster) detections of the BS in one global hypothesis (default: the best)."""

@@ -34,6 +34,9 @@ class FormatError(ValueError):
         where = f"{file}: {place}" if place else file
         super().__init__(f"{where}: found {found}, expected {expected}")
 
+    def __reduce__(self) -> tuple:  # raised in a worker process, re-raised in its parent
+        return (type(self), (self.file, self.place, self.found, self.expected))
+
 
 class UsageError(ValueError):
     """A bad argument, or inputs that cannot be used together (``--steps`` beyond the scenario,

@@ -22,6 +22,7 @@ from typing import NoReturn, TextIO
 
 from slam5g import __version__
 from slam5g.catalog import checked, load_likelihood_table, load_scenario, shipped_names
+from slam5g.frontend.parallel import default_cores
 from slam5g.frontend.pmbm import FilterError
 from slam5g.model.documents import load_document
 from slam5g.model.estimator import ESTIMATOR_FORMAT, parse_estimator
@@ -137,6 +138,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         likelihood_table=None if table is None else load_likelihood_table(table),
         outliers=args.outliers,
         max_leaves=args.max_leaves,
+        workers=args.workers,
     )
     metrics = run(request, progress=sys.stderr.isatty())
     print(f"{args.out}: results of scenario {request.scenario.name!r}, seed {args.seed}")
@@ -460,6 +462,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     run.add_argument("--steps", type=_positive, help="truncate to the first K steps")
     run.add_argument("--seed", type=_non_negative, default=0, help="random seed (default 0)")
+    run.add_argument(
+        "--workers",
+        type=_positive,
+        default=default_cores(),
+        help="processes: the likelihoods run at the same time, one per process; the results do not "
+        f"depend on it (default {default_cores()}: this machine's cores, at most 2)",
+    )
     run.add_argument("--out", default="slam5g-out", help="output folder (default slam5g-out)")
     run.set_defaults(run=cmd_run)
 

@@ -5,7 +5,9 @@ Seed streams (docs/conventions.md §Randomness): stream 0 simulates; the estimat
 likelihood variant take a fixed stream each (all-paths 1, specular 2), so every backend and both
 likelihoods of a seed see the same measurements, and a run of one variant reproduces that variant
 of a run of both.
-Runs execute one after another, so their per-step times are comparable.
+The runs of the likelihood variants execute one after another (``workers`` 1), so their
+per-step times are comparable; with ``workers`` >= 2 they run at the same time in separate
+processes, one core each (:func:`estimate_all`), and the results are the same.
 
 The estimators see the measurements and the estimator configuration only; this module is where
 the truth meets them: it passes the true trajectory to the known-vehicle filter and the source
@@ -16,6 +18,8 @@ attaches them, with the truth, to each estimate (docs/conventions.md §Estimator
 from __future__ import annotations
 
 import json
+import multiprocessing as mp
+import signal
 import warnings
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -77,6 +81,8 @@ class RunRequest:
     outliers: bool = False
     max_leaves: int | None = None
     hybrid_online: bool = True
+    workers: int = 1
+    threads: int = 1
 
     @property
     def estimator_config(self) -> EstimatorConfig:
@@ -247,7 +253,7 @@ def run_filter(
             measurements,
             estimator,
             params,
-            ParticleParams(particles=request.particles),
+            ParticleParams(particles=request.particles, threads=request.threads),
             seed_stream(request.seed, ESTIMATOR_STREAM[likelihood]),
             config,
             progress=progress,
@@ -420,15 +426,9 @@ def run(request: RunRequest, progress: bool = False) -> list[dict[str, Any]]:
         )
     estimates, metrics = [], []
     with staged(request.out) as folder:
-        for likelihood in request.likelihoods:
-            filtered = run_filter(request, measurements, likelihood, progress)
-            runs = []
-            if "filter" in request.backends:
-                runs.append(filtered)
-            if "smoother" in request.backends and not request.known_vehicle:
-                runs.extend(run_smoother(request, measurements, filtered))
-            if "hybrid" in request.backends and not request.known_vehicle:
-                runs.append(run_hybrid(request, measurements, filtered))
+        for likelihood, runs in zip(
+            request.likelihoods, estimate_all(request, measurements, progress), strict=True
+        ):
             for estimate in runs:
                 name = result_name(estimate.backend, likelihood, estimate.rank or 1)
                 write_result(estimate, folder / name)
@@ -439,6 +439,73 @@ def run(request: RunRequest, progress: bool = False) -> list[dict[str, Any]]:
             write_metrics(metrics, folder / "metrics.json")
             draw(metrics, estimates, folder)
     return metrics
+
+
+def estimate_all(
+    request: RunRequest, measurements: Measurements, progress: bool = False
+) -> list[list[Estimate]]:
+    """The estimates of every requested likelihood variant (:func:`estimate_variant`), in the
+    order of ``request.likelihoods``.
+
+    With ``request.workers`` >= 2 and more than one variant, the variants run at the same time
+    in up to ``workers`` forked processes (each variant's filter, smoothers and bounds in one
+    process; the request and the measurements are inherited, the estimates come back as plain
+    data); otherwise, or where processes cannot be forked, one after another in this process.
+    The filter runs with ``request.threads`` threads (docs/particles.md §Speed).  Each variant
+    has its own seed stream and the threads do not change a number, so the estimates are the
+    same whatever ``workers`` and ``threads``; only the times differ.
+    """
+    variants = request.likelihoods
+    processes = min(request.workers, len(variants))
+    if processes <= 1 or "fork" not in mp.get_all_start_methods():
+        return [estimate_variant(request, measurements, v, progress) for v in variants]
+    clusters = max((len(step.clusters) for step in measurements.steps), default=0)
+    particles = 1 if request.known_vehicle else request.particles
+    check_memory(particles * processes, clusters, f"--particles with --workers {processes}")
+    pool = mp.get_context("fork").Pool(processes, initializer=_inherit, initargs=(request, measurements))
+    try:  # a Ctrl-C (or an error) stops the children at once instead of waiting for them
+        jobs = [
+            pool.apply_async(_estimate_inherited, (v, progress and i == 0)) for i, v in enumerate(variants)
+        ]
+        return [job.get() for job in jobs]
+    finally:
+        pool.terminate()
+        pool.join()
+
+
+#: The request and measurements of :func:`estimate_all`'s worker processes, set in each worker by
+#: :func:`_inherit` (a forked child's copy of its arguments: the request holds read-only mappings
+#: that do not pickle).
+_INHERITED: list[tuple[RunRequest, Measurements]] = []
+
+
+def _inherit(request: RunRequest, measurements: Measurements) -> None:
+    """A worker's start: its inputs, and SIGINT ignored (the parent handles a Ctrl-C and stops
+    it; its own ``KeyboardInterrupt`` would print a traceback)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _INHERITED[:] = [(request, measurements)]
+
+
+def _estimate_inherited(likelihood: str, progress: bool) -> list[Estimate]:
+    request, measurements = _INHERITED[0]
+    return estimate_variant(request, measurements, likelihood, progress)
+
+
+def estimate_variant(
+    request: RunRequest, measurements: Measurements, likelihood: str, progress: bool = False
+) -> list[Estimate]:
+    """The estimates of one likelihood variant: the filter run (when the filter is asked for),
+    then the smoother's ranks and the hybrid smoother of its hypothesis (unless the vehicle
+    is known)."""
+    filtered = run_filter(request, measurements, likelihood, progress)
+    runs = []
+    if "filter" in request.backends:
+        runs.append(filtered)
+    if "smoother" in request.backends and not request.known_vehicle:
+        runs.extend(run_smoother(request, measurements, filtered))
+    if "hybrid" in request.backends and not request.known_vehicle:
+        runs.append(run_hybrid(request, measurements, filtered))
+    return runs
 
 
 def write_metrics(metrics: list[dict[str, Any]], path: Path) -> Path:
