@@ -186,7 +186,8 @@ def test_workers_change_no_result(tmp_path):
     for workers in ("1", "2"):
         out = tmp_path / workers
         assert main([*args, "--workers", workers, "--out", str(out)]) == 0
-        docs[workers] = {p.name: _untimed(json.loads(p.read_text())) for p in sorted(out.glob("*.json"))}
+        files = sorted(p for p in out.glob("*.json") if p.name != "slam5g-outputs.json")  # the manifest
+        docs[workers] = {p.name: _untimed(json.loads(p.read_text())) for p in files}
     assert len(docs["1"]) == 5 and docs["1"] == docs["2"]
 
 
@@ -254,7 +255,7 @@ def test_edge_parameters_run_or_are_rejected_clearly(tmp_path, capsys):
     blind = tmp_path / "pd0.toml"
     blind.write_text(paper.replace("detection_probability = 0.9", "detection_probability = 0.0"))
     assert main(["run", str(blind), "--known-vehicle", "--out", str(tmp_path / "c")]) == 1
-    assert "detection_probability: found 0.0, expected a finite number in (0, 1]" in capsys.readouterr().err
+    assert "detection_probability: found 0.0, expected a finite number in [0.001, 1]" in capsys.readouterr().err
 
 
 def test_run_smooths_the_top_hypotheses_each_reported(tmp_path, capsys):

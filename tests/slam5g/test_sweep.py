@@ -58,7 +58,7 @@ def test_a_failing_trial_is_reported_and_the_others_go_on(tmp_path):
     broken = replace(ok[0], seed=7, scenario={**ok[0].scenario, "dt": -1.0})
     summary = run_sweep([*ok, broken], tmp_path, workers=2)
     assert summary["done"] == 2 and len(summary["failed"]) == 1
-    assert "dt: found -1.0, expected a finite number > 0" in summary["failed"][0]["error"]
+    assert "dt: found -1.0, expected a finite number in (0, 3600]" in summary["failed"][0]["error"]
     assert "dt: found -1.0" in (tmp_path / TRIALS / broken.name / ERROR_FILE).read_text()
     report(tmp_path)
     assert f"- {broken.name} (see trials/{broken.name}/{ERROR_FILE})" in (tmp_path / "report.md").read_text()
