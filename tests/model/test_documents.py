@@ -67,3 +67,12 @@ def test_json_nested_too_deeply_names_the_file(tmp_path):
     deep.write_text("[" * 100_000)
     with pytest.raises(FormatError, match=r"d.json: found JSON nested too deeply"):
         load_json(deep)
+
+
+def test_a_failed_write_names_the_file_not_its_temporary(tmp_path):
+    from slam5g.model.documents import write_atomic
+
+    target = tmp_path / "no" / "such" / "m.json"
+    with pytest.raises(OSError) as error:
+        write_atomic(target, "{}")
+    assert error.value.filename == str(target) and ".tmp" not in str(error.value)
