@@ -14,7 +14,6 @@ intervals resample runs.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import math
 import re
@@ -45,7 +44,7 @@ from slam5g.model.toml_writer import dumps
 from slam5g.phy.fit import TypeFit, as_plain, bootstrap_intervals, fit_type, type_quantities
 from slam5g.phy.labels import LabelParams
 from slam5g.phy.statistics import TYPES, RunRecords, run_records
-from slam5g.sweep import ERROR_FILE, TRIALS, run_sweep
+from slam5g.sweep import ERROR_FILE, TRIALS, content_identity, run_sweep
 
 REPORT_FORMAT = "slam5g-calibration-report/1"
 RECORDS = "records.json"
@@ -71,14 +70,15 @@ class CalibrationRun:
     @property
     def identity(self) -> str:
         """SHA-256 of what the run's records depend on."""
-        doc = {
-            "scenario": self.scenario,
-            "channel": self.channel,
-            "positions": self.positions,
-            "seed": self.seed,
-            "version": __version__,
-        }
-        return hashlib.sha256(json.dumps(doc, sort_keys=True, allow_nan=False).encode()).hexdigest()
+        return content_identity(
+            {
+                "scenario": self.scenario,
+                "channel": self.channel,
+                "positions": self.positions,
+                "seed": self.seed,
+                "version": __version__,
+            }
+        )
 
     def records_file(self, work: Path) -> Path:
         return work / TRIALS / self.name / RECORDS

@@ -9,6 +9,7 @@ shows the traceback instead; Ctrl-C ends with one line and status 130.
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import sys
 import warnings
@@ -54,6 +55,16 @@ def _positive(value: str) -> int:
     if n == 0:
         raise argparse.ArgumentTypeError("found 0, expected a positive whole number")
     return n
+
+
+def _seconds(value: str) -> float:
+    try:
+        s = float(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"found {value!r}, expected a number of seconds") from None
+    if not math.isfinite(s) or s <= 0:
+        raise argparse.ArgumentTypeError(f"found {value!r}, expected a finite number of seconds > 0")
+    return s
 
 
 def _source_counts(m: Measurements) -> str:
@@ -183,7 +194,7 @@ def _list(value: str, choices: tuple[str, ...], flag: str) -> tuple[str, ...]:
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
-    from slam5g.sweep import make_trials, parse_seeds, run_sweep
+    from slam5g.sweep import make_trials, notes, parse_seeds, run_sweep
 
     scenario = load_scenario(args.scenario)
     particles = []
@@ -207,16 +218,26 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     )
     out = Path(args.out)
     try:
-        summary = run_sweep(trials, out, args.workers, args.scheduler, progress=sys.stderr.isatty())
+        summary = run_sweep(
+            trials,
+            out,
+            args.workers,
+            args.scheduler,
+            progress=sys.stderr.isatty(),
+            trial_timeout=args.trial_timeout,
+        )
     except KeyboardInterrupt:
         print(
             f"slam5g sweep: interrupted; finished trials are kept in {out}, rerun to continue",
             file=sys.stderr,
         )
         return 130
+    for line in notes(summary):
+        print(f"slam5g sweep: {line}")
     print(
         f"{out}: {summary['trials']} trials, {summary['done']} run, {summary['skipped']} already finished, "
         f"{len(summary['failed'])} failed"
+        + (f", {len(summary['locked'])} left to another sweep" if summary["locked"] else "")
     )
     for failure in summary["failed"]:
         print(f"  failed: {failure['trial']}: {failure['error']}", file=sys.stderr)
@@ -473,6 +494,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="a slam5g-likelihood/1 file: the estimators' likelihood (rows it does not give: Table I)",
     )
     _add_dask_options(sw)
+    sw.add_argument(
+        "--trial-timeout",
+        type=_seconds,
+        metavar="SECONDS",
+        help="fail a trial that runs longer (its worker is restarted; default: no limit)",
+    )
     sw.add_argument("--out", required=True, help="output folder")
     sw.set_defaults(run=cmd_sweep)
 

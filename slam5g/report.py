@@ -48,7 +48,8 @@ def interval(values: list[float]) -> tuple[float, float]:
 
 def collect(out: Path) -> tuple[dict[tuple, list[dict[str, Any]]], dict[tuple, list], list[str]]:
     """Metrics of every result of a sweep, grouped by (scenario, backend, likelihood, particles,
-    known vehicle); the estimates too (for the error curves); the failed trials."""
+    known vehicle); the estimates too (for the error curves); the failed trials (a stale
+    ``error.txt`` beside newer results does not count)."""
     groups: dict[tuple, list[dict[str, Any]]] = defaultdict(list)
     estimates: dict[tuple, list] = defaultdict(list)
     for path in sorted((out / TRIALS).glob("*/result-*.json")):
@@ -62,8 +63,15 @@ def collect(out: Path) -> tuple[dict[tuple, list[dict[str, Any]]], dict[tuple, l
         )
         groups[key].append(evaluate(est, str(path)))
         estimates[key].append(est)
-    failed = sorted(p.parent.name for p in (out / TRIALS).glob(f"*/{ERROR_FILE}"))
+    failed = sorted(p.parent.name for p in (out / TRIALS).glob(f"*/{ERROR_FILE}") if _failed(p))
     return dict(groups), dict(estimates), failed
+
+
+def _failed(error: Path) -> bool:
+    """Whether a trial's ``error.txt`` is its last attempt's: newer than every result beside it
+    (an attempt writes it after any result; an older one is of an earlier, since redone attempt)."""
+    written = error.stat().st_mtime_ns
+    return all(p.stat().st_mtime_ns < written for p in error.parent.glob("result-*.json"))
 
 
 def _label(key: tuple) -> str:

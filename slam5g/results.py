@@ -1,6 +1,7 @@
 """Result files: one estimate of one backend and likelihood (docs/files.md §Result ``slam5g-result/1``).
 
-A bound that is infinite (a landmark never detected) is written as ``null``.  Files are written
+A bound that is infinite (a landmark never detected) is written as ``null``.  A sweep trial's
+results carry its identity in ``config.identity`` (:attr:`slam5g.sweep.Trial.identity`).  Files are written
 atomically (a temporary file renamed into place).
 """
 
@@ -8,6 +9,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from pathlib import Path
 from typing import Any
 
@@ -169,6 +171,9 @@ def parse_result(data: Any, file: str) -> Estimate:
     rank = config.pop("rank", None)
     if rank is not None:
         rank = integer(rank, top.at("config").at("rank"), low=1)
+    identity = config.get("identity", "0" * 64)
+    if not (isinstance(identity, str) and re.fullmatch(r"[0-9a-f]{64}", identity)):
+        top.at("config").at("identity").fail(identity, "64 hex digits (a sweep trial's identity)")
     bound = None
     if "bound" in data:
         b_at = top.at("bound")

@@ -27,7 +27,15 @@ def result_files(out: Path) -> list[Path]:
 
 def test_a_small_sweep_on_a_two_worker_cluster(tmp_path):
     summary = run_sweep(trials(), tmp_path, workers=2)
-    assert summary == {"trials": 3, "skipped": 0, "done": 3, "failed": []}
+    assert summary == {
+        "trials": 3,
+        "skipped": 0,
+        "done": 3,
+        "failed": [],
+        "redone": {},
+        "locked": [],
+        "stale_errors": 0,
+    }
     names = [p.relative_to(tmp_path / TRIALS).as_posix() for p in result_files(tmp_path)]
     assert names == [
         f"paper-all-paths-n15-k3-seed{s}/result-{b}-all-paths.json"
