@@ -1,4 +1,4 @@
-"""Per-trial lock files: which process is running a sweep trial (docs/files.md §Commands, sweep).
+"""Per-trial lock files: which process is running a sweep trial (docs/files.md §Sweeps).
 
 A trial's lock is ``<trial folder>/.lock``, a JSON document naming its holder: host, pid, the
 sweep (a random token per ``run_sweep`` call), the attempt (a random token per try), the start

@@ -1,4 +1,4 @@
-"""``slam5g sweep``: Monte-Carlo trials on Dask that never lose finished work (docs/files.md §Commands).
+"""``slam5g sweep``: Monte-Carlo trials on Dask that never lose finished work (docs/files.md §Sweeps).
 
 A trial is (scenario, seed, likelihood, particles, known vehicle, channel); it simulates the
 seed's measurements (from the likelihood table or through the physical layer), runs the filter and

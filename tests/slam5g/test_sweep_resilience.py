@@ -5,9 +5,11 @@ import json
 import os
 import shutil
 import subprocess
+import sys
 import threading
 import time
 from dataclasses import replace
+from pathlib import Path
 
 import pytest
 from sweep_fakes import FakeTrial, fake_finished, run_fake, runs
@@ -22,6 +24,7 @@ from slam5g.results import read_result
 from slam5g.sweep import ERROR_FILE, TRIALS, clean_temporary, is_finished, make_trials, notes, run_sweep
 
 SCENARIO = load_scenario("paper")
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def tiny(scenario=SCENARIO, seeds=range(1), name="paper"):
@@ -228,3 +231,15 @@ def test_trial_timeout_argument(tmp_path, capsys):
             main(["sweep", "--seeds", "0:1", "--trial-timeout", bad, "--out", str(tmp_path)])
         assert e.value.code == 2
         assert f"--trial-timeout: found '{bad}', expected a" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_the_kill_resume_experiments(tmp_path):
+    """benchmarks/resilience.py at a small size: a sweep interrupted by SIGINT and SIGKILL, one
+    whose workers are killed and two at once into one folder each end with every trial present
+    once and equal to a clean run."""
+    script = ROOT / "benchmarks" / "resilience.py"
+    args = ["--seeds", "0:3", "--steps", "2", "--particles", "10", "--repeats", "1", "--out", str(tmp_path)]
+    run = subprocess.run([sys.executable, str(script), *args], capture_output=True, text=True, timeout=1200)
+    assert run.returncode == 0, run.stdout + run.stderr
+    assert "4/4 experiments: every trial present once, equal to the clean run." in run.stdout
