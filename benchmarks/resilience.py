@@ -44,27 +44,11 @@ BACKENDS = ("filter", "smoother")
 
 
 def sweep_command(args: argparse.Namespace, out: Path) -> list[str]:
-    return [
-        sys.executable,
-        "-m",
-        "slam5g",
-        "sweep",
-        "paper",
-        "--seeds",
-        args.seeds,
-        "--likelihood",
-        "all-paths",
-        "--backend",
-        ",".join(BACKENDS),
-        "--particles",
-        str(args.particles),
-        "--steps",
-        str(args.steps),
-        "--workers",
-        str(args.workers),
-        "--out",
-        str(out),
-    ]
+    flags = (
+        f"--seeds {args.seeds} --likelihood all-paths --backend {','.join(BACKENDS)} "
+        f"--particles {args.particles} --steps {args.steps} --workers {args.workers}"
+    )
+    return [sys.executable, "-m", "slam5g", "sweep", "paper", *flags.split(), "--out", str(out)]
 
 
 def start(args: argparse.Namespace, out: Path) -> subprocess.Popen:
