@@ -6,7 +6,8 @@ folder:
 - **SIGINT** (Ctrl-C) or **SIGKILL** to the sweep at a random moment, then a rerun to completion;
 - **worker kills**: SIGKILL to a random Dask worker process of a running sweep, twice, at random
   moments (the sweep reruns the lost trial and finishes on its own);
-- **two concurrent sweeps** of the same trials into one folder.
+- **two concurrent sweeps** of the same trials into one folder (between them they must run each
+  trial once).
 
 Every outcome must hold each trial's result files once, nothing else (no ``error.txt``, lock or
 temporary file), and results equal to the reference's (JSON equal, ignoring the timing fields
@@ -25,6 +26,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -58,10 +60,11 @@ def start(args: argparse.Namespace, out: Path) -> subprocess.Popen:
 
 
 def finish(proc: subprocess.Popen, timeout: float = 600) -> tuple[int, str]:
-    """The exit code and the last line of the output (the sweep's summary)."""
+    """The exit code and the sweep's summary: its notes and its last line, without the folder."""
     stdout, stderr = proc.communicate(timeout=timeout)
     lines = (stdout.strip() or stderr.strip() or "-").splitlines()
-    return proc.returncode, lines[-1]
+    notes = [line.removeprefix("slam5g sweep: ") for line in lines if line.startswith("slam5g sweep: ")]
+    return proc.returncode, "; ".join([*notes, lines[-1].split(": ", 1)[-1]])
 
 
 def comparable(path: Path) -> dict[str, Any]:
@@ -171,16 +174,20 @@ def worker_kills(args, out, reference, moments) -> dict[str, Any]:
     }
 
 
-def concurrent(args, out, reference) -> dict[str, Any]:
+def concurrent(args, out, reference, trials) -> dict[str, Any]:
+    """Two sweeps at once; between them they must run every trial once."""
     procs = [start(args, out), start(args, out)]
     done = [finish(p) for p in procs]
+    ran = sum(int(m.group(1)) for _, s in done if (m := re.search(r"(\d+) run,", s)))
+    result = outcome(out, reference)
     return {
-        "signal": "two sweeps at once",
+        "signal": f"two sweeps at once: {ran} trial runs in all",
         "exit": ", ".join(str(c) for c, _ in done),
         "before": "-",
         "torn": 0,
-        "summary": " / ".join(s.split(": ", 1)[-1] for _, s in done),
-        **outcome(out, reference),
+        "summary": " / ".join(s for _, s in done),
+        **result,
+        "ok": result["ok"] and ran == trials,
     }
 
 
@@ -220,7 +227,7 @@ def main() -> int:
             rows.append((name, interrupted(args, root / name, reference, sig, moment)))
         moments = sorted(float(m) for m in rng.uniform(0.0, span, size=2))
         rows.append((f"worker-{r}", worker_kills(args, root / f"worker-{r}", reference, moments)))
-        rows.append((f"concurrent-{r}", concurrent(args, root / f"concurrent-{r}", reference)))
+        rows.append((f"concurrent-{r}", concurrent(args, root / f"concurrent-{r}", reference, trials)))
 
     lines = [
         f"Sweep: paper, seeds {args.seeds} ({trials} trials x {len(BACKENDS)} backends = "

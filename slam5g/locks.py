@@ -15,6 +15,7 @@ took in between is put back).
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import secrets
@@ -88,14 +89,17 @@ def acquire(folder: Path, sweep: str, worker: str | None = None) -> Lock:
     has it.  A stale lock is broken (module docstring)."""
     mine = Lock(HOST, os.getpid(), sweep, secrets.token_hex(8), time.time(), worker)
     tmp = folder / f"{LOCK_FILE}.tmp-{HOST}-{mine.pid}-{mine.attempt}"
-    tmp.write_text(json.dumps(asdict(mine)), encoding="utf-8")
     try:
         for _ in range(ATTEMPTS):
+            if not tmp.exists():  # (again: another sweep's cleaning may remove it)
+                tmp.write_text(json.dumps(asdict(mine)), encoding="utf-8")
             try:
                 os.link(tmp, folder / LOCK_FILE)
                 return mine
             except FileExistsError:
                 pass
+            except FileNotFoundError:
+                continue
             held = read_lock(folder)  # None: gone or unreadable, so stale
             if held is not None and held.is_live():
                 raise Locked(held)
@@ -114,12 +118,19 @@ def _break(folder: Path, judged: Lock | None, attempt: str) -> None:
         return  # another sweep broke it first
     try:
         if _parse(aside) != judged:  # another sweep took the lock after we judged it: give it back
-            try:
+            with contextlib.suppress(FileExistsError, FileNotFoundError):
                 os.link(aside, folder / LOCK_FILE)
-            except FileExistsError:
-                pass
     finally:
         aside.unlink(missing_ok=True)
+
+
+def clear_stale(folder: Path) -> bool:
+    """Remove the folder's lock if it is stale (module docstring); returns whether it did."""
+    lock = read_lock(folder)
+    if not (folder / LOCK_FILE).exists() or (lock is not None and lock.is_live()):
+        return False
+    _break(folder, lock, secrets.token_hex(8))
+    return not (folder / LOCK_FILE).exists()
 
 
 def release(folder: Path, lock: Lock) -> None:

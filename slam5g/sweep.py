@@ -32,7 +32,7 @@ from pathlib import Path
 from typing import Any
 
 from slam5g import __version__
-from slam5g.locks import HOST, Lock, Locked, acquire, live_holder, read_lock, release
+from slam5g.locks import HOST, Lock, Locked, acquire, clear_stale, live_holder, read_lock, release
 from slam5g.model.documents import write_atomic
 from slam5g.model.fields import FormatError, UsageError
 from slam5g.model.likelihood_file import LikelihoodTable, parse_likelihood_file
@@ -204,12 +204,19 @@ def _stale_kind(path: Path, identity: str) -> str | None:
 
 
 def clean_temporary(out: Path) -> int:
-    """Remove the temporary files interrupted writers left in the trial folders no live sweep
-    holds (:mod:`slam5g.locks`); returns how many."""
+    """Remove the temporary files interrupted writers left in the trial folders; returns how
+    many.  Each folder is cleaned holding its lock (:mod:`slam5g.locks`), so the files of a trial
+    a live sweep is writing are left alone."""
     removed = 0
     for folder in {p.parent for p in (out / TRIALS).glob("*/.*.tmp*")}:
-        if live_holder(folder) is None:
+        try:
+            lock = acquire(folder, "clean")
+        except Locked:
+            continue
+        try:
             removed += _remove_temporary(folder)
+        finally:
+            release(folder, lock)
     return removed
 
 
@@ -353,8 +360,9 @@ def run_sweep(
 
     Returns counts: ``trials``, ``done``, ``skipped`` (finished before or meanwhile), ``failed``
     (``{"trial", "ok", "error"}`` each), ``redone`` ({kind: trials} of :data:`REDONE`),
-    ``locked`` (``{"trial", "holder"}`` of trials a live other sweep runs) and ``stale_errors``
-    (``error.txt`` files of finished trials, removed)."""
+    ``locked`` (``{"trial", "holder"}`` of trials a live other sweep runs), ``stale_errors``
+    (``error.txt`` files of finished trials, removed) and ``reruns`` (of trials whose worker
+    died)."""
     from dask.distributed import Client, LocalCluster
     from tqdm import tqdm
 
@@ -369,6 +377,7 @@ def run_sweep(
         "redone": {},
         "locked": [],
         "stale_errors": 0,
+        "reruns": 0,
     }
     todo = [t for t in trials if _needs_run(t, out, finished, summary)]
     if not todo:
@@ -398,9 +407,7 @@ def run_sweep(
             with contextlib.suppress(Exception):
                 cluster.close()
         for t in todo:  # the locks of this sweep's killed attempts
-            lock = read_lock(out / TRIALS / t.name)
-            if lock is not None and lock.sweep == sweep.token and not lock.is_live():
-                release(out / TRIALS / t.name, lock)
+            clear_stale(out / TRIALS / t.name)
         clean_temporary(out)
     return summary
 
@@ -416,6 +423,7 @@ def _needs_run(trial: Any, out: Path, finished: Callable[[Any, Path], bool | str
     status = finished(trial, out)
     if status is True:
         summary["skipped"] += 1
+        clear_stale(folder)  # of an attempt killed after its last write
         if (folder / ERROR_FILE).exists():  # of an earlier attempt, beside good results
             (folder / ERROR_FILE).unlink()
             summary["stale_errors"] += 1
@@ -462,7 +470,8 @@ class _Sweep:
         while self.pending:
             try:
                 poll = None if self.trial_timeout is None else POLL_S
-                done, _ = wait(list(self.pending), timeout=poll, return_when="FIRST_COMPLETED")
+                with client.as_current():  # wait() takes the default client: this sweep's
+                    done, _ = wait(list(self.pending), timeout=poll, return_when="FIRST_COMPLETED")
             except TimeoutError:
                 done = set()
             for future in done:
@@ -471,7 +480,9 @@ class _Sweep:
                     error = future.exception()
                     if not isinstance(error, KilledWorker):
                         raise error  # not a trial's (those are recorded): the machinery's own
+                    losses = self.losses.get(trial.name, 0)
                     if not self._lost(trial, error):
+                        summary["reruns"] += self.losses.get(trial.name, 0) - losses
                         self.submit(client, trial)
                         continue
                     tries = self.worker_retries + 1
@@ -532,7 +543,7 @@ def _count(summary: dict[str, Any], result: dict[str, Any]) -> None:
 
 
 def notes(summary: dict[str, Any]) -> list[str]:
-    """One line per kind of redone, locked and cleaned trial of a sweep's summary."""
+    """One line per kind of redone, locked, rerun and cleaned trial of a sweep's summary."""
 
     def trials(n: int) -> str:
         return f"{n} trial{'s' if n != 1 else ''}"
@@ -541,6 +552,9 @@ def notes(summary: dict[str, Any]) -> list[str]:
     if summary["locked"]:
         holders = ", ".join(sorted({x["holder"] for x in summary["locked"]}))
         lines.append(f"{trials(len(summary['locked']))} run by another sweep ({holders}): left to it")
+    if summary["reruns"]:
+        n = summary["reruns"]
+        lines.append(f"{n} rerun{'s' if n != 1 else ''} of a trial whose worker died")
     if summary["stale_errors"]:
         lines.append(f"{trials(summary['stale_errors'])} finished beside a stale {ERROR_FILE}: removed it")
     return lines

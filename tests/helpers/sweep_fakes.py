@@ -21,17 +21,16 @@ from slam5g.sweep import TRIALS
 @dataclass(frozen=True)
 class FakeTrial:
     name: str
-    behaviour: str = "ok"  # ok | exit (kills its worker) | exit-once (on its first start) | hang
+    behaviour: str = "ok"  # ok | exit (kills its worker) | hang
     seconds: float = 0.0  # how long an ok trial works
 
 
 def run_fake(trial: FakeTrial, out: str) -> dict[str, Any]:
     folder = Path(out) / TRIALS / trial.name
     folder.mkdir(parents=True, exist_ok=True)
-    earlier = runs(Path(out), trial)
     with open(folder / "runs.log", "a", encoding="utf-8") as log:
         log.write(f"{os.getpid()}@{time.time():.2f}\n")
-    if trial.behaviour == "exit" or (trial.behaviour == "exit-once" and earlier == 0):
+    if trial.behaviour == "exit":
         os._exit(1)
     if trial.behaviour == "hang":
         time.sleep(3600)

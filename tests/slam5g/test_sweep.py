@@ -35,6 +35,7 @@ def test_a_small_sweep_on_a_two_worker_cluster(tmp_path):
         "redone": {},
         "locked": [],
         "stale_errors": 0,
+        "reruns": 0,
     }
     names = [p.relative_to(tmp_path / TRIALS).as_posix() for p in result_files(tmp_path)]
     assert names == [

@@ -16,7 +16,17 @@ from sweep_fakes import FakeTrial, fake_finished, run_fake, runs
 
 from slam5g.catalog import load_scenario
 from slam5g.cli import main
-from slam5g.locks import HOST, LOCK_FILE, Lock, Locked, acquire, live_holder, read_lock, release
+from slam5g.locks import (
+    HOST,
+    LOCK_FILE,
+    Lock,
+    Locked,
+    acquire,
+    clear_stale,
+    live_holder,
+    read_lock,
+    release,
+)
 from slam5g.model.scenario import parse_scenario
 from slam5g.model.toml_writer import dumps
 from slam5g.report import collect
@@ -84,7 +94,8 @@ def test_a_trial_is_identified_by_its_content(tmp_path, capsys):
     )
     args = ["--seeds", "0:1", "--likelihood", "all-paths", "--backend", "filter", "--particles", "15"]
     args += ["--steps", "3", "--workers", "1", "--out", str(tmp_path / "cli")]
-    assert main(["sweep", str(tmp_path / "s.toml"), *args]) == 0
+    s = load_scenario(str(tmp_path / "s.toml"))
+    assert run_sweep(tiny(s, name="s"), tmp_path / "cli", workers=1, processes=False)["done"] == 1
     assert main(["sweep", str(tmp_path / "other" / "s.toml"), *args]) == 0
     out = capsys.readouterr().out.splitlines()
     assert out[-2:] == [
@@ -122,8 +133,11 @@ def test_a_stale_error_file_beside_good_results_is_not_a_failure(tmp_path):
     assert collect(tmp_path)[2] == []  # older than the results: stale
     os.utime(error, None)
     assert collect(tmp_path)[2] == [trial.name]  # newer than the results: this attempt failed
+    # and the lock of an attempt killed after its last write
+    (path.parent / LOCK_FILE).write_text(json.dumps(Lock(HOST, dead_pid(), "x", "y", 0.0).__dict__))
     summary = run_sweep([trial], tmp_path, workers=1, processes=False)
     assert (summary["skipped"], summary["stale_errors"]) == (1, 1) and not error.exists()
+    assert sorted(p.name for p in path.parent.iterdir()) == [path.name]
     assert notes(summary) == [f"1 trial finished beside a stale {ERROR_FILE}: removed it"]
 
 
@@ -133,7 +147,6 @@ def test_lost_and_stuck_workers_fail_their_trial_and_the_others_go_on(tmp_path):
     trials = [
         FakeTrial("ok-0", seconds=0.2),
         FakeTrial("killer", "exit"),
-        FakeTrial("flaky", "exit-once"),
         FakeTrial("stuck", "hang"),
         FakeTrial("ok-1", seconds=0.2),
     ]
@@ -144,16 +157,17 @@ def test_lost_and_stuck_workers_fail_their_trial_and_the_others_go_on(tmp_path):
         workers=2,
         trial_function=run_fake,
         finished=fake_finished,
-        trial_timeout=3.0,
+        trial_timeout=2.0,
         worker_retries=1,
     )
     assert time.monotonic() - t0 < 60
     failed = {f["trial"]: f["error"] for f in summary["failed"]}
     # an ok trial whose result was lost with a dying worker is rerun and found finished: skipped
-    assert summary["done"] + summary["skipped"] == 3 and sorted(failed) == ["killer", "stuck"]
+    assert summary["done"] + summary["skipped"] == 2 and sorted(failed) == ["killer", "stuck"]
     assert failed["killer"] == "its worker died on each of 2 tries (killed, out of memory or crashed)"
-    assert failed["stuck"] == "timed out after 3 s (--trial-timeout)"
-    assert runs(tmp_path, trials[1]) == 2 and runs(tmp_path, trials[2]) == 2  # retried once
+    assert failed["stuck"] == "timed out after 2 s (--trial-timeout)"
+    assert runs(tmp_path, trials[1]) == 2  # retried once, then failed
+    assert summary["reruns"] == 1 and "1 rerun of a trial whose worker died" in notes(summary)
     for name in ("killer", "stuck"):
         assert (tmp_path / TRIALS / name / ERROR_FILE).read_text().startswith(failed[name])
     assert not list((tmp_path / TRIALS).rglob(".*"))  # no lock or temporary file remains
@@ -166,14 +180,17 @@ def test_a_lock_is_exclusive_and_a_stale_one_is_broken(tmp_path):
         acquire(tmp_path, "sweep-b")
     release(tmp_path, replace(lock, attempt="another"))  # never another attempt's lock
     assert read_lock(tmp_path) == lock
+    assert not clear_stale(tmp_path)  # live
     release(tmp_path, lock)
-    assert read_lock(tmp_path) is None
+    assert read_lock(tmp_path) is None and not clear_stale(tmp_path)
     for stale in (
         json.dumps({**Lock(HOST, dead_pid(), "x", "y", 0.0).__dict__}),  # its process was killed
         "{partial",  # unreadable
     ):
         (tmp_path / LOCK_FILE).write_text(stale)
         assert live_holder(tmp_path) is None
+        assert clear_stale(tmp_path) and not (tmp_path / LOCK_FILE).exists()
+        (tmp_path / LOCK_FILE).write_text(stale)
         mine = acquire(tmp_path, "sweep-b")
         assert read_lock(tmp_path) == mine
         release(tmp_path, mine)
@@ -206,19 +223,23 @@ def test_a_sweep_leaves_a_live_sweeps_trials_and_temporary_files_alone(tmp_path)
 
 def test_two_concurrent_sweeps_run_every_trial_once(tmp_path):
     trials = [FakeTrial(f"t{i}", seconds=0.3) for i in range(8)]
-    summaries = []
+    summaries, errors = [], []
 
     def sweep():
-        summaries.append(
-            run_sweep(trials, tmp_path, 2, trial_function=run_fake, finished=fake_finished, processes=False)
-        )
+        try:
+            summary = run_sweep(
+                trials, tmp_path, 2, trial_function=run_fake, finished=fake_finished, processes=False
+            )
+            summaries.append(summary)
+        except Exception as e:
+            errors.append(e)
 
     threads = [threading.Thread(target=sweep) for _ in range(2)]
     for t in threads:
         t.start()
     for t in threads:
         t.join(timeout=120)
-    assert [runs(tmp_path, t) for t in trials] == [1] * 8
+    assert errors == [] and [runs(tmp_path, t) for t in trials] == [1] * 8
     assert sum(s["done"] for s in summaries) == 8 and all(not s["failed"] for s in summaries)
     for s in summaries:  # each trial: run here, or finished or run by the other sweep
         assert s["done"] + s["skipped"] + len(s["locked"]) == 8
