@@ -12,8 +12,8 @@ folder:
 Every outcome must hold each trial's result files once, nothing else (no ``error.txt``, lock or
 temporary file), and results equal to the reference's (JSON equal, ignoring the timing fields
 ``steps[].time_s`` and ``runtime``).  The moments come from a seeded RNG (``--seed``), uniform
-over the clean run's trial phase (from its first trial's start to its end), counted from the
-moment the experiment's sweep starts its first trial.  Printed: one row per experiment and repetition, and
+over the clean run's trial phase (from its first trial's start to its last result), counted from
+the moment the experiment's sweep starts its first trial.  Printed: one row per experiment and repetition, and
 the totals; ``--out DIR`` keeps the sweeps and writes the table to ``DIR/resilience.md``.  The
 exit code is 1 when any outcome is wrong.
 
@@ -210,15 +210,16 @@ def main() -> int:
     t0 = time.monotonic()
     proc = start(args, root / "clean")
     first = running(root / "clean", proc)
+    first_at = time.time()
     code, summary = finish(proc)
     clean_s = time.monotonic() - t0
-    span = clean_s - first  # the trials' part of the run: the moments fall in it
     if code != 0:
         print(f"resilience: the clean sweep failed ({code}): {summary}", file=sys.stderr)
         return 1
-    reference = {
-        f"{p.parent.name}/{p.name}": comparable(p) for p in (root / "clean" / TRIALS).glob("*/result-*.json")
-    }
+    written = list((root / "clean" / TRIALS).glob("*/result-*.json"))
+    reference = {f"{p.parent.name}/{p.name}": comparable(p) for p in written}
+    # the trials' part of the run, from the first trial's start to the last result: the moments
+    span = max(p.stat().st_mtime for p in written) - first_at
     rows = []
     for r in range(args.repeats):
         for sig in (signal.SIGINT, signal.SIGKILL):
