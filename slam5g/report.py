@@ -62,8 +62,9 @@ class Group(NamedTuple):
 
 def collect(out: Path) -> tuple[dict[Group, list[dict[str, Any]]], dict[Group, list], list[str]]:
     """Metrics of every result of a sweep, grouped (:class:`Group`); the estimates too (for the
-    error curves); the failed trials.  A result whose metrics are not finite (positions so large
-    that their squares overflow) is refused, naming its file, rather than averaged into ``inf``."""
+    error curves); the failed trials (a stale ``error.txt`` beside newer results does not
+    count).  A result whose metrics are not finite (positions so large that their squares
+    overflow) is refused, naming its file, rather than averaged into ``inf``."""
     groups: dict[Group, list[dict[str, Any]]] = defaultdict(list)
     estimates: dict[Group, list] = defaultdict(list)
     for path in sorted((out / TRIALS).glob("*/result-*.json")):
@@ -85,8 +86,15 @@ def collect(out: Path) -> tuple[dict[Group, list[dict[str, Any]]], dict[Group, l
                 )
         groups[key].append(metrics)
         estimates[key].append(est)
-    failed = sorted(p.parent.name for p in (out / TRIALS).glob(f"*/{ERROR_FILE}"))
+    failed = sorted(p.parent.name for p in (out / TRIALS).glob(f"*/{ERROR_FILE}") if _failed(p))
     return dict(groups), dict(estimates), failed
+
+
+def _failed(error: Path) -> bool:
+    """Whether a trial's ``error.txt`` is its last attempt's: newer than every result beside it
+    (an attempt writes it after any result; an older one is of an earlier, since redone attempt)."""
+    written = error.stat().st_mtime_ns
+    return all(p.stat().st_mtime_ns < written for p in error.parent.glob("result-*.json"))
 
 
 def _label(key: Group) -> str:

@@ -255,7 +255,9 @@ def test_edge_parameters_run_or_are_rejected_clearly(tmp_path, capsys):
     blind = tmp_path / "pd0.toml"
     blind.write_text(paper.replace("detection_probability = 0.9", "detection_probability = 0.0"))
     assert main(["run", str(blind), "--known-vehicle", "--out", str(tmp_path / "c")]) == 1
-    assert "detection_probability: found 0.0, expected a finite number in [0.001, 1]" in capsys.readouterr().err
+    assert (
+        "detection_probability: found 0.0, expected a finite number in [0.001, 1]" in capsys.readouterr().err
+    )
 
 
 def test_run_smooths_the_top_hypotheses_each_reported(tmp_path, capsys):
