@@ -14,6 +14,7 @@ from __future__ import annotations
 import contextlib
 import logging
 import signal
+import sys
 import threading
 from collections.abc import Iterator
 from typing import Any
@@ -21,27 +22,37 @@ from typing import Any
 #: The module Dask preloads into every worker (``distributed.worker.preload``).
 PRELOAD = __name__
 _LOGGERS = ("distributed", "asyncio", "tornado")
+#: The resource tracker's "leaked semaphore objects" warning at exit, for the semaphores of
+#: worker processes a stopped sweep killed (``-W`` options reach the tracker's interpreter).
+_TRACKER_WARNING = "ignore:resource_tracker:UserWarning"
 
 
 def dask_setup(worker: Any) -> None:
-    """Dask's preload hook: the worker process ignores SIGINT, and does not log the trials
-    cancelled under it when the sweep stops (its state machine's "ended with CancelledError"
-    warnings; a sweep cancels trials only when it stops)."""
+    """Dask's preload hook: the worker process ignores SIGINT and logs nothing below CRITICAL.
+    What a sweep's worker would log is its own shutdown (cancelled trials, a scheduler gone
+    before its heartbeat); a trial's failure is in the trial's ``error.txt``."""
     if threading.current_thread() is threading.main_thread():
         signal.signal(signal.SIGINT, signal.SIG_IGN)
-    logging.getLogger("distributed.worker.state_machine").setLevel(logging.ERROR)
+    for name in _LOGGERS:
+        logging.getLogger(name).setLevel(logging.CRITICAL)
 
 
 @contextlib.contextmanager
-def interrupts_deferred() -> Iterator[None]:
-    """SIGINT blocked in this thread for the block: the processes (and threads) it starts keep
-    it blocked, so a terminal's Ctrl-C never reaches them, while one that arrives meanwhile
-    waits and is delivered here when the block ends."""
-    previous = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+def interrupts_ignored() -> Iterator[None]:
+    """SIGINT ignored in this process for the block: the processes it starts inherit the
+    disposition (a signal mask, by contrast, is reset by ``multiprocessing``'s spawn), so a
+    terminal's Ctrl-C never reaches them, even while they import.  A Ctrl-C during the block
+    itself is lost: the block is the local cluster's start, a few seconds."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if _TRACKER_WARNING not in sys.warnoptions:  # passed on to multiprocessing's helper processes
+        sys.warnoptions.append(_TRACKER_WARNING)
     try:
         yield
     finally:
-        signal.pthread_sigmask(signal.SIG_SETMASK, previous)
+        signal.signal(signal.SIGINT, previous)
 
 
 @contextlib.contextmanager

@@ -393,7 +393,7 @@ def run_sweep(
             "distributed.scheduler.allowed-failures": 0,
             "distributed.worker.preload": [quiet.PRELOAD],
         }
-        with quiet.interrupts_deferred(), dask.config.set(settings):
+        with quiet.interrupts_ignored(), dask.config.set(settings):
             cluster = LocalCluster(
                 n_workers=workers, threads_per_worker=1, processes=processes, dashboard_address=None
             )

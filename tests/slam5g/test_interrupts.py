@@ -45,10 +45,10 @@ def test_ctrl_c_during_run_is_one_line_and_leaves_no_staging_folder(tmp_path):
     assert list(tmp_path.iterdir()) == []
 
 
-# While the local cluster starts (the interrupt waits for it) and while trials run on it.
-@pytest.mark.parametrize("delay", [2.0, 8.0])
+# While trials run on the local cluster (its workers started with SIGINT ignored).
+@pytest.mark.parametrize("delay", [8.0, 12.0])
 def test_ctrl_c_during_a_sweep_is_one_line_from_the_sweep_and_none_from_its_workers(delay, tmp_path):
-    args = ["sweep", "paper", "--seeds", "0:4", "--particles", "300", "--steps", "20", "--out", "sw"]
+    args = ["sweep", "paper", "--seeds", "0:6", "--particles", "500", "--steps", "30", "--out", "sw"]
     status, err = interrupt(args, delay, tmp_path)
     assert status == EXIT_INTERRUPTED, err
     assert err.strip() == "slam5g sweep: interrupted; finished trials are kept in sw, rerun to continue", err
