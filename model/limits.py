@@ -5,7 +5,7 @@ rules.  The physical ranges are wide (a 5G cell is at most a few km, a road vehi
 150 m/s) and exist so that nonsense (``dt = 1e300``, a virtual anchor at 1e300 m, a detection
 probability of 1e-300) is refused where it is read instead of overflowing, looping or
 allocating later.  The work ranges bound what one step may hold; what a whole run would need in
-memory is estimated before it starts (:mod:`slam5g.model.work`).
+memory is estimated before it starts (:mod:`slam5g.frontend.memory`, docs/particles.md §Memory).
 """
 
 from __future__ import annotations
