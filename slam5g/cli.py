@@ -23,6 +23,7 @@ from typing import NoReturn, TextIO
 
 from slam5g import __version__
 from slam5g.catalog import checked, load_likelihood_table, load_scenario, shipped_names
+from slam5g.entry import EXIT_INTERRUPTED
 from slam5g.frontend.parallel import default_cores
 from slam5g.frontend.pmbm import FilterError
 from slam5g.model.documents import load_document
@@ -41,7 +42,6 @@ from slam5g.model.scenario import SCENARIO_FORMAT, parse_scenario
 EXIT_FILE_ERROR = 1
 EXIT_USAGE = 2
 EXIT_INTERNAL = 3
-EXIT_INTERRUPTED = 130
 
 
 def _non_negative(value: str) -> int:
@@ -369,6 +369,18 @@ def cmd_check(args: argparse.Namespace) -> int:
     return status
 
 
+def _add_channel_option(parser: argparse.ArgumentParser) -> None:
+    """``--channel``: what makes the simulated measurements."""
+    parser.add_argument(
+        "--channel",
+        default="table",
+        choices=("table", "phy", "sionna"),
+        help="table: clusters drawn from the likelihood table (default); phy: the physical layer's "
+        "signal and channel-parameter estimator; sionna: the same on Sionna RT's ray-traced paths "
+        "(the raytrace extra)",
+    )
+
+
 def _add_dask_options(parser: argparse.ArgumentParser) -> None:
     """Where the trials run: a local cluster of W workers, or a running scheduler."""
     parser.add_argument("--workers", type=_positive, default=2, help="local cluster workers (default 2)")
@@ -398,14 +410,7 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--seed", type=_non_negative, default=0, help="random seed (default 0)")
     sim.add_argument("--steps", type=_positive, help="truncate the scenario to its first K steps")
     sim.add_argument("--out", required=True, help="measurement JSON file to write")
-    sim.add_argument(
-        "--channel",
-        default="table",
-        choices=("table", "phy", "sionna"),
-        help="table: clusters drawn from the likelihood table (default); phy: the physical layer's "
-        "signal and channel-parameter estimator; sionna: the same on Sionna RT's ray-traced paths "
-        "(the raytrace extra)",
-    )
+    _add_channel_option(sim)
     sim.add_argument("--plot", metavar="PNG", help="also draw the scenario and one step's paths")
     sim.add_argument(
         "--plot-step", type=_positive, default=1, metavar="K", help="step drawn by --plot (default 1)"
@@ -468,13 +473,7 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="tell the filter the scenario's LOS-blockage schedule (an oracle; by default it is not told)",
     )
-    run.add_argument(
-        "--channel",
-        default="table",
-        choices=("table", "phy", "sionna"),
-        help="simulated measurements from the likelihood table (default), the physical layer, or "
-        "the physical layer on Sionna RT's ray-traced paths (the raytrace extra)",
-    )
+    _add_channel_option(run)
     run.add_argument(
         "--likelihood-table",
         metavar="F",
@@ -515,13 +514,7 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--particles", default="2000", help="comma-separated particle counts (default 2000)")
     sw.add_argument("--known-vehicle", action="store_true", help="mapping with the true vehicle states")
     sw.add_argument("--steps", type=_positive, help="truncate to the first K steps")
-    sw.add_argument(
-        "--channel",
-        default="table",
-        choices=("table", "phy", "sionna"),
-        help="simulated measurements from the likelihood table (default), the physical layer, or "
-        "the physical layer on Sionna RT's ray-traced paths (the raytrace extra)",
-    )
+    _add_channel_option(sw)
     sw.add_argument(
         "--likelihood-table",
         metavar="F",

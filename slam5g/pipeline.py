@@ -217,6 +217,11 @@ def radio_mismatch(table: LikelihoodTable, radio: str | None) -> str | None:
     )
 
 
+def most_clusters(measurements: Measurements) -> int:
+    """The most clusters of any step: what a filter's memory grows with (docs/particles.md §Memory)."""
+    return max((len(step.clusters) for step in measurements.steps), default=0)
+
+
 def run_filter(
     request: RunRequest, measurements: Measurements, likelihood: str, progress: bool = False
 ) -> Estimate:
@@ -225,8 +230,9 @@ def run_filter(
     variant; with the truth and its bound attached when the measurements carry the truth."""
     estimator = request.estimator_config
     params = PmbmParams.from_config(estimator, likelihood)
-    clusters = max((len(step.clusters) for step in measurements.steps), default=0)
-    check_memory(1 if request.known_vehicle else request.particles, clusters, "--particles")
+    check_memory(
+        1 if request.known_vehicle else request.particles, most_clusters(measurements), "--particles"
+    )
     config: dict[str, Any] = {
         "scenario": request.scenario_label,
         "seed": request.seed,
@@ -459,9 +465,10 @@ def estimate_all(
     processes = min(request.workers, len(variants))
     if processes <= 1 or "fork" not in mp.get_all_start_methods():
         return [estimate_variant(request, measurements, v, progress) for v in variants]
-    clusters = max((len(step.clusters) for step in measurements.steps), default=0)
     particles = 1 if request.known_vehicle else request.particles
-    check_memory(particles * processes, clusters, f"--particles with --workers {processes}")
+    check_memory(
+        particles * processes, most_clusters(measurements), f"--particles with --workers {processes}"
+    )
     pool = mp.get_context("fork").Pool(processes, initializer=_inherit, initargs=(request, measurements))
     try:  # a Ctrl-C (or an error) stops the children at once instead of waiting for them
         jobs = [
