@@ -22,14 +22,13 @@ import gtsam
 import numpy as np
 from numpy.typing import NDArray
 
+from slam5g.factors.kernels import ROBUST_DEFAULTS
+
 Array = NDArray[np.float64]
 Residual = Callable[..., tuple[Array, Sequence[Array]]]
 
-ROBUST_KERNELS = {
-    "huber": gtsam.noiseModel.mEstimator.Huber,
-    "cauchy": gtsam.noiseModel.mEstimator.Cauchy,
-    "tukey": gtsam.noiseModel.mEstimator.Tukey,
-}
+#: GTSAM's M-estimators by the names of :data:`~slam5g.factors.kernels.ROBUST_DEFAULTS`.
+ROBUST_KERNELS = {name: getattr(gtsam.noiseModel.mEstimator, name.capitalize()) for name in ROBUST_DEFAULTS}
 
 
 class FactorShapeError(ValueError):
@@ -39,8 +38,8 @@ class FactorShapeError(ValueError):
 def noise_model(sigmas: Array, robust: tuple[str, float] | None = None) -> gtsam.noiseModel.Base:
     """Diagonal Gaussian noise of standard deviations ``sigmas``, optionally robust.
 
-    ``robust`` is (kernel, parameter): ("huber", 1.345), ("cauchy", 0.1) or ("tukey", 4.685),
-    with the parameter in whitened units.
+    ``robust`` is (kernel, parameter): ("huber", 1.345), ("cauchy", 2.3849) or ("tukey", 4.6851)
+    (:func:`~slam5g.factors.kernels.parse_robust`), with the parameter in whitened units.
     """
     sigmas = np.asarray(sigmas, dtype=float)
     if sigmas.ndim != 1 or not np.all(np.isfinite(sigmas)) or np.any(sigmas <= 0):

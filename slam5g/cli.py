@@ -61,6 +61,15 @@ def _positive(value: str) -> int:
     return n
 
 
+def _robust(value: str) -> tuple[str, float]:
+    from slam5g.factors.kernels import parse_robust  # the factors package imports GTSAM
+
+    try:
+        return parse_robust(value)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+
+
 def _seconds(value: str) -> float:
     try:
         s = float(value)
@@ -149,6 +158,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         likelihood_table=None if table is None else load_likelihood_table(table),
         outliers=args.outliers,
         max_leaves=args.max_leaves,
+        robust=args.robust,
         workers=args.workers,
     )
     metrics = run(request, progress=sys.stderr.isatty())
@@ -440,6 +450,14 @@ def build_parser() -> argparse.ArgumentParser:
         type=_positive,
         metavar="N",
         help="hybrid smoother: prune the discrete posterior to N leaves (default: exact)",
+    )
+    run.add_argument(
+        "--robust",
+        type=_robust,
+        metavar="KERNEL[:K]",
+        help="fixed-type smoother: a robust kernel (huber, cauchy or tukey; K in standard deviations, "
+        "default the 95 %% efficiency constant) on its measurement factors, one per diffuse path "
+        "(default: Gaussian factors)",
     )
     run.add_argument("--likelihood", default="both", help="all-paths, specular or both (default both)")
     run.add_argument(

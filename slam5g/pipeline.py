@@ -80,6 +80,7 @@ class RunRequest:
     likelihood_table: LikelihoodTable | None = None
     outliers: bool = False
     max_leaves: int | None = None
+    robust: tuple[str, float] | None = None
     hybrid_online: bool = True
     workers: int = 1
     threads: int = 1
@@ -325,7 +326,7 @@ def run_smoother(request: RunRequest, measurements: Measurements, filtered: Esti
     with all the data (config ``online``): its per-step metrics flatter it against rank 1.
     """
     estimator = request.estimator_config
-    model = GraphModel.from_config(estimator, filtered.likelihood)
+    model = GraphModel.from_config(estimator, filtered.likelihood, request.robust)
     config = {**filtered.config, "associations": request.associations}
     steps = len(measurements.steps)
     bound = smoother_bound(model, measurements)  # the same graph at the truth for every rank
@@ -408,6 +409,11 @@ def run(request: RunRequest, progress: bool = False) -> list[dict[str, Any]]:
     if request.associations == "truth" and not smoothers:
         raise UsageError(
             "--associations truth applies to the smoothers: add --backend smoother, hybrid or both"
+        )
+    if request.robust is not None and ("smoother" not in request.backends or request.known_vehicle):
+        raise UsageError(
+            "--robust applies to the fixed-type smoother: add --backend smoother or both "
+            "(and an unknown vehicle)"
         )
     if request.hypotheses != BEST:
         flag = f"--hypotheses {request.hypotheses}"

@@ -318,3 +318,37 @@ def test_diffuse_paths_share_a_factor_unless_robust(data):
     diffuse = [len(c.paths) - 1 for c in clusters if rows[parse_source(c.source)[0]].multipath]
     assert g_robust.size() - g_plain.size() == sum(n - 1 for n in diffuse if n > 0)
     assert g_plain.error(values) == pytest.approx(g_robust.error(values), rel=1e-9)
+
+
+def _merged(m: Measurements, k: int) -> Measurements:
+    """The measurements with step k's first MR cluster merged into its VR cluster, as the channel
+    estimator does when two walls' paths overlap (docs/smoother.md §Robust kernels)."""
+    step = m.steps[k - 1]
+    clusters = list(step.clusters)
+    vr = next(j for j, c in enumerate(clusters) if c.source.startswith("VR"))
+    mr = next(j for j, c in enumerate(clusters) if c.source.startswith("MR"))
+    clusters[vr] = Cluster(np.vstack([clusters[vr].paths, clusters[mr].paths]), clusters[vr].source)
+    steps = list(m.steps)
+    steps[k - 1] = Step(step.k, tuple(clusters))
+    return replace(m, steps=tuple(steps))
+
+
+@pytest.mark.parametrize("robust, tolerance", [(("huber", 1.345), 5.0), (("cauchy", 2.3849), 0.2)])
+def test_a_robust_kernel_keeps_a_merged_cluster_from_pulling_its_landmark(data, robust, tolerance):
+    """One VR detection whose cluster also holds an MR wall's paths: their diffuse distances to the
+    VR wall are tens of σ_d off, and the Gaussian smoother moves the VR landmark by ~100 m to
+    explain them; with a robust kernel each of those paths is down-weighted and the landmark stays
+    within ``tolerance`` [m] of its estimate from the clean measurements."""
+    hyp = from_truth(data, SCENARIO.likelihood, data.truth.trajectory)
+    merged = _merged(data, 5)
+
+    def vr(model: GraphModel, m: Measurements) -> np.ndarray:
+        _, _, entries, _ = batch(model, hyp, m, marginals=False)
+        return next(e.position for e in entries if e.type == "VR")
+
+    plain = GraphModel.from_config(SCENARIO.estimator, "all-paths")
+    kernel = GraphModel.from_config(SCENARIO.estimator, "all-paths", robust)
+    assert np.linalg.norm(vr(plain, merged) - vr(plain, data)) > 20.0
+    assert np.linalg.norm(vr(kernel, merged) - vr(kernel, data)) < tolerance
+    truth = next(x for t, x in data.truth.landmarks if t == "VR")
+    assert np.linalg.norm(vr(kernel, data) - truth) < 1.0  # and it costs nothing on clean data

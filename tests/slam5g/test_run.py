@@ -357,3 +357,25 @@ def test_run_with_the_hybrid_smoother_and_compare(tmp_path, capsys):
     default = tmp_path / "default"
     assert main([*args, "--out", str(default)]) == 0  # the default: filter and fixed-type smoother
     assert not (default / "result-smoother-hybrid-specular.json").exists()
+
+
+def test_run_with_a_robust_smoother(tmp_path, capsys):
+    """``--robust`` gives the fixed-type smoother a kernel (recorded in its result) and is refused
+    where no fixed-type smoother runs."""
+    args = ["run", "--particles", "30", "--steps", "6", "--likelihood", "all-paths", "--seed", "1"]
+    plain, robust = tmp_path / "plain", tmp_path / "robust"
+    assert main([*args, "--backend", "smoother", "--out", str(plain)]) == 0
+    assert main([*args, "--backend", "smoother", "--robust", "cauchy", "--out", str(robust)]) == 0
+    a = read_result(plain / "result-smoother-all-paths.json")
+    b = read_result(robust / "result-smoother-all-paths.json")
+    assert a.config["robust"] is None and b.config["robust"] == ["cauchy", 2.3849]
+    assert not np.array_equal(a.final.trajectory, b.final.trajectory)
+    capsys.readouterr()
+    for extra in (["--backend", "filter"], ["--backend", "hybrid"], ["--known-vehicle"]):
+        assert main([*args, *extra, "--robust", "huber", "--out", str(tmp_path / "x")]) == 2
+        assert "--robust applies to the fixed-type smoother" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as e:
+        main([*args, "--robust", "huber:0", "--out", str(tmp_path / "x")])
+    assert e.value.code == 2
+    err = capsys.readouterr().err
+    assert "argument --robust: found 'huber:0', expected a positive finite parameter" in err
