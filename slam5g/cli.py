@@ -242,6 +242,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         args.steps,
         args.channel,
         args.likelihood_table,
+        args.robust,
     )
     out = Path(args.out)
     try:
@@ -379,6 +380,17 @@ def cmd_check(args: argparse.Namespace) -> int:
     return status
 
 
+def _add_robust_option(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--robust",
+        type=_robust,
+        metavar="KERNEL[:K]",
+        help="fixed-type smoother: a robust kernel (huber, cauchy or tukey; K in standard deviations, "
+        "default the 95 %% efficiency constant) on its measurement factors, one per diffuse path "
+        "(default: Gaussian factors)",
+    )
+
+
 def _add_channel_option(parser: argparse.ArgumentParser) -> None:
     """``--channel``: what makes the simulated measurements."""
     parser.add_argument(
@@ -451,14 +463,7 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="N",
         help="hybrid smoother: prune the discrete posterior to N leaves (default: exact)",
     )
-    run.add_argument(
-        "--robust",
-        type=_robust,
-        metavar="KERNEL[:K]",
-        help="fixed-type smoother: a robust kernel (huber, cauchy or tukey; K in standard deviations, "
-        "default the 95 %% efficiency constant) on its measurement factors, one per diffuse path "
-        "(default: Gaussian factors)",
-    )
+    _add_robust_option(run)
     run.add_argument("--likelihood", default="both", help="all-paths, specular or both (default both)")
     run.add_argument(
         "--particles", type=_positive, default=2000, help="particles of the SLAM filter (default 2000)"
@@ -533,6 +538,7 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--known-vehicle", action="store_true", help="mapping with the true vehicle states")
     sw.add_argument("--steps", type=_positive, help="truncate to the first K steps")
     _add_channel_option(sw)
+    _add_robust_option(sw)
     sw.add_argument(
         "--likelihood-table",
         metavar="F",

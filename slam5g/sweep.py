@@ -78,6 +78,7 @@ class Trial:
     likelihood_table: dict[str, Any] | None = None
     likelihood_file: str | None = None
     hybrid_online: bool = True  # False: the hybrid smoother's batch stands in at every step
+    robust: tuple[str, float] | None = None  # the fixed-type smoother's kernel (run --robust)
 
     @property
     def name(self) -> str:
@@ -90,17 +91,22 @@ class Trial:
         if self.likelihood_table is not None:
             table = f"-lt{content_identity(self.likelihood_table)[:8]}"
         batch = "" if self.hybrid_online or "hybrid" not in self.backends else "-hybrid-batch"
-        return f"{safe}{channel}{table}-{self.likelihood}-{vehicle}{steps}{batch}-seed{self.seed}"
+        robust = "" if self.robust is None else f"-{self.robust[0]}{self.robust[1]:g}"
+        return f"{safe}{channel}{table}-{self.likelihood}-{vehicle}{steps}{batch}{robust}-seed{self.seed}"
 
     @property
     def identity(self) -> str:
         """:func:`content_identity` of everything the trial's results depend on: the scenario
         document, seed, likelihood, particles, known vehicle, backends, steps, channel, the
-        likelihood table's document, the hybrid mode (with the hybrid backend) and the version;
-        not the scenario's file name, nor the order of the backends."""
+        likelihood table's document, the hybrid mode (with the hybrid backend), the smoother's
+        robust kernel (when there is one: the identities of trials without one are those of
+        earlier versions) and the version; not the scenario's file name, nor the order of the
+        backends."""
         backends = ("filter",) if self.known_vehicle else tuple(sorted(set(self.backends)))
+        robust = {} if self.robust is None else {"robust": list(self.robust)}
         return content_identity(
             {
+                **robust,
                 "scenario": self.scenario,
                 "seed": self.seed,
                 "likelihood": self.likelihood,
@@ -132,9 +138,15 @@ def make_trials(
     steps: int | None,
     channel: str = "table",
     likelihood_file: str | None = None,
+    robust: tuple[str, float] | None = None,
 ) -> list[Trial]:
     """The trials of a sweep; ``likelihood_file`` (a ``slam5g-likelihood/1`` file or a shipped
-    table's name) travels as its document, read and validated here."""
+    table's name) travels as its document, read and validated here; ``robust`` is the
+    fixed-type smoother's kernel (``run --robust``), refused without that smoother."""
+    if robust is not None and ("smoother" not in backends or known_vehicle):
+        raise UsageError(
+            "--robust applies to the fixed-type smoother: add --backend smoother (and an unknown vehicle)"
+        )
     doc = scenario_to_dict(scenario)
     counts = (1,) if known_vehicle else tuple(particles)
     table = None
@@ -156,6 +168,7 @@ def make_trials(
             channel=channel,
             likelihood_table=table,
             likelihood_file=likelihood_file,
+            robust=robust,
         )
         for lik in likelihoods
         for n in counts
@@ -257,6 +270,7 @@ def run_trial(trial: Trial, out: str) -> dict[str, Any]:
                 str(trial.likelihood_file),
             ),
             hybrid_online=trial.hybrid_online,
+            robust=trial.robust,
         )
         measurements = load_measurements(request)
         filtered = run_filter(request, measurements, trial.likelihood)

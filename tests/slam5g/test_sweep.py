@@ -198,3 +198,19 @@ def test_a_sweep_with_the_hybrid_smoother(tmp_path):
     assert names == ["result-filter-specular.json", "result-smoother-hybrid-specular.json"]
     assert run_sweep(todo, tmp_path, workers=1, processes=False)["skipped"] == 1
     assert "smoother-hybrid, specular, 15 particles" in report(tmp_path)
+
+
+def test_a_sweep_with_a_robust_smoother(tmp_path, capsys):
+    """``sweep --robust``: the kernel names the trial's folder, is part of its identity (a trial
+    without one keeps the identity of earlier versions) and is what its smoother used."""
+    (plain,) = trials(seeds=range(1))
+    (robust,) = make_trials(
+        "paper", SCENARIO, [0], ("all-paths",), [15], ("filter", "smoother"), False, 3, robust=("cauchy", 1.0)
+    )
+    assert robust.name == plain.name.replace("-seed0", "-cauchy1-seed0") and robust.identity != plain.identity
+    assert run_trial(robust, str(tmp_path)) == {"trial": robust.name, "ok": True}
+    smoother = read_result(robust.result_files(tmp_path)[1])
+    assert smoother.backend == "smoother" and smoother.config["robust"] == ["cauchy", 1.0]
+    argv = ["sweep", "--seeds", "0:1", "--steps", "2", "--particles", "10", "--robust", "huber"]
+    assert main([*argv, "--backend", "filter", "--out", str(tmp_path / "s")]) == 2
+    assert "--robust applies to the fixed-type smoother" in capsys.readouterr().err

@@ -67,6 +67,7 @@ def test_a_trial_is_identified_by_its_content(tmp_path, capsys):
         {"channel": "phy"},
         {"likelihood": "specular"},
         {"likelihood_table": {"format": "slam5g-likelihood/1"}},
+        {"robust": ("huber", 1.345)},
     ):
         assert replace(first[0], **change).identity != first[0].identity, change
 
