@@ -7,7 +7,7 @@ estimate.  Per seed: the paper scenario through ``--channel phy``, the particle 
 (all paths, the calibrated table ``paper``), then the smoother of its best hypothesis with
 Gaussian factors and with each kernel.  Printed (and written as JSON with ``--out``): per
 estimator the final GOSPA, the mean GOSPA, the position MAE and the number of seeds whose final
-GOSPA exceeds the filter's by more than 1 m, each with mean ± 1.96 s.e. over seeds.
+GOSPA exceeds the filter's by more than 1 m, each with its mean and 95 % t-interval over seeds.
 
     python benchmarks/robust.py [--seeds 0:10] [--particles 200] [--steps K]
         [--kernels huber,cauchy] [--table paper] [--out FILE.json]
@@ -27,6 +27,7 @@ from slam5g.catalog import load_likelihood_table, load_scenario
 from slam5g.factors.kernels import parse_robust
 from slam5g.metrics import evaluate
 from slam5g.pipeline import RunRequest, run_filter, run_smoother, simulate_measurements
+from slam5g.report import interval
 
 FIGURES = ("final_gospa", "mean_gospa", "position_mae", "seconds")
 
@@ -65,10 +66,10 @@ def one_seed(seed: int, args: argparse.Namespace, kernels: list[tuple[str, float
     return out
 
 
-def interval(x: list[float]) -> str:
-    a = np.asarray(x, dtype=float)
-    half = 1.96 * a.std(ddof=1) / np.sqrt(a.size) if a.size > 1 else float("nan")
-    return f"{a.mean():.3g} ± {half:.2g}"
+def cell(values: list[float]) -> str:
+    """Mean ± the half-width of its 95 % t-interval over seeds."""
+    mean, half = interval(values)
+    return f"{mean:.3g} ± {half:.2g}"
 
 
 def main() -> None:
@@ -99,8 +100,8 @@ def main() -> None:
         filt = [per_seed[s]["filter"]["final_gospa"] for s in per_seed]
         worse = sum(g > f + 1.0 for g, f in zip(col["final_gospa"], filt, strict=True))
         print(
-            f"| {name} | {interval(col['final_gospa'])} | {interval(col['mean_gospa'])} | "
-            f"{interval(col['position_mae'])} | {worse}/{len(per_seed)} | {np.mean(col['seconds']):.2f} |"
+            f"| {name} | {cell(col['final_gospa'])} | {cell(col['mean_gospa'])} | "
+            f"{cell(col['position_mae'])} | {worse}/{len(per_seed)} | {np.mean(col['seconds']):.2f} |"
         )
     if args.out:
         Path(args.out).write_text(json.dumps(per_seed, indent=1))
