@@ -8,13 +8,15 @@ and the diffuse paths, so the Gaussian is then conditioned on them (the AOD rows
 every d̂ row, linearised at μ_b,m) — the posterior under a flat prior on the position.
 
 .. math::
-    \\rho_U(Z) = p_D\\, w_B \\sum_m \\pi_m\\, p(|Z| \\mid m) \\prod_{l \\ge 1}
+    \\rho_U(Z) = p_D\\, w_B \\sum_m \\pi_m\\, v_m\\, p(|Z| \\mid m) \\prod_{l \\ge 1}
                  p(\\hat d^l(z^l, s, \\mu_{b,m}) \\mid m)
 
-(all-paths; p_D w_B Σ_m π_m in the specular variant), with p_D and π_m zero for a type whose
-VA lies within ``min_bs_distance`` of the BS or that would not be visible.  The newborn's
+(all-paths; p_D w_B Σ_m π_m v_m in the specular variant), with π_m zero for a type whose VA
+lies within ``min_bs_distance`` of the BS.  v_m is the probability that the landmark is visible:
+for a surface, that its path is longer than the LOS under the type's TOA noise
+(:func:`log_visibility`); for SP, 0 or 1 at x̂.  The newborn's
 existence is r = ρ_U / (c(Z) + ρ_U), its hypothesis weight c(Z) + ρ_U, its type weights
-∝ π_m p(|Z| | m) Π p(d̂ | m).
+∝ π_m v_m p(|Z| | m) Π p(d̂ | m).
 """
 
 from __future__ import annotations
@@ -24,10 +26,17 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.special import logsumexp
+from scipy.special import log_ndtr, logsumexp, ndtr
 
 from slam5g.frontend.params import PmbmParams
-from slam5g.frontend.sensor import AOD_ROWS, StepClusters, condition, detection_probability, diffuse_sums
+from slam5g.frontend.sensor import (
+    AOD_ROWS,
+    PairPaths,
+    StepClusters,
+    condition,
+    detection_probability,
+    diffuse_sums,
+)
 from slam5g.model.inverse import scatter_point, virtual_anchor_from_path
 
 Array = NDArray[np.float64]
@@ -70,6 +79,68 @@ def _inverse(kind: str, z: Array, state: Array, bs: Array) -> Array:
     return virtual_anchor_from_path(z, state)[0]
 
 
+def log_visibility(params: PmbmParams, kind: str, first: Array, state: Array, mean: Array) -> Array:
+    """log v_m of newborns of type ``kind`` with first paths ``first`` (T, 5) at states (T, 7),
+    ``mean`` (T, 3) the inverse of the first path.
+
+    A surface at VA v is visible from p when ‖p − v‖ > ‖p − x_BS‖ (docs/conventions.md
+    §Visibility: the vehicle on the BS side of the bisector plane), and the VA of a first path
+    is at ‖p − v‖ = r = τ⁰ − B − β_τ,m.  Evaluated at μ_b that is a hard cut on the measured
+    TOA, which the model does not have: under z⁰ = h + β + N(0, σ²) the true path length is
+    N(r, σ_τ,m²), so
+
+    .. math:: v_m = \\Phi\\big((r - \\lVert p - x_{BS} \\rVert) / \\sigma_{\\tau,m}\\big)
+
+    (exactly 1 in double precision once r exceeds the LOS by 8.3 σ_τ, and > 0 however far
+    below it).  A point scatterer's v_m is
+    that of x̂: 1 within ``visibility_radius`` of p, else 0.
+    """
+    if kind == "SP":
+        p_d = detection_probability(
+            kind, mean, state, params.bs, params.detection_probability, params.visibility_radius
+        )
+        with np.errstate(divide="ignore"):
+            return np.log(p_d / params.detection_probability)
+    row = params.likelihood[kind]
+    r = first[:, 0] - row.bias[0] - state[:, 6]
+    los = np.linalg.norm(state[:, 0:3] - params.bs, axis=-1)
+    x = (r - los) / row.std[0]
+    # log Φ: exactly 0 where Φ rounds to 1 (x > 8.3), and finite far below the LOS (log_ndtr)
+    return np.where(x > 0.0, np.log(ndtr(np.maximum(x, 0.0))), log_ndtr(np.minimum(x, 0.0)))
+
+
+@dataclass(frozen=True, eq=False)
+class BirthTerms:
+    """The factors of one type's term of ρ_U for T (particle, cluster) pairs, each (T,) in the
+    log domain (-inf: the factor is 0): the VA at least ``min_bs_distance`` from the BS, the
+    visibility v_m, p(|Z| | m) and the d̂ product (both 0 in the specular variant)."""
+
+    away: Array
+    visibility: Array
+    size: Array
+    diffuse: Array
+
+    def total(self, log_prior: float) -> Array:
+        """log π_m + the factors, summed in the order of the module docstring's product."""
+        return log_prior + self.away + self.visibility + self.size + self.diffuse
+
+
+def birth_terms(params: PmbmParams, kind: str, paths: PairPaths, pair_state: Array) -> BirthTerms:
+    """The factors of type ``kind``'s term of ρ_U (module docstring) for the pairs ``paths``
+    at their states (T, 7); the d̂ terms point-evaluated at μ_b (docs/pmbm.md §Birth)."""
+    row, bs = params.likelihood[kind], params.bs
+    mean = _inverse(kind, paths.first - row.bias, pair_state, bs)
+    away = np.where(np.linalg.norm(mean - bs, axis=-1) >= params.birth.min_bs_distance, 0.0, -math.inf)
+    zero = np.zeros(len(paths))
+    size, diffuse = zero, zero
+    if params.variant == "all-paths":
+        size = row.log_size(paths.size)
+        dif = diffuse_sums(kind, row, mean, mean, pair_state, paths, bs)
+        if dif is not None:  # a type with diffuse paths, and some cluster has them
+            diffuse = -0.5 * (dif.quadratic + dif.log_var + dif.rows * math.log(2 * math.pi))
+    return BirthTerms(away, log_visibility(params, kind, paths.first, pair_state, mean), size, diffuse)
+
+
 def birth_gaussian(kind: str, first: Array, std: Array, state: Array, bs: Array) -> tuple[Array, Array]:
     """μ_b and P_b of first paths ``first`` (T, 5) (bias removed) at states (T, 7).
 
@@ -95,27 +166,13 @@ def newborns(
     """The newborn weights, existences and type weights of every cluster for every particle
     state (N, 7); ``scatter`` the step's scatter points at those states (N, P, 3)
     (:meth:`StepClusters.scatter_points`), computed here when absent."""
-    bs = params.bs
     n, j, m = len(states), clusters.count, len(params.types)
     pair_state = np.repeat(states, j, axis=0)  # pairs (particle, cluster), particle-major
     paths = clusters.pairs(np.tile(np.arange(j), n), np.repeat(np.arange(n), j), scatter)
     log_terms = np.full((n * j, m), -math.inf)
     log_prior = params.log_type_prior()
     for t, kind in enumerate(params.types):
-        row = params.likelihood[kind]
-        mean = _inverse(kind, paths.first - row.bias, pair_state, bs)
-        p_d = detection_probability(
-            kind, mean, pair_state, bs, params.detection_probability, params.visibility_radius
-        )
-        away = np.linalg.norm(mean - bs, axis=-1) >= params.birth.min_bs_distance
-        with np.errstate(divide="ignore"):
-            log_terms[:, t] = log_prior[t] + np.log(np.where(away, p_d, 0.0) / params.detection_probability)
-        if params.variant == "all-paths":
-            log_terms[:, t] += row.log_size(paths.size)
-            # Σ_l log N(d̂^l(z^l, s, μ_b); μ_d, σ_d²), point-evaluated at μ_b (docs/pmbm.md §Birth)
-            dif = diffuse_sums(kind, row, mean, mean, pair_state, paths, bs)
-            if dif is not None:  # a type with diffuse paths, and some cluster has them
-                log_terms[:, t] += -0.5 * (dif.quadratic + dif.log_var + dif.rows * math.log(2 * math.pi))
+        log_terms[:, t] = birth_terms(params, kind, paths, pair_state).total(log_prior[t])
     log_rho = (
         params.birth.log_weight(params.clutter, params.detection_probability)
         + math.log(params.detection_probability)

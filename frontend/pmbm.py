@@ -30,7 +30,7 @@ from numpy.typing import NDArray
 
 from slam5g.frontend.assignment import kbest_iter
 from slam5g.frontend.bernoulli import AssociationLog, Bernoullis
-from slam5g.frontend.birth import Newborns, newborn_gaussians, newborns
+from slam5g.frontend.birth import Newborns, birth_terms, newborn_gaussians, newborns
 from slam5g.frontend.parallel import map_slices
 from slam5g.frontend.params import PmbmParams
 from slam5g.frontend.sensor import StepClusters
@@ -214,9 +214,15 @@ class PmbmFilter:
                     *_bs_links(prior, chosen),
                 )
         if self.particles == 1 and not np.isfinite(log_likelihood[0]):
+            options = np.vstack([bs_log[:1], det.log_weight, born.log_weight[:1]])
+            reasons = [
+                _unexplained(p, k, clusters, states[0], j, len(store))
+                for j in np.flatnonzero(~np.isfinite(options).any(axis=0)).tolist()
+            ]
             raise FilterError(
                 f"step {k}: no association of its {n_clusters} clusters is possible "
-                f"(sizes {clusters.size.tolist()}); check the likelihood table and the clutter model"
+                f"(sizes {clusters.size.tolist()}): {'; '.join(reasons) or 'no joint assignment'}; "
+                "check the likelihood table and the clutter model"
             )
         self._materialise(k, single, general, miss, det, born, clusters, states, scatter)
         self.last = UpdateStats(
@@ -577,6 +583,44 @@ def _rows_of(keys: Index, table: Index, existence: Array, min_existence: float) 
     alive = rows >= 0
     alive[alive] = existence[rows[alive]] >= min_existence
     return np.where(alive, rows, -1)
+
+
+def _unexplained(params: PmbmParams, k: int, clusters: StepClusters, state: Array, j: int, rows: int) -> str:
+    """What cannot explain cluster j of step k at ``state`` (every option's weight is 0): the
+    BS, the landmarks, clutter and a newborn, with the factor that is 0 for each type."""
+    size = int(clusters.size[j])
+    if params.bs_detection_probability(k) == 0:
+        bs = "the LOS is known blocked"
+    elif params.variant == "all-paths" and not np.isfinite(params.likelihood["BS"].log_size(size)):
+        bs = f"the BS row has {params.likelihood['BS'].min_paths} path"
+    else:
+        bs = "its weight underflows"
+    paths = clusters.pairs(np.array([j]), np.array([0]), None)
+    why = []
+    for kind in params.types:
+        terms = birth_terms(params, kind, paths, state[None])
+        zero = [
+            name
+            for name, value in (
+                ("its VA is at the BS", terms.away),
+                ("not visible", terms.visibility),
+                (f"|Z| = {size} impossible", terms.size),
+                ("d̂ underflows", terms.diffuse),
+            )
+            if not np.isfinite(value[0])
+        ]
+        why.append(f"{kind}: {', '.join(zero) or 'underflows'}")
+    clutter = (
+        "not clutter (it has several paths)"
+        if params.log_clutter(clusters.size[j : j + 1])[0] == -math.inf
+        else ""
+    )
+    parts = [f"not the BS ({bs})", f"none of the {rows} landmarks' detections" if rows else "", clutter]
+    return (
+        f"cluster {j} ({size} paths, first TOA {clusters.first[j, 0]:.2f} m) is "
+        + ", ".join(x for x in parts if x)
+        + f", and no newborn ({'; '.join(why)})"
+    )
 
 
 def _cost_matrices(
