@@ -181,7 +181,8 @@ class Scenario:
     world's defaults); ``phy_table`` is the ``[phy]`` table as read, which the physical layer
     validates and resolves (:func:`slam5g.phy.config.phy_config`): this floor cannot import it;
     ``raytrace_table``, the ``[raytrace]`` table as read, likewise
-    (:func:`slam5g.phy.raytrace.raytrace_config`).
+    (:func:`slam5g.phy.raytrace.raytrace_config`); ``file``, the TOML file the scenario was read
+    from (None when made in code), from whose folder a relative ``[raytrace] scene`` resolves.
     """
 
     name: str
@@ -196,6 +197,7 @@ class Scenario:
     estimator_table: dict[str, Any] = field(default_factory=dict, hash=False)
     phy_table: dict[str, Any] = field(default_factory=dict, hash=False)
     raytrace_table: dict[str, Any] = field(default_factory=dict, hash=False)
+    file: str | None = field(default=None, compare=False, hash=False)
 
     @property
     def bs(self) -> Array:
@@ -465,7 +467,7 @@ def parse_scenario(data: Any, file: str) -> Scenario:
 
 def read_scenario(path: str | Path) -> Scenario:
     """Read and validate a scenario TOML file."""
-    return parse_scenario(load_toml(path), str(path))
+    return replace(parse_scenario(load_toml(path), str(path)), file=str(path))
 
 
 def _surface_to_dict(surface: Surface) -> dict[str, Any]:

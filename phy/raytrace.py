@@ -114,8 +114,14 @@ def parse_raytrace(value: Any, place: Place, base_dir: str | None = None) -> Ray
     scene = data.get("scene")
     if scene is not None:
         scene = text(scene, place.at("scene"))
+        written = scene
         if base_dir is not None and not os.path.isabs(scene):
             scene = os.path.join(base_dir, scene)
+        if not os.path.isfile(scene):
+            place.at("scene").fail(
+                written,
+                f"a Mitsuba/Sionna scene file, relative to the scenario file's folder ({scene} is none)",
+            )
     materials = table(data.get("materials", {}), place.at("materials"))
     for name, kind in materials.items():
         text(kind, place.at("materials").at(name), MATERIAL_TYPES)
@@ -143,7 +149,9 @@ def parse_raytrace(value: Any, place: Place, base_dir: str | None = None) -> Ray
 
 def raytrace_config(scenario: Scenario, file: str | None = None) -> RaytraceConfig:
     """The scenario's ``[raytrace]`` table, validated; a relative ``scene`` is taken relative to
-    the folder of ``file`` (the scenario file), when given."""
+    the folder of ``file`` (default: the file the scenario was read from, else the working
+    folder), and a missing scene file is an error naming the scenario file."""
+    file = file or scenario.file
     base_dir = os.path.dirname(os.path.abspath(file)) if file else None
     return parse_raytrace(
         scenario.raytrace_table, Place(file or f"scenario {scenario.name!r}").at("raytrace"), base_dir

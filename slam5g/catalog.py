@@ -5,6 +5,7 @@ report ``<name>-calibration-report.json``; docs/calibration.md §The paper scena
 from __future__ import annotations
 
 import tomllib
+from dataclasses import replace
 from importlib import resources
 from pathlib import Path
 
@@ -33,8 +34,9 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
                 "argument", "SCENARIO", repr(text), f"a TOML file or one of {', '.join(shipped_names())}"
             )
         with resources.as_file(resources.files("slam5g") / "scenarios" / f"{text}.toml") as path:
-            return checked(parse_scenario(load_toml(path), f"{text}.toml"), f"{text}.toml")
-    return checked(parse_scenario(load_toml(text), text), text)
+            scenario = parse_scenario(load_toml(path), f"{text}.toml")
+            return checked(replace(scenario, file=str(path)), f"{text}.toml")
+    return checked(replace(parse_scenario(load_toml(text), text), file=text), text)
 
 
 def checked(scenario: Scenario, file: str) -> Scenario:
