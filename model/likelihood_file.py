@@ -132,10 +132,10 @@ class Provenance:
     Attributes
     ----------
     scenario : the scenario's name.
-    channel : ``table`` or ``phy``.
+    channel : ``table``, ``phy`` or ``sionna``.
     seeds : the seeds, ``A:B``.
     positions : random vehicle positions per seed beside the trajectory.
-    phy : the fingerprint of the radio configuration (``phy`` channel), else None.
+    phy : the fingerprint of the radio configuration (``phy`` and ``sionna`` channels), else None.
     report : the calibration report's file name, beside the table.
     version : the slam5g version that calibrated it.
     estimate : how the Gaussians were fitted: ``moments`` (mean, std) or ``robust`` (median,
@@ -159,9 +159,9 @@ class Provenance:
 def parse_provenance(value: Any, place: Place) -> Provenance:
     """The ``[calibration]`` table, validated."""
     data = table(value, place, PROVENANCE_FIELDS)
-    channel = text(entry(data, "channel", place), place.at("channel"), ("table", "phy"))
+    channel = text(entry(data, "channel", place), place.at("channel"), ("table", "phy", "sionna"))
     phy = None
-    if channel == "phy":
+    if channel != "table":
         phy = text(entry(data, "phy", place), place.at("phy"))
         if len(phy) != 16 or any(c not in "0123456789abcdef" for c in phy):
             place.at("phy").fail(phy, "16 hexadecimal digits (a radio configuration's fingerprint)")

@@ -1,10 +1,11 @@
 """``slam5g calibrate``: a likelihood table fitted to labelled channel-estimator output
 (docs/calibration.md §Runs; paper §V-B, Figs. 3-5, Table I).
 
-A *run* is one seed of a scenario through a channel (``phy``, the physical layer, or ``table``,
-the Table I generator: the round trip): the seed's true trajectory and its steps, then
-``positions`` random vehicle states in the trajectory's area (numbered after the last step, so
-no LOS blockage applies), all on the simulator stream of the seed.  Each run's records
+A *run* is one seed of a scenario through a channel (``phy``, the physical layer; ``sionna``, the
+same on ray-traced paths; or ``table``, the Table I generator: the round trip): the seed's true
+trajectory and its steps, then ``positions`` random vehicle states in the trajectory's area
+(numbered after the last step, so no LOS blockage applies), all on the simulator stream of the
+seed.  Each run's records
 (:mod:`slam5g.phy.statistics`) are written as JSON by a Dask worker, atomically, under
 ``WORK/trials/<run>/records.json`` with the run's identity (a hash of the scenario document,
 channel, positions, seed and version): an interrupted calibration resumes, and a record of
@@ -16,6 +17,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import re
 import traceback
 from collections.abc import Sequence
@@ -103,19 +105,24 @@ def labelled_steps(
     scenario: Scenario, channel: str, seed: int, positions: int
 ) -> list[tuple[Step, np.ndarray]]:
     """The run's labelled steps with their true states (module docstring): for the ``phy``
-    channel the same steps ``slam5g simulate --channel phy`` makes of the seed, for ``table``
-    those of the Table I generator."""
+    (``sionna``) channel the same steps ``slam5g simulate --channel phy`` (``sionna``) makes of
+    the seed, for ``table`` those of the Table I generator."""
     rng = seed_stream(seed, SIMULATOR_STREAM)
     trajectory = true_trajectory(scenario, rng)
-    if channel == "phy":
+    if channel in ("phy", "sionna"):
         from slam5g.phy.config import phy_config
         from slam5g.phy.simulate import phy_step
 
         phy = phy_config(scenario)
         purity = LabelParams().min_purity
+        options: dict[str, Any] = {}
+        if channel == "sionna":
+            from slam5g.phy.raytrace import raytrace_config, raytrace_source
+
+            scenario, options["paths_of"] = raytrace_source(scenario, phy, raytrace_config(scenario))
 
         def make(k: int, state: np.ndarray) -> tuple[Step, np.ndarray, tuple[bool, ...]]:
-            done = phy_step(scenario, phy, k, state, rng)
+            done = phy_step(scenario, phy, k, state, rng, **options)
             return done.step(), state, tuple(p >= purity for p in done.purity)
     elif channel == "table":
         params = SimulatorParams()
@@ -124,7 +131,7 @@ def labelled_steps(
             step = simulate_step(k, state, scenario, rng, params)
             return step, state, (True,) * len(step.clusters)
     else:
-        raise UsageError(f"--channel: found {channel!r}, expected phy or table")
+        raise UsageError(f"--channel: found {channel!r}, expected phy, sionna or table")
     out = []
     with threadpool_limits(limits=1, user_api="blas"):  # see slam5g.phy.simulate
         for k, state in enumerate(trajectory, start=1):
@@ -334,6 +341,14 @@ def run_calibrate(
             f"--seeds: {len(request.seeds)} seed, expected at least 2 (intervals resample seeds)"
         )
     doc = scenario_to_dict(request.scenario)
+    types = scenario_types(request.scenario)
+    if request.channel == "sionna":  # the workers parse the document: the scene by its full path
+        from slam5g.phy.raytrace import raytrace_config, raytraced_scenario
+
+        config = raytrace_config(request.scenario)
+        if config.scene is not None:
+            doc["raytrace"] = {**doc["raytrace"], "scene": os.path.abspath(config.scene)}
+            types = scenario_types(raytraced_scenario(request.scenario, config)[0])
     runs = [
         CalibrationRun(request.scenario_name, doc, seed, request.channel, request.positions)
         for seed in request.seeds
@@ -359,7 +374,7 @@ def run_calibrate(
         raise RuntimeError(f"calibrate: records of {', '.join(missing)} are missing after the runs")
     phy = None
     fingerprint = None
-    if request.channel == "phy":
+    if request.channel in ("phy", "sionna"):
         from slam5g.phy.config import phy_config, phy_fingerprint, phy_record
 
         config = phy_config(request.scenario)
@@ -379,7 +394,7 @@ def run_calibrate(
         [r for r in records if r is not None],
         request.resamples,
         rng,
-        scenario_types(request.scenario),
+        types,
         request.estimate,
     )
     write_calibration(result, provenance, phy, request.scenario, request.table, request.report)

@@ -539,8 +539,9 @@ def build_parser() -> argparse.ArgumentParser:
     cal.add_argument(
         "--channel",
         default="phy",
-        choices=("phy", "table"),
-        help="phy: the physical layer (default); table: the Table I generator (the round trip)",
+        choices=("phy", "sionna", "table"),
+        help="phy: the physical layer (default); sionna: the same on ray-traced paths (the raytrace "
+        "extra); table: the Table I generator (the round trip)",
     )
     cal.add_argument("--out", required=True, metavar="TABLE.toml", help="likelihood table to write")
     cal.add_argument(

@@ -207,7 +207,7 @@ def radio_mismatch(table: LikelihoodTable, radio: str | None) -> str | None:
     made = table.provenance
     if made is None or radio is None:
         return None
-    calibrated = "table" if made.channel == "table" else f"phy:{made.phy}"
+    calibrated = "table" if made.channel == "table" else f"{made.channel}:{made.phy}"
     if calibrated == radio:
         return None
     describe = {"table": "the Table I generator"}

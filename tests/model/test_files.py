@@ -130,6 +130,10 @@ def test_a_calibrated_likelihood_file_says_where_it_came_from(tmp_path):
     path.write_text(head + fields + 'channel = "phy"\nphy = "8f5e5dc8708181bf"\n')
     provenance = read_likelihood(path).provenance
     assert provenance.channel == "phy" and provenance.phy == "8f5e5dc8708181bf" and provenance.seeds == "0:20"
+    path.write_text(head + fields + 'channel = "sionna"\nphy = "8f5e5dc8708181bf"\n')
+    traced = read_likelihood(path).provenance
+    assert traced.channel == "sionna" and traced.phy == "8f5e5dc8708181bf"
+    path.write_text(head + fields + 'channel = "phy"\nphy = "8f5e5dc8708181bf"\n')
     assert (
         parse_likelihood_file({"format": "slam5g-likelihood/1", "calibration": provenance.to_table()}, "x")[1]
         == provenance
@@ -137,7 +141,7 @@ def test_a_calibrated_likelihood_file_says_where_it_came_from(tmp_path):
     for extra, message in (
         ('channel = "phy"\nphy = "xyz"\n', "calibration, phy: found 'xyz', expected 16 hexadecimal digits"),
         ('channel = "table"\nphy = "8f5e5dc8708181bf"\n', "expected no radio fingerprint for the table"),
-        ('channel = "sionna"\n', "calibration, channel: found 'sionna', expected one of table, phy"),
+        ('channel = "ray"\n', "calibration, channel: found 'ray', expected one of table, phy, sionna"),
     ):
         path.write_text(head + fields + extra)
         with pytest.raises(FormatError, match=message):

@@ -311,3 +311,16 @@ def test_the_shipped_tables_are_the_paper_scenarios_radio():
         FormatError, match="--likelihood-table: found 'kim2020', expected a TOML file or one of"
     ):
         load_likelihood_table("kim2020")
+
+
+def test_a_table_calibrated_on_traced_paths_fits_only_traced_measurements_of_its_radio():
+    from slam5g.model.likelihood import TABLE_I
+    from slam5g.model.likelihood_file import LikelihoodTable, Provenance
+    from slam5g.pipeline import radio_mismatch
+
+    made = Provenance("street-canyon", "sionna", "0:2", 0, "8f5e5dc8708181bf", "r.json", "0")
+    table = LikelihoodTable(TABLE_I, made, "t.toml")
+    assert radio_mismatch(table, "sionna:8f5e5dc8708181bf") is None
+    assert "calibrated on sionna:8f5e5dc8708181bf, these measurements come from phy:8f5e5dc8708181bf" in (
+        radio_mismatch(table, "phy:8f5e5dc8708181bf")
+    )

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import replace
 
+import numpy as np
 import pytest
 
 from slam5g.catalog import load_likelihood_table, load_scenario
@@ -36,3 +37,19 @@ def test_known_vehicle_mapping_of_the_traced_paper_scenario_finds_every_wall_and
     metrics = evaluate(run_filter(request, m, "all-paths"), "known")
     assert all(t is not None and t <= 10 for t in metrics["time_to_map"].values()), metrics["time_to_map"]
     assert metrics["type_accuracy"] == 1.0
+
+
+def test_calibration_steps_on_the_sionna_channel_are_those_simulate_makes():
+    """``calibrate --channel sionna`` labels the same traced steps ``simulate --channel sionna``
+    makes of the seed (docs/calibration.md §Runs): same clusters, paths (to BLAS rounding: the
+    calibration pins BLAS to one thread) and labels."""
+    from slam5g.calibrate import labelled_steps
+
+    scenario = replace(load_scenario("paper").truncated(2), raytrace_table={"samples": 20_000})
+    m, _ = simulate_measurements(scenario, 3, "sionna")
+    steps = labelled_steps(scenario, "sionna", 3, 0)
+    assert len(steps) == 2
+    for (step, _, _), want in zip(steps, m.steps, strict=True):
+        assert [c.source for c in step.clusters] == [c.source for c in want.clusters]
+        for got, expected in zip(step.clusters, want.clusters, strict=True):
+            np.testing.assert_allclose(got.paths, expected.paths, rtol=1e-12, atol=1e-12)
