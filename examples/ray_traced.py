@@ -7,8 +7,9 @@ façades typed by material) with the vehicle driving along the street.  Per scen
 the physical layer makes the measurements of one seed, then with the calibrated table (``paper``)
 and all paths: the PMBM map filter along the true trajectory (mapping), the particle SLAM filter
 and the GTSAM smoother of its best hypothesis.  Printed and written to ``OUT/ray-traced.md``:
-walls mapped and their types, time to map, mean and final GOSPA, the vehicle position MAE, and
-the share of clusters labelled clutter (multi-bounce and ground paths are unmodelled).
+walls mapped and their types, time to map, mean and final GOSPA, the vehicle position MAE, the
+share of clusters labelled clutter (multi-bounce and ground paths are unmodelled) and the walls
+seen (those some cluster is labelled with: GOSPA counts the others as missed).
 
     python examples/ray_traced.py [--scenes paper,canyon] [--depths 1,2] [--steps K]
         [--particles 200] [--samples 20000] [--seed 0] [--out ray-traced]
@@ -92,6 +93,7 @@ def run_one(scenario: Scenario, label: str, channel: str, args: argparse.Namespa
         "scene": label,
         "channel": channel,
         "walls": len(scenario.surfaces),
+        "walls seen": len({s for s in sources if s not in (None, "BS", "clutter")}),
         "clusters per step": len(sources) / len(m.steps),
         "clutter share": float(np.mean([s == "clutter" for s in sources])) if sources else 0.0,
         "simulate s/step": simulated / len(m.steps),
