@@ -610,11 +610,9 @@ def _unexplained(params: PmbmParams, k: int, clusters: StepClusters, state: Arra
             if not np.isfinite(value[0])
         ]
         why.append(f"{kind}: {', '.join(zero) or 'underflows'}")
-    clutter = (
-        "not clutter (it has several paths)"
-        if params.log_clutter(clusters.size[j : j + 1])[0] == -math.inf
-        else ""
-    )
+    clutter = ""
+    if params.log_clutter(clusters.size[j : j + 1])[0] == -math.inf:
+        clutter = f"not clutter ({'it has several paths' if size > 1 else 'the clutter rate is 0'})"
     parts = [f"not the BS ({bs})", f"none of the {rows} landmarks' detections" if rows else "", clutter]
     return (
         f"cluster {j} ({size} paths, first TOA {clusters.first[j, 0]:.2f} m) is "
