@@ -10,8 +10,11 @@ truth and the bounds (docs/bounds.md §Who computes bounds).
 
 from __future__ import annotations
 
+import multiprocessing as mp
 import resource
+import signal
 import time
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -28,6 +31,7 @@ from slam5g.backend.estimate import (
     StepEstimate,
 )
 from slam5g.frontend.hypotheses import BEST, Selection
+from slam5g.frontend.islands import IslandRun, island_sizes, pooled
 from slam5g.frontend.params import PmbmParams
 from slam5g.frontend.particles import ParticleParams, ParticleSlam
 from slam5g.frontend.pmbm import Landmark, PmbmFilter
@@ -120,6 +124,7 @@ def filter_slam(
     config: dict[str, Any] | None = None,
     progress: bool = False,
     selection: Selection = BEST,
+    processes: int = 1,
 ) -> Estimate:
     """Run the Rao-Blackwellised particle SLAM filter on ``measurements``.
 
@@ -130,30 +135,125 @@ def filter_slam(
     ancestral trajectories of the final particles and the final map.  ``filter_run`` holds each
     step's heaviest (particle, global hypothesis) pair, for the online smoother, and the pairs of
     the last step that ``selection`` asks the smoother to refine (heaviest first).
+
+    With ``particles.islands`` W > 1 the particles form W islands (:mod:`slam5g.frontend.islands`)
+    on the seed streams ``rng.spawn(W)``, run in up to ``processes`` forked processes (one
+    after another with 1, where fork is unavailable, or inside a daemonic worker process); the
+    estimates are the same for every ``processes``.  A step's time is then the longest island's
+    when they run in processes, else their sum.
     """
     check_measurements(measurements, estimator)
     start = time.perf_counter()
+    if particles.islands == 1:
+        run = run_island(measurements, estimator, params, particles, rng, selection, progress)
+        steps, selected = run.steps, list(run.hypotheses)
+        trajectory, trajectory_cov, seconds = run.trajectory, run.trajectory_cov, run.seconds
+    else:
+        runs, parallel = run_islands(
+            measurements, estimator, params, particles, rng, selection, progress, processes
+        )
+        steps, selected, trajectory, trajectory_cov = pooled(runs, selection)
+        seconds = tuple((np.max if parallel else np.sum)([r.seconds for r in runs], axis=0).tolist())
+    total = time.perf_counter() - start
+    extra = {"islands": particles.islands} if particles.islands > 1 else {}
+    return Estimate(
+        backend="filter",
+        likelihood=params.variant,
+        config={**(config or {}), "particles": particles.particles, "proposal": particles.proposal, **extra},
+        steps=tuple(
+            StepEstimate(out.k, out.mean, out.cov, map_entries(out.map), dt)
+            for out, dt in zip(steps, seconds, strict=True)
+        ),
+        final=FinalEstimate(trajectory, trajectory_cov, map_entries(steps[-1].map)),
+        runtime=Runtime(total, peak_memory_mb()),
+        filter_run=FilterRun(
+            tuple(out.best for out in steps),
+            tuple(selected),
+            tuple(
+                StepDiagnostics(out.k, out.ess, out.resampled, out.degenerate, out.proposal_paths)
+                for out in steps
+            ),
+        ),
+    )
+
+
+def run_island(
+    measurements: Measurements,
+    estimator: EstimatorConfig,
+    params: PmbmParams,
+    particles: ParticleParams,
+    rng: np.random.Generator,
+    selection: Selection = BEST,
+    progress: bool = False,
+) -> IslandRun:
+    """One :class:`~slam5g.frontend.particles.ParticleSlam` over all steps, as plain data; its
+    ``hypotheses`` are the ``selection`` of the last step."""
     slam = ParticleSlam.from_config(estimator, params, particles, rng)
-    steps, diagnostics, best = [], [], []
+    steps, states, log_weights, seconds = [], [], [], []
     for step in tqdm(
         measurements.steps, desc=f"SLAM {params.variant}", unit="step", disable=not progress, leave=False
     ):
         t0 = time.perf_counter()
-        out = slam.step(step.k, step_clusters(measurements, step.k))
-        steps.append(StepEstimate(step.k, out.mean, out.cov, map_entries(out.map), time.perf_counter() - t0))
-        best.append(out.best)
-        diagnostics.append(
-            StepDiagnostics(step.k, out.ess, out.resampled, out.degenerate, out.proposal_paths)
-        )
-    selected = slam.hypotheses(selection)
+        steps.append(slam.step(step.k, step_clusters(measurements, step.k)))
+        seconds.append(time.perf_counter() - t0)
+        states.append(slam.states)
+        log_weights.append(slam.log_weights)
+    hypotheses = slam.hypotheses(selection)
     trajectory, trajectory_cov = slam.trajectory()
-    total = time.perf_counter() - start
-    return Estimate(
-        backend="filter",
-        likelihood=params.variant,
-        config={**(config or {}), "particles": particles.particles, "proposal": particles.proposal},
-        steps=tuple(steps),
-        final=FinalEstimate(trajectory, trajectory_cov, steps[-1].map),
-        runtime=Runtime(total, peak_memory_mb()),
-        filter_run=FilterRun(tuple(best), tuple(selected), tuple(diagnostics)),
+    return IslandRun(
+        tuple(steps),
+        tuple(states),
+        tuple(log_weights),
+        tuple(hypotheses),
+        np.array(slam.paths),
+        slam.log_weights,
+        trajectory,
+        trajectory_cov,
+        tuple(seconds),
     )
+
+
+def run_islands(
+    measurements: Measurements,
+    estimator: EstimatorConfig,
+    params: PmbmParams,
+    particles: ParticleParams,
+    rng: np.random.Generator,
+    selection: Selection,
+    progress: bool,
+    processes: int,
+) -> tuple[list[IslandRun], bool]:
+    """The islands of :func:`filter_slam` (each with every distinct pair of the last step that
+    ``selection.every_particle`` admits, for the pooled selection), and whether they ran in
+    processes.  The inputs reach the workers by fork (the likelihood table does not pickle)."""
+    sizes = island_sizes(particles.particles, particles.islands)
+    jobs = [
+        (replace(particles, particles=n, islands=1), stream, progress and i == 0)
+        for i, (n, stream) in enumerate(zip(sizes, rng.spawn(len(sizes)), strict=True))
+    ]
+    inputs = (measurements, estimator, params, Selection(None, selection.every_particle))
+    count = min(processes, len(jobs))
+    if count <= 1 or "fork" not in mp.get_all_start_methods() or mp.current_process().daemon:
+        return [run_island(*inputs[:3], p, stream, inputs[3], show) for p, stream, show in jobs], False
+    pool = mp.get_context("fork").Pool(count, initializer=_inherit, initargs=(inputs,))
+    try:  # a Ctrl-C (or an error) stops the workers at once
+        return pool.map(_island_inherited, jobs, chunksize=1), True
+    finally:
+        pool.terminate()
+        pool.join()
+
+
+#: The inputs of :func:`run_islands`' worker processes (set by :func:`_inherit` in each).
+_INHERITED: list[tuple[Measurements, EstimatorConfig, PmbmParams, Selection]] = []
+
+
+def _inherit(inputs: tuple[Measurements, EstimatorConfig, PmbmParams, Selection]) -> None:
+    """A worker's start: its inputs, and SIGINT ignored (the parent handles a Ctrl-C)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _INHERITED[:] = [inputs]
+
+
+def _island_inherited(job: tuple[ParticleParams, np.random.Generator, bool]) -> IslandRun:
+    measurements, estimator, params, selection = _INHERITED[0]
+    particles, rng, progress = job
+    return run_island(measurements, estimator, params, particles, rng, selection, progress)

@@ -74,6 +74,10 @@ class ParticleParams:
         particles in this many threads (docs/particles.md §Speed); the result does not depend
         on it.  1 by default: on the shared two-core machine two threads showed no consistent
         gain over one (docs/particles.md §Speed), and sweeps run one trial per core.
+    islands : W: the particles form W independent sub-filters on their own seed streams, pooled
+        by their evidence (:mod:`slam5g.frontend.islands`, docs/particles.md §Islands), which can
+        run in W processes (:func:`slam5g.backend.filtering.filter_slam`).  1 (the default):
+        one filter, the estimates of the code before islands bit for bit.
     """
 
     particles: int = 2000
@@ -87,10 +91,16 @@ class ParticleParams:
     proposal_min_type_weight: float = 0.99
     proposal_iterations: int = 2
     threads: int = 1
+    islands: int = 1
 
     def __post_init__(self) -> None:
         if self.particles < 1:
             raise ValueError(f"ParticleParams: particles is {self.particles}, expected >= 1")
+        if not 1 <= self.islands <= self.particles:
+            raise ValueError(
+                f"ParticleParams: islands is {self.islands}, expected 1 <= islands <= particles "
+                f"({self.particles})"
+            )
         if self.threads < 1:
             raise ValueError(f"ParticleParams: threads is {self.threads}, expected >= 1")
         if self.proposal not in ("informed", "bootstrap"):
@@ -111,6 +121,9 @@ class SlamStep:
     ess : effective sample size; resampled : whether the step resamples (applied at the start
         of the next step); degenerate : whether every particle's likelihood vanished (the
         weights were then reset); proposal_paths : mean number of paths the proposal used.
+    log_evidence : log Ẑ_k = log Σ_n ω̄_n^{k-1} Σ_h l^{n,h} N(s_n; m_n, C_n) / q(s_n), the step's
+        estimate of log p(Z_k | Z_{1:k-1}) (ω̄ the normalised weights after the last resampling;
+        -inf when degenerate): what weighs an island (docs/particles.md §Islands).
     """
 
     k: int
@@ -122,6 +135,13 @@ class SlamStep:
     resampled: bool
     degenerate: bool
     proposal_paths: float
+    log_evidence: float = -math.inf
+
+
+def log_total(log_weights: Array) -> float:
+    """log Σ_n exp(log_weights_n), NaNs counting as -inf; -inf when no weight is finite."""
+    log_w = np.where(np.isnan(log_weights), -np.inf, log_weights)
+    return float(logsumexp(log_w)) if np.any(np.isfinite(log_w)) else -math.inf
 
 
 def normalise_log_weights(log_weights: Array) -> tuple[Array, bool]:
@@ -130,10 +150,10 @@ def normalise_log_weights(log_weights: Array) -> tuple[Array, bool]:
     NaNs count as -inf; when every weight is -inf (every particle's likelihood vanished) the
     weights are reset to uniform and ``True`` is returned, so that nothing downstream sees NaN.
     """
-    log_w = np.where(np.isnan(log_weights), -np.inf, log_weights)
-    if not np.any(np.isfinite(log_w)):
-        return np.full(len(log_w), -math.log(len(log_w))), True
-    return log_w - logsumexp(log_w), False
+    total = log_total(log_weights)
+    if total == -math.inf:
+        return np.full(len(log_weights), -math.log(len(log_weights))), True
+    return np.where(np.isnan(log_weights), -np.inf, log_weights) - total, False
 
 
 def systematic_resample(weights: Array, rng: np.random.Generator) -> Index:
@@ -275,7 +295,9 @@ class ParticleSlam:
         states = with_estimated(template, drawn)
         self.map.predict()
         log_likelihood = self.map.update(k, clusters, states)
-        self.log_weights, degenerate = normalise_log_weights(self.log_weights + log_likelihood + correction)
+        unnormalised = self.log_weights + log_likelihood + correction
+        self.log_weights, degenerate = normalise_log_weights(unnormalised)
+        log_evidence = log_total(unnormalised)
         if degenerate:
             warnings.warn(
                 f"step {k}: every particle's likelihood vanished; weights reset to uniform",
@@ -302,6 +324,7 @@ class ParticleSlam:
             resample,
             degenerate,
             float(np.mean(used)),
+            log_evidence,
         )
 
     def hypotheses(self, selection: Selection = BEST) -> list[Hypothesis]:
