@@ -129,6 +129,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     from slam5g.pipeline import BACKENDS_AVAILABLE, BACKENDS_DEFAULT, RunRequest, run, summary
 
     table = args.likelihood_table  # "" is a name to refuse, not "no table"
+    if args.islands > args.particles:
+        raise UsageError(f"--islands: found {args.islands}, expected at most --particles ({args.particles})")
 
     request = RunRequest(
         scenario=load_scenario(args.scenario),
@@ -150,6 +152,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         outliers=args.outliers,
         max_leaves=args.max_leaves,
         workers=args.workers,
+        islands=args.islands,
     )
     metrics = run(request, progress=sys.stderr.isatty())
     print(f"{args.out}: results of scenario {request.scenario.name!r}, seed {args.seed}")
@@ -488,6 +491,13 @@ def build_parser() -> argparse.ArgumentParser:
         default=default_cores(),
         help="processes: the likelihoods run at the same time, one per process; the results do not "
         f"depend on it (default {default_cores()}: this machine's cores, at most 2)",
+    )
+    run.add_argument(
+        "--islands",
+        type=_positive,
+        default=1,
+        help="the particle filter as W independent islands pooled by their evidence, in up to "
+        "--workers processes when one likelihood runs (default 1: one filter)",
     )
     run.add_argument("--out", default="slam5g-out", help="output folder (default slam5g-out)")
     run.set_defaults(run=cmd_run)

@@ -83,6 +83,7 @@ class RunRequest:
     hybrid_online: bool = True
     workers: int = 1
     threads: int = 1
+    islands: int = 1
 
     @property
     def estimator_config(self) -> EstimatorConfig:
@@ -223,11 +224,16 @@ def most_clusters(measurements: Measurements) -> int:
 
 
 def run_filter(
-    request: RunRequest, measurements: Measurements, likelihood: str, progress: bool = False
+    request: RunRequest,
+    measurements: Measurements,
+    likelihood: str,
+    progress: bool = False,
+    processes: int = 1,
 ) -> Estimate:
     """The filter run of one likelihood variant: the PMBM map filter along the true trajectory
-    (``known_vehicle``, an oracle) or the particle SLAM filter, on the estimator stream of the
-    variant; with the truth and its bound attached when the measurements carry the truth."""
+    (``known_vehicle``, an oracle) or the particle SLAM filter (``request.islands`` islands in
+    up to ``processes`` processes), on the estimator stream of the variant; with the truth and
+    its bound attached when the measurements carry the truth."""
     estimator = request.estimator_config
     params = PmbmParams.from_config(estimator, likelihood)
     check_memory(
@@ -259,11 +265,12 @@ def run_filter(
             measurements,
             estimator,
             params,
-            ParticleParams(particles=request.particles, threads=request.threads),
+            ParticleParams(particles=request.particles, threads=request.threads, islands=request.islands),
             seed_stream(request.seed, ESTIMATOR_STREAM[likelihood]),
             config,
             progress=progress,
             selection=request.hypotheses,
+            processes=processes,
         )
     return with_truth(estimate, measurements, request.scenario, estimator)
 
@@ -456,15 +463,17 @@ def estimate_all(
     With ``request.workers`` >= 2 and more than one variant, the variants run at the same time
     in up to ``workers`` forked processes (each variant's filter, smoothers and bounds in one
     process; the request and the measurements are inherited, the estimates come back as plain
-    data); otherwise, or where processes cannot be forked, one after another in this process.
+    data); otherwise, or where processes cannot be forked, one after another in this process,
+    each filter's ``request.islands`` islands then in up to ``workers`` processes (so that no
+    more than ``workers`` processes compute at once; docs/particles.md §Islands).
     The filter runs with ``request.threads`` threads (docs/particles.md §Speed).  Each variant
-    has its own seed stream and the threads do not change a number, so the estimates are the
-    same whatever ``workers`` and ``threads``; only the times differ.
+    has its own seed stream, each island its own, and the threads do not change a number, so the
+    estimates are the same whatever ``workers`` and ``threads``; only the times differ.
     """
     variants = request.likelihoods
     processes = min(request.workers, len(variants))
     if processes <= 1 or "fork" not in mp.get_all_start_methods():
-        return [estimate_variant(request, measurements, v, progress) for v in variants]
+        return [estimate_variant(request, measurements, v, progress, request.workers) for v in variants]
     particles = 1 if request.known_vehicle else request.particles
     check_memory(
         particles * processes, most_clusters(measurements), f"--particles with --workers {processes}"
@@ -499,12 +508,16 @@ def _estimate_inherited(likelihood: str, progress: bool) -> list[Estimate]:
 
 
 def estimate_variant(
-    request: RunRequest, measurements: Measurements, likelihood: str, progress: bool = False
+    request: RunRequest,
+    measurements: Measurements,
+    likelihood: str,
+    progress: bool = False,
+    processes: int = 1,
 ) -> list[Estimate]:
-    """The estimates of one likelihood variant: the filter run (when the filter is asked for),
-    then the smoother's ranks and the hybrid smoother of its hypothesis (unless the vehicle
-    is known)."""
-    filtered = run_filter(request, measurements, likelihood, progress)
+    """The estimates of one likelihood variant: the filter run (its islands in up to
+    ``processes`` processes; when the filter is asked for), then the smoother's ranks and the
+    hybrid smoother of its hypothesis (unless the vehicle is known)."""
+    filtered = run_filter(request, measurements, likelihood, progress, processes)
     runs = []
     if "filter" in request.backends:
         runs.append(filtered)

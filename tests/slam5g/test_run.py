@@ -191,6 +191,21 @@ def test_workers_change_no_result(tmp_path):
     assert len(docs["1"]) == 5 and docs["1"] == docs["2"]
 
 
+def test_islands_run_in_the_workers_and_change_no_result(tmp_path, capsys):
+    # one likelihood: --workers 2 runs its two islands in two processes (the islands' maths:
+    # tests/frontend/test_islands.py); the files are those of the islands in turn
+    args = ["run", "paper", "--particles", "20", "--steps", "3", "--seed", "3", "--likelihood", "all-paths"]
+    docs = {}
+    for workers in ("1", "2"):
+        out = tmp_path / workers
+        assert main([*args, "--islands", "2", "--workers", workers, "--out", str(out)]) == 0
+        files = sorted(p for p in out.glob("*.json") if p.name != "slam5g-outputs.json")
+        docs[workers] = {p.name: _untimed(json.loads(p.read_text())) for p in files}
+    assert docs["1"] == docs["2"] and docs["1"]["result-filter-all-paths.json"]["config"]["islands"] == 2
+    assert main([*args, "--particles", "2", "--islands", "3", "--out", str(tmp_path / "x")]) == 2
+    assert "--islands: found 3, expected at most --particles (2)" in capsys.readouterr().err
+
+
 def _untimed(doc):
     """A result or metrics document without its times, memory, file name and version."""
     if isinstance(doc, dict):
