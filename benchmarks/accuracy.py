@@ -7,13 +7,14 @@ estimate (every step's state and covariance, the final trajectory) to a JSON fil
 whichever ``slam5g`` the interpreter has, so the same command run in an environment with an
 older checkout records the old code; ``--previous`` runs the current code with
 ``PmbmParams(batched=False)``, the previous approach to the map update; ``--threads T`` runs the
-filter on T threads (docs/particles.md §Speed; not passed on when 1, so that code without the
-option runs too).  ``compare`` prints,
+filter on T threads (docs/particles.md §Speed), ``--islands W`` as W islands in up to
+``--processes P`` processes (docs/particles.md §Islands; neither passed on when 1, so that code
+without the options runs too).  ``compare`` prints,
 per likelihood, each file's mean MAE and GOSPA with its 95 % interval (mean ± 1.96 s/√n), the
 difference of the two (paired by seed) with its interval, and how many seeds are identical.
 
     python benchmarks/accuracy.py run --seeds 0:10 [--particles 2000] [--previous] [--threads T]
-        --out FILE.json
+        [--islands W] [--processes P] --out FILE.json
     python benchmarks/accuracy.py compare OLD.json NEW.json
 """
 
@@ -31,7 +32,15 @@ import numpy as np
 LIKELIHOODS = ("all-paths", "specular")
 
 
-def run(seeds: range, particles: int, steps: int | None, previous: bool, threads: int = 1) -> dict:
+def run(
+    seeds: range,
+    particles: int,
+    steps: int | None,
+    previous: bool,
+    threads: int = 1,
+    islands: int = 1,
+    processes: int = 1,
+) -> dict:
     import slam5g
     from slam5g.model.simulate import SIMULATOR_STREAM
     from slam5g.pipeline import ESTIMATOR_STREAM
@@ -39,8 +48,17 @@ def run(seeds: range, particles: int, steps: int | None, previous: bool, threads
     scenario = slam5g.load_scenario("paper")
     if steps is not None:
         scenario = scenario.truncated(steps)
-    out: dict = {"particles": particles, "previous": previous, "threads": threads, "seeds": {}}
+    out: dict = {
+        "particles": particles,
+        "previous": previous,
+        "threads": threads,
+        "islands": islands,
+        "seeds": {},
+    }
     options = {"threads": threads} if threads > 1 else {}
+    if islands > 1:
+        options["islands"] = islands
+    extra = {"processes": processes} if islands > 1 else {}
     for seed in seeds:
         m = slam5g.simulate(scenario, slam5g.seed_stream(seed, SIMULATOR_STREAM))
         row = {}
@@ -54,6 +72,7 @@ def run(seeds: range, particles: int, steps: int | None, previous: bool, threads
                 params,
                 slam5g.ParticleParams(particles=particles, **options),
                 slam5g.seed_stream(seed, ESTIMATOR_STREAM[variant]),
+                **extra,
             )
             metrics = slam5g.evaluate(est, "accuracy", truth=m.truth)
             digest = hashlib.sha256(est.final.trajectory.tobytes())
@@ -110,6 +129,8 @@ def main() -> None:
     r.add_argument("--steps", type=int, default=None, help="the first STEPS steps only (default: all)")
     r.add_argument("--previous", action="store_true", help="PmbmParams(batched=False)")
     r.add_argument("--threads", type=int, default=1, help="the filter's threads (default 1)")
+    r.add_argument("--islands", type=int, default=1, help="the filter's islands (default 1)")
+    r.add_argument("--processes", type=int, default=1, help="processes for the islands (default 1)")
     r.add_argument("--out", type=Path, required=True)
     c = sub.add_parser("compare", help="compare two recorded runs")
     c.add_argument("old", type=Path)
@@ -119,7 +140,15 @@ def main() -> None:
         a, _, b = args.seeds.partition(":")
         if not (a.isdigit() and b.isdigit() and int(a) < int(b)):
             parser.error(f"--seeds: found {args.seeds!r}, expected A:B with A < B")
-        result = run(range(int(a), int(b)), args.particles, args.steps, args.previous, args.threads)
+        result = run(
+            range(int(a), int(b)),
+            args.particles,
+            args.steps,
+            args.previous,
+            args.threads,
+            args.islands,
+            args.processes,
+        )
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(json.dumps(result, indent=1))
     else:
