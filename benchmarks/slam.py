@@ -3,30 +3,39 @@ count, the current code beside the previous approach.
 
 For each particle count and likelihood the same workload (paper scenario, seed 1, the same
 measurements and estimator stream) runs twice, interleaved, each in a fresh process (so the
-peak memory is its own): the current code with ``--threads`` threads (default: this machine's
-cores, at most 2; docs/particles.md §Speed) and, as the baseline, the previous approach
-(``--previous``): ``threads`` (the same code on one thread, the default) or ``murty``
-(one thread and ``PmbmParams(batched=False)``: every particle through Murty's enumeration and
-the scatter points computed per pair, docs/pmbm.md §Cost).  Printed: the wall time per step,
-its ratio (the speed-up), the CPU time per step of both (all threads), the peak resident
-memory, whether the two runs' estimates are bit-identical, the position MAE (k >= 3) and the
-final GOSPA, and the current code's wall time per step by stage:
+peak memory is its own): the current code as ``--islands`` W islands in ``--processes`` P
+forked processes (default 2 and this machine's cores, at most 2; docs/particles.md §Islands),
+with ``--threads`` T threads each (default 1, docs/particles.md §Speed), and, as the baseline, the
+previous approach (``--previous``): ``filter`` (one filter of N particles in one process, the
+default) or ``murty`` (that and ``PmbmParams(batched=False)``: every particle through Murty's
+enumeration and the scatter points computed per pair, docs/pmbm.md §Cost).  Printed: the wall
+time per step, its ratio (the speed-up), the CPU time per step of both (all processes and
+threads), the peak resident memory (with islands in processes: the parent's peak plus P times
+the largest island process's, an upper bound since forked pages are shared), whether the two
+runs' estimates are bit-identical (with W > 1 they are not: another estimator, the 10-seed check
+is benchmarks/accuracy.py), the position MAE (k >= 3) and the final GOSPA, and the wall time per
+step by stage of the previous approach's run (one filter: the stages of the islands' processes
+are not visible to the parent):
 
 - proposal: the informed proposal (:func:`slam5g.frontend.proposal.informed_proposal`);
 - numerics: the batched map-update maths (detection, newborns and their Gaussians, the
   scatter points, the misdetections);
 - bookkeeping: the rest of the map update (cost matrices, the batched single assignments or
   Murty, child keys, the new store and tables);
-- resampling, and the rest of the step (weights, estimate, best pair).
+- resampling, and the rest of the step (weights, estimate, best pair);
+
+and of the current run: islands (the wall time of the island runs, in processes or in turn) and
+pooling (:func:`slam5g.frontend.islands.pooled`, in the parent).
 
 Also the scaling exponent b of time ~ N^b between the smallest and the largest count.  The
 machine's load (``os.getloadavg``) is printed with the table: on a shared machine absolute
-times are pessimistic, and threads only gain when a core is free; the interleaved ratio is the
+times are pessimistic, and processes only gain when a core is free; the interleaved ratio is the
 comparison, and ``--repeats R`` runs R interleaved pairs and keeps the fastest run of each side
 (the one least disturbed by other jobs).  ``--out DIR`` writes the table to ``DIR/slam.md`` too.
 
     python benchmarks/slam.py [--particles 100,500,2000] [--likelihood all-paths,specular]
-        [--threads T] [--previous threads|murty] [--repeats R] [--seed 1] [--steps 40] [--out DIR]
+        [--islands W] [--processes P] [--threads T] [--previous filter|murty] [--repeats R]
+        [--seed 1] [--steps 40] [--out DIR]
 """
 
 from __future__ import annotations
@@ -47,6 +56,7 @@ import numpy as np
 from slam5g.frontend.parallel import default_cores
 
 STAGES = ("proposal", "numerics", "bookkeeping", "resampling", "other")
+ISLAND_STAGES = ("islands", "pooling")
 
 
 def _timed(owner, name: str, clock: Counter, key: str) -> None:
@@ -64,9 +74,10 @@ def _timed(owner, name: str, clock: Counter, key: str) -> None:
     setattr(owner, name, wrapper)
 
 
-def run_config(args: tuple[int, str, int, int, bool, int]) -> dict:
-    particles, variant, seed, steps, batched, threads = args
+def run_config(args: tuple[int, str, int, int, bool, int, int, int]) -> dict:
+    particles, variant, seed, steps, batched, threads, islands, processes = args
     import slam5g
+    import slam5g.backend.filtering as filtering_module
     import slam5g.frontend.particles as particles_module
     import slam5g.frontend.pmbm as pmbm_module
     from slam5g.frontend.sensor import StepClusters
@@ -82,20 +93,24 @@ def run_config(args: tuple[int, str, int, int, bool, int]) -> dict:
     for name in ("map_slices", "misdetect", "detection_probabilities"):
         _timed(pmbm_module, name, clock, "numerics")
     _timed(StepClusters, "scatter_points", clock, "numerics")
+    _timed(filtering_module, "run_islands", clock, "islands")
+    _timed(filtering_module, "pooled", clock, "pooling")
 
     scenario = slam5g.load_scenario("paper").truncated(steps)
     estimator = scenario.estimator
     m = slam5g.simulate(scenario, slam5g.seed_stream(seed, SIMULATOR_STREAM))
     params = replace(slam5g.PmbmParams.from_config(estimator, variant), batched=batched)
-    t0, c0 = time.perf_counter(), time.process_time()
+    t0, c0, d0 = time.perf_counter(), time.process_time(), _children_cpu()
     est = slam5g.filter_slam(
         m,
         estimator,
         params,
-        slam5g.ParticleParams(particles=particles, threads=threads),
+        slam5g.ParticleParams(particles=particles, threads=threads, islands=islands),
         slam5g.seed_stream(seed, ESTIMATOR_STREAM[variant]),
+        processes=processes,
     )
-    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    wall = time.perf_counter() - t0
+    cpu = time.process_time() - c0 + _children_cpu() - d0
     metrics = slam5g.evaluate(est, "benchmark", truth=m.truth)
     stages = {
         "proposal": clock["proposal"],
@@ -104,17 +119,26 @@ def run_config(args: tuple[int, str, int, int, bool, int]) -> dict:
         "resampling": clock["resampling"],
     }
     stages["other"] = clock["step"] - sum(stages.values())
+    stages |= {s: clock[s] for s in ISLAND_STAGES}
+    children = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss if islands > 1 and processes > 1 else 0
     return {
         "wall_per_step": wall / steps,
         "cpu_per_step": cpu / steps,
         "stages": {k: v / steps for k, v in stages.items()},
-        "peak_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+        "peak_mb": (resource.getrusage(resource.RUSAGE_SELF).ru_maxrss + min(processes, islands) * children)
+        / 1024.0,
         "mae": metrics["vehicle"]["position_mae"],
         "gospa": metrics["gospa"]["overall"][-1],
         "estimate": np.concatenate(
             [est.final.trajectory.ravel()] + [np.r_[s.vehicle, s.vehicle_cov.ravel()] for s in est.steps]
         ),
     }
+
+
+def _children_cpu() -> float:
+    """User + system CPU time of this process's finished children [s]."""
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return usage.ru_utime + usage.ru_stime
 
 
 def fresh(config: tuple) -> dict:
@@ -127,8 +151,10 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--particles", default="100,500,2000")
     parser.add_argument("--likelihood", default="all-paths,specular")
-    parser.add_argument("--threads", type=int, default=default_cores())
-    parser.add_argument("--previous", choices=("threads", "murty"), default="threads")
+    parser.add_argument("--islands", type=int, default=2, help="islands of the current run (default 2)")
+    parser.add_argument("--processes", type=int, default=default_cores(), help="processes for the islands")
+    parser.add_argument("--threads", type=int, default=1, help="threads of each filter (default 1)")
+    parser.add_argument("--previous", choices=("filter", "murty"), default="filter")
     parser.add_argument(
         "--repeats", type=int, default=1, help="interleaved pairs of runs; the fastest of each is shown"
     )
@@ -139,14 +165,17 @@ def main() -> None:
     counts = [int(n) for n in args.particles.split(",")]
     lines = [
         f"Load average at the start: {' '.join(f'{x:.2f}' for x in os.getloadavg())} "
-        f"({os.cpu_count()} cores); current: {args.threads} thread(s), previous: "
-        + ("one thread" if args.previous == "threads" else "one thread, batched=False (Murty for all)"),
+        f"({os.cpu_count()} cores); current: {args.islands} island(s) in {args.processes} process(es), "
+        f"{args.threads} thread(s) each; previous: one filter, one process, one thread"
+        + (", batched=False (Murty for all)" if args.previous == "murty" else ""),
         "",
         "| particles | likelihood | s/step | s/step, previous | speed-up | CPU s/step | CPU s/step, previous "
         "| peak MB | peak MB, previous | identical | position MAE [m] | final GOSPA [m] | "
-        + " | ".join(f"{s} s/step" for s in STAGES)
+        + " | ".join(f"{s} s/step, previous" for s in STAGES)
+        + " | "
+        + " | ".join(f"{s} s/step" for s in ISLAND_STAGES)
         + " |",
-        "|---" * (12 + len(STAGES)) + "|",
+        "|---" * (12 + len(STAGES) + len(ISLAND_STAGES)) + "|",
     ]
     print("\n".join(lines), flush=True)
     times: dict[str, list[float]] = {}
@@ -154,8 +183,10 @@ def main() -> None:
         for n in counts:
             runs = [
                 (
-                    fresh((n, variant, args.seed, args.steps, True, args.threads)),
-                    fresh((n, variant, args.seed, args.steps, args.previous == "threads", 1)),
+                    fresh(
+                        (n, variant, args.seed, args.steps, True, args.threads, args.islands, args.processes)
+                    ),
+                    fresh((n, variant, args.seed, args.steps, args.previous == "filter", 1, 1, 1)),
                 )
                 for _ in range(args.repeats)
             ]
@@ -168,7 +199,11 @@ def main() -> None:
                 f"| {old['wall_per_step'] / new['wall_per_step']:.2f} | {new['cpu_per_step']:.3f} "
                 f"| {old['cpu_per_step']:.3f} | {new['peak_mb']:.0f} "
                 f"| {old['peak_mb']:.0f} | {'yes' if same else 'NO'} | {new['mae']:.4f} "
-                f"| {new['gospa']:.3f} | " + " | ".join(f"{new['stages'][s]:.3f}" for s in STAGES) + " |"
+                f"| {new['gospa']:.3f} | "
+                + " | ".join(f"{old['stages'][s]:.3f}" for s in STAGES)
+                + " | "
+                + " | ".join(f"{new['stages'][s]:.3f}" for s in ISLAND_STAGES)
+                + " |"
             )
             print(lines[-1], flush=True)
     lines += ["", f"Load average at the end: {' '.join(f'{x:.2f}' for x in os.getloadavg())}"]
