@@ -188,6 +188,7 @@ def run_island(
 ) -> IslandRun:
     """One :class:`~slam5g.frontend.particles.ParticleSlam` over all steps, as plain data; its
     ``hypotheses`` are the ``selection`` of the last step."""
+    cpu = time.process_time()
     slam = ParticleSlam.from_config(estimator, params, particles, rng)
     steps, states, log_weights, seconds = [], [], [], []
     for step in tqdm(
@@ -210,6 +211,7 @@ def run_island(
         trajectory,
         trajectory_cov,
         tuple(seconds),
+        time.process_time() - cpu,
     )
 
 

@@ -10,8 +10,10 @@ previous approach (``--previous``): ``filter`` (one filter of N particles in one
 default) or ``murty`` (that and ``PmbmParams(batched=False)``: every particle through Murty's
 enumeration and the scatter points computed per pair, docs/pmbm.md §Cost).  Printed: the wall
 time per step, its ratio (the speed-up), the CPU time per step of both (all processes and
-threads), the peak resident memory (with islands in processes: the parent's peak plus P times
-the largest island process's, an upper bound since forked pages are shared), whether the two
+threads), the CPU time of the critical path (the parent's own plus the longest island's when
+they run in processes: the wall time on an otherwise idle machine) and its ratio, the peak
+resident memory (with islands in processes: the parent's peak plus P times the largest island
+process's, an upper bound since forked pages are shared), whether the two
 runs' estimates are bit-identical (with W > 1 they are not: another estimator, the 10-seed check
 is benchmarks/accuracy.py), the position MAE (k >= 3) and the final GOSPA, and the wall time per
 step by stage of the previous approach's run (one filter: the stages of the islands' processes
@@ -94,6 +96,14 @@ def run_config(args: tuple[int, str, int, int, bool, int, int, int]) -> dict:
         _timed(pmbm_module, name, clock, "numerics")
     _timed(StepClusters, "scatter_points", clock, "numerics")
     _timed(filtering_module, "run_islands", clock, "islands")
+    inner = filtering_module.run_islands
+
+    def islands_cpu(*args, **kwargs):  # the longest island's CPU time when they run in processes
+        runs, parallel = inner(*args, **kwargs)
+        clock["island_cpu"] += max(r.cpu_seconds for r in runs) if parallel else 0.0
+        return runs, parallel
+
+    filtering_module.run_islands = islands_cpu
     _timed(filtering_module, "pooled", clock, "pooling")
 
     scenario = slam5g.load_scenario("paper").truncated(steps)
@@ -110,7 +120,8 @@ def run_config(args: tuple[int, str, int, int, bool, int, int, int]) -> dict:
         processes=processes,
     )
     wall = time.perf_counter() - t0
-    cpu = time.process_time() - c0 + _children_cpu() - d0
+    own = time.process_time() - c0
+    cpu = own + _children_cpu() - d0
     metrics = slam5g.evaluate(est, "benchmark", truth=m.truth)
     stages = {
         "proposal": clock["proposal"],
@@ -124,6 +135,7 @@ def run_config(args: tuple[int, str, int, int, bool, int, int, int]) -> dict:
     return {
         "wall_per_step": wall / steps,
         "cpu_per_step": cpu / steps,
+        "critical_per_step": (own + clock["island_cpu"]) / steps,
         "stages": {k: v / steps for k, v in stages.items()},
         "peak_mb": (resource.getrusage(resource.RUSAGE_SELF).ru_maxrss + min(processes, islands) * children)
         / 1024.0,
@@ -170,12 +182,13 @@ def main() -> None:
         + (", batched=False (Murty for all)" if args.previous == "murty" else ""),
         "",
         "| particles | likelihood | s/step | s/step, previous | speed-up | CPU s/step | CPU s/step, previous "
+        "| critical-path CPU s/step | critical-path speed-up "
         "| peak MB | peak MB, previous | identical | position MAE [m] | final GOSPA [m] | "
         + " | ".join(f"{s} s/step, previous" for s in STAGES)
         + " | "
         + " | ".join(f"{s} s/step" for s in ISLAND_STAGES)
         + " |",
-        "|---" * (12 + len(STAGES) + len(ISLAND_STAGES)) + "|",
+        "|---" * (14 + len(STAGES) + len(ISLAND_STAGES)) + "|",
     ]
     print("\n".join(lines), flush=True)
     times: dict[str, list[float]] = {}
@@ -197,7 +210,8 @@ def main() -> None:
             lines.append(
                 f"| {n} | {variant} | {new['wall_per_step']:.3f} | {old['wall_per_step']:.3f} "
                 f"| {old['wall_per_step'] / new['wall_per_step']:.2f} | {new['cpu_per_step']:.3f} "
-                f"| {old['cpu_per_step']:.3f} | {new['peak_mb']:.0f} "
+                f"| {old['cpu_per_step']:.3f} | {new['critical_per_step']:.3f} "
+                f"| {old['critical_per_step'] / new['critical_per_step']:.2f} | {new['peak_mb']:.0f} "
                 f"| {old['peak_mb']:.0f} | {'yes' if same else 'NO'} | {new['mae']:.4f} "
                 f"| {new['gospa']:.3f} | "
                 + " | ".join(f"{old['stages'][s]:.3f}" for s in STAGES)

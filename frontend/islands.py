@@ -46,7 +46,8 @@ class IslandRun:
         final_log_weights : (N_i,) their log weights; trajectory (K, 7), trajectory_cov
         (K, 4, 4): the island's own weighted mean and covariance of them
         (:meth:`~slam5g.frontend.particles.ParticleSlam.trajectory`).
-    seconds : per step the island's wall time [s].
+    seconds : per step the island's wall time [s]; cpu_seconds : the CPU time of the whole
+        island run in its process [s].
     """
 
     steps: tuple[SlamStep, ...]
@@ -58,6 +59,7 @@ class IslandRun:
     trajectory: Array
     trajectory_cov: Array
     seconds: tuple[float, ...]
+    cpu_seconds: float
 
     @property
     def particles(self) -> int:

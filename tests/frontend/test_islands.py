@@ -72,6 +72,7 @@ def _fake_island(rng, n, evidences, label, degenerate=()):
         np.zeros((len(evidences), 7)),
         np.zeros((len(evidences), 4, 4)),
         (0.1,) * len(evidences),
+        1.0,
     )
 
 
