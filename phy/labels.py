@@ -34,6 +34,7 @@ from slam5g.phy.estimator import EstimatedPaths
 from slam5g.phy.paths import BS_SOURCE, PathSet
 
 Array = NDArray[np.float64]
+Index = NDArray[np.int64]
 
 CLUTTER = "clutter"
 
@@ -83,6 +84,20 @@ def cell_energy(estimated: EstimatedPaths, truth: PathSet, phy: PhyConfig) -> Ar
     return truth.power[None, :] * k_tau * k_r * k_t
 
 
+def source_energy(estimated: EstimatedPaths, truth: PathSet, phy: PhyConfig) -> tuple[Index, Array]:
+    """The true sources (S,) (ascending: the BS's −1 first) and E_i(l) (K, S), each source's energy
+    in each estimated path's cells (module docstring)."""
+    sources = np.unique(truth.source)
+    energy = cell_energy(estimated, truth, phy)  # (K, L)
+    per_source = np.stack([energy[:, truth.source == s].sum(axis=1) for s in sources], axis=-1)
+    return sources, per_source.reshape(len(estimated), len(sources))
+
+
+def snr_scale(phy: PhyConfig) -> float:
+    """N N_R N_T / σ²: the factor from a power |g|² (or an energy E) to integrated SNR [linear]."""
+    return phy.subcarriers * phy.ue_array.elements * phy.bs_array.elements / phy.noise_variance
+
+
 def cluster_labels(
     clusters: Clusters,
     estimated: EstimatedPaths,
@@ -98,10 +113,8 @@ def cluster_labels(
     params = params or LabelParams()
     if not len(clusters):
         return [], []
-    sources = np.unique(truth.source)
-    energy = cell_energy(estimated, truth, phy)  # (K, L)
-    per_source = np.stack([energy[:, truth.source == s].sum(axis=1) for s in sources], axis=-1)  # (K, S)
-    scale = phy.subcarriers * phy.ue_array.elements * phy.bs_array.elements / phy.noise_variance
+    sources, per_source = source_energy(estimated, truth, phy)
+    scale = snr_scale(phy)
     labels, purity = [], []
     for rows in clusters.index:
         totals = per_source[rows].sum(axis=0) if len(sources) else np.zeros(0)

@@ -130,7 +130,7 @@ class RunRecords:
         )
 
 
-def _visible_sources(scenario: Scenario, k: int, state: Array) -> list[tuple[str, str, Array]]:
+def visible_sources(scenario: Scenario, k: int, state: Array) -> list[tuple[str, str, Array]]:
     """(label, type, position) of every source visible at step k from ``state``."""
     sensor = scenario.sensor
     out = []
@@ -140,6 +140,12 @@ def _visible_sources(scenario: Scenario, k: int, state: Array) -> list[tuple[str
         if scenario.landmark_visible(kind, x, state[0:3]):
             out.append((f"{kind}:{j}", kind, np.asarray(x, dtype=float)))
     return out
+
+
+def record_cluster(clusters: Sequence[np.ndarray]) -> int:
+    """Which of a source's unmerged clusters (each (L_i, 5), sorted by TOA) is its record: the
+    largest, ties to the earliest first path (module docstring)."""
+    return min(range(len(clusters)), key=lambda i: (-len(clusters[i]), float(clusters[i][0, 0])))
 
 
 def step_records(
@@ -168,7 +174,7 @@ def step_records(
             by_label.setdefault(cluster.source, []).append((cluster.paths, one_source))
     out: dict[str, list[Any]] = {}
     splits = 0
-    visible = _visible_sources(scenario, step.k, state)
+    visible = visible_sources(scenario, step.k, state)
     for label, kind, x in visible:
         out.setdefault(f"visible:{kind}", []).append(1)
         found = by_label.pop(label, [])
@@ -180,7 +186,7 @@ def step_records(
         if not clusters:
             continue
         splits += len(clusters) - 1
-        z = min(clusters, key=lambda c: (-len(c), c[0, 0]))
+        z = clusters[record_cluster(clusters)]
         h, _, _ = channel(kind, x, state, scenario.bs)
         d = np.zeros(0)
         if kind in _SURFACES and len(z) > 1:

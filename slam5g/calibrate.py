@@ -18,10 +18,10 @@ import json
 import math
 import re
 import traceback
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from threadpoolctl import threadpool_limits
@@ -45,6 +45,9 @@ from slam5g.phy.fit import TypeFit, as_plain, bootstrap_intervals, fit_type, typ
 from slam5g.phy.labels import LabelParams
 from slam5g.phy.statistics import TYPES, RunRecords, run_records
 from slam5g.sweep import ERROR_FILE, TRIALS, content_identity, run_sweep
+
+if TYPE_CHECKING:
+    from slam5g.phy.simulate import PhyStep
 
 REPORT_FORMAT = "slam5g-calibration-report/1"
 RECORDS = "records.json"
@@ -100,11 +103,16 @@ def random_states(
 
 
 def labelled_steps(
-    scenario: Scenario, channel: str, seed: int, positions: int
+    scenario: Scenario,
+    channel: str,
+    seed: int,
+    positions: int,
+    on_step: Callable[[PhyStep, np.ndarray], None] | None = None,
 ) -> list[tuple[Step, np.ndarray]]:
     """The run's labelled steps with their true states (module docstring): for the ``phy``
     channel the same steps ``slam5g simulate --channel phy`` makes of the seed, for ``table``
-    those of the Table I generator."""
+    those of the Table I generator.  ``on_step`` sees every physical-layer step with its true
+    state (a diagnostic, e.g. :func:`~slam5g.phy.breakdown.surface_breakdown`)."""
     rng = seed_stream(seed, SIMULATOR_STREAM)
     trajectory = true_trajectory(scenario, rng)
     if channel == "phy":
@@ -116,6 +124,8 @@ def labelled_steps(
 
         def make(k: int, state: np.ndarray) -> tuple[Step, np.ndarray, tuple[bool, ...]]:
             done = phy_step(scenario, phy, k, state, rng)
+            if on_step is not None:
+                on_step(done, state)
             return done.step(), state, tuple(p >= purity for p in done.purity)
     elif channel == "table":
         params = SimulatorParams()
