@@ -257,9 +257,11 @@ def test_the_physical_layer_table_has_the_paper_qualitative_shape(phy_calibratio
 @pytest.mark.slow
 @pytest.mark.xfail(
     strict=True,
-    reason="finding (docs/calibration.md §The paper scenario's table): the estimator resolves a "
-    "single path of a rough wall in more than 1 % of its clusters (min_paths 1, not MR 2-3 and VR "
-    "3-5), and the VR first path lies 2-3 m behind its specular delay, not within [0.3, 2] m",
+    reason="finding (docs/calibration.md §Where a wall's paths go): on the far half of the lap the "
+    "order rule, whose threshold is that of one kept column, resolves none of an MR wall's diffuse "
+    "paths (19 % one-path MR records), so min_paths is 1; VR's first path lies 1.3 m behind when its "
+    "first delay cell is resolved, but that cell is missed in 35 % of the records (bias 2-3 m); a "
+    "lower threshold or more SNR resolves the walls and the single-linkage clusters then chain them",
 )
 def test_the_physical_layer_table_has_the_paper_size_floors_and_vr_bias(phy_calibration):
     for estimate, result in phy_calibration.items():
