@@ -10,7 +10,7 @@ plane than the BS is; far: farther), and the first path's excess delay τ⁰ −
 first delay cell's power centroid of the true diffuse paths.  ``--diffuse-points`` and
 ``--noise-psd`` change the scenario's ``[phy]`` table: the controlled experiments of the docs.
 
-    python examples/calibration_breakdown.py [SCENARIO] [--seeds 0:5] [--positions 10]
+    python examples/calibration_breakdown.py [SCENARIO] [--seeds 0:5] [--positions 10] [--steps K]
         [--diffuse-points N] [--noise-psd DBM_HZ]
 """
 
@@ -65,10 +65,11 @@ def summary(rows: list[tuple[SurfaceBreakdown, str]], cell: float) -> list[str]:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("scenario", nargs="?", default="paper")
     parser.add_argument("--seeds", default="0:5")
     parser.add_argument("--positions", type=int, default=10)
+    parser.add_argument("--steps", type=int, default=None, help="the first K steps of the trajectory only")
     parser.add_argument("--diffuse-points", type=int, default=None)
     parser.add_argument("--noise-psd", type=float, default=None)
     args = parser.parse_args()
@@ -81,6 +82,8 @@ def main() -> None:
     if phy:
         doc["phy"] = phy
     scenario = parse_scenario(doc, f"{args.scenario}.toml")
+    if args.steps is not None:
+        scenario = scenario.truncated(args.steps)
     config = phy_config(scenario)
     rows: list[tuple[SurfaceBreakdown, str]] = []
 

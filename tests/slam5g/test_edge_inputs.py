@@ -163,7 +163,7 @@ def test_a_diverged_estimate_is_named_and_not_written(tmp_path):
         estimate,
         steps=(
             estimate.steps[0],
-            replace(estimate.steps[1], vehicle=estimate.steps[1].vehicle * np.inf),
+            replace(estimate.steps[1], vehicle=np.full_like(estimate.steps[1].vehicle, np.inf)),
             *estimate.steps[2:],
         ),
     )
