@@ -123,7 +123,7 @@ def pooled_hypotheses(runs: list[IslandRun], island_log_w: Array, selection: Sel
             replace(
                 h,
                 log_weight=h.log_weight + lam,
-                log_mass=(h.log_weight if h.log_mass is None else h.log_mass) + lam,
+                log_mass=_log_mass(h) + lam,
             )
             for lam, r in zip(island_log_w, runs, strict=True)
             for h in r.hypotheses
