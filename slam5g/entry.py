@@ -28,6 +28,6 @@ def main() -> int:
         signal.signal(signal.SIGINT, signal.SIG_IGN)
     from slam5g.cli import main as command
 
-    if previous is not signal.SIG_IGN:
-        signal.signal(signal.SIGINT, signal.default_int_handler)
+    # the handler stays while the command builds its parser and reads its arguments (nothing is
+    # written yet); the command installs its own for the work and restores this one after it
     return command()

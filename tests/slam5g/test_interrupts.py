@@ -52,3 +52,23 @@ def test_ctrl_c_during_a_sweep_is_one_line_from_the_sweep_and_none_from_its_work
     status, err = interrupt(args, delay, tmp_path)
     assert status == EXIT_INTERRUPTED, err
     assert err.strip() == "slam5g sweep: interrupted; finished trials are kept in sw, rerun to continue", err
+
+
+def test_ctrl_c_while_the_command_reads_its_arguments_is_one_line(tmp_path):
+    """The window between the imports and the command's own handler (building the parser,
+    reading the arguments) is covered too: a SIGINT sent from inside ``build_parser``."""
+    code = (
+        "import os, signal, sys\n"
+        "import slam5g.cli as cli\n"
+        "build = cli.build_parser\n"
+        "def interrupted():\n"
+        "    os.kill(os.getpid(), signal.SIGINT)\n"
+        "    return build()\n"
+        "cli.build_parser = interrupted\n"
+        "from slam5g.entry import main\n"
+        "sys.argv = ['slam5g', 'check', 'paper']\n"
+        "sys.exit(main())\n"
+    )
+    command = [sys.executable, "-c", code]
+    done = subprocess.run(command, cwd=tmp_path, capture_output=True, text=True, timeout=60)
+    assert (done.returncode, done.stderr.strip()) == (EXIT_INTERRUPTED, "slam5g: interrupted"), done.stderr
