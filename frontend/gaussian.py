@@ -22,6 +22,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from slam5g.frontend.linalg import spd_inverse, spd_logdet
+
 Array = NDArray[np.float64]
 _LOG_2PI = math.log(2.0 * math.pi)
 
@@ -57,24 +59,14 @@ class RowSums:
 
 def row_sums(residual: Array, jacobian: Array, variance: Array) -> RowSums:
     """Sums over the row axis -1 of residuals (..., R), Jacobians (..., R, 3), variances (..., R)."""
-    w = jacobian / variance[..., None]
+    w = np.swapaxes(jacobian / variance[..., None], -1, -2)
     return RowSums(
-        info=np.einsum("...ri,...rj->...ij", w, jacobian),
-        vector=np.einsum("...ri,...r->...i", w, residual),
+        info=w @ jacobian,
+        vector=(w @ residual[..., None])[..., 0],
         quadratic=np.sum(residual**2 / variance, axis=-1),
         log_var=np.broadcast_to(np.sum(np.log(variance), axis=-1), residual.shape[:-1]).astype(float),
         rows=np.full(residual.shape[:-1], residual.shape[-1], dtype=float),
     )
-
-
-def symmetric(a: Array) -> Array:
-    """(A + Aᵀ) / 2 over the last two axes."""
-    return 0.5 * (a + np.swapaxes(a, -1, -2))
-
-
-def inverse(a: Array) -> Array:
-    """Batched inverse of symmetric positive-definite 3 x 3 matrices, symmetrised."""
-    return symmetric(np.linalg.inv(a))
 
 
 def update(
@@ -93,19 +85,17 @@ def update(
     -------
     mean_post : (..., 3); cov_post : (..., 3, 3); log_marginal : (...) log N(e; 0, H P Hᵀ + R).
     """
-    prior_info = inverse(cov) if cov_inv is None else cov_inv
-    cov_post = inverse(prior_info + sums.info)
-    shift = np.einsum("...ij,...j->...i", cov_post, sums.vector)
-    _, logdet_prior = np.linalg.slogdet(cov)
-    _, logdet_post = np.linalg.slogdet(cov_post)
+    prior_info = spd_inverse(cov) if cov_inv is None else cov_inv
+    cov_post = spd_inverse(prior_info + sums.info)
+    shift = (cov_post @ sums.vector[..., None])[..., 0]
     log_marginal = -0.5 * (sums.quadratic - np.sum(sums.vector * shift, axis=-1)) - 0.5 * (
-        sums.rows * _LOG_2PI + sums.log_var + logdet_prior - logdet_post
+        sums.rows * _LOG_2PI + sums.log_var + spd_logdet(cov) - spd_logdet(cov_post)
     )
     return mean + shift, cov_post, log_marginal
 
 
 def mahalanobis(cov: Array, sums: RowSums, cov_inv: Array | None = None) -> Array:
     """eᵀ (H P Hᵀ + R)⁻¹ e of the rows in ``sums`` (Woodbury form), for gating."""
-    prior_info = inverse(cov) if cov_inv is None else cov_inv
-    cov_post = inverse(prior_info + sums.info)
-    return sums.quadratic - np.einsum("...i,...ij,...j->...", sums.vector, cov_post, sums.vector)
+    prior_info = spd_inverse(cov) if cov_inv is None else cov_inv
+    cov_post = spd_inverse(prior_info + sums.info)
+    return sums.quadratic - np.sum(sums.vector * (cov_post @ sums.vector[..., None])[..., 0], axis=-1)

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from slam5g.frontend.linalg import spd_cholesky, spd_inverse
 from slam5g.frontend.parallel import map_slices
 from slam5g.frontend.params import PmbmParams
 from slam5g.frontend.sensor import StepClusters
@@ -54,7 +55,7 @@ class MappedLandmarks:
 def log_gaussian(x: Array, mean: Array, cov: Array) -> Array:
     """log N(x; mean, cov) over the last axis (batched)."""
     d = x - mean
-    chol = np.linalg.cholesky(cov)
+    chol = spd_cholesky(cov)
     z = np.linalg.solve(chol, d[..., None])[..., 0]
     logdet = 2.0 * np.sum(np.log(np.diagonal(chol, axis1=-2, axis2=-1)), axis=-1)
     return -0.5 * (np.sum(z**2, axis=-1) + logdet + d.shape[-1] * math.log(2.0 * math.pi))
@@ -62,8 +63,8 @@ def log_gaussian(x: Array, mean: Array, cov: Array) -> Array:
 
 def sample_gaussian(rng: np.random.Generator, mean: Array, cov: Array) -> Array:
     """One draw from each N(mean_n, cov_n) (batched)."""
-    chol = np.linalg.cholesky(cov)
-    return mean + np.einsum("...ij,...j->...i", chol, rng.standard_normal(mean.shape))
+    chol = spd_cholesky(cov)
+    return mean + (chol @ rng.standard_normal(mean.shape)[..., None])[..., 0]
 
 
 def gaussian_posterior(
@@ -75,12 +76,11 @@ def gaussian_posterior(
     covariance N_r (R, 5, 5): Λ = C⁻¹ + Σ_r H_rᵀ N_r⁻¹ H_r, μ = m + Λ⁻¹ Σ_r H_rᵀ N_r⁻¹ e_r.
     """
     n = len(prior_mean)
-    w = np.swapaxes(jacobian, -1, -2) @ np.linalg.inv(noise)  # (R, 4, 5)
-    info = np.linalg.inv(prior_cov) + _accumulate(w @ jacobian, owner, n)
-    vector = _accumulate(np.einsum("rij,rj->ri", w, residual), owner, n)
-    cov = np.linalg.inv(info)
-    cov = 0.5 * (cov + np.swapaxes(cov, -1, -2))
-    return prior_mean + np.einsum("nij,nj->ni", cov, vector), cov
+    w = np.swapaxes(jacobian, -1, -2) @ spd_inverse(noise)  # (R, 4, 5)
+    info = spd_inverse(prior_cov) + _accumulate(w @ jacobian, owner, n)
+    vector = _accumulate((w @ residual[..., None])[..., 0], owner, n)
+    cov = spd_inverse(info)
+    return prior_mean + (cov @ vector[..., None])[..., 0], cov
 
 
 def _accumulate(values: Array, owner: Index, n: int) -> Array:
@@ -199,10 +199,9 @@ def _associate(
     if len(owner) == 0 or clusters.count == 0:
         return _Chosen(owner[:0], kind[:0], sources.mean[:0], sources.cov[:0], owner[:0], np.empty((0, 5)))
     h, dh_lm, dh_s, std = _first_paths(params, kind, sources.mean, with_estimated(template, mean)[owner])
-    s_cov = np.einsum("rij,rjk,rlk->ril", dh_s, cov[owner], dh_s)
-    s_cov += np.einsum("rij,rjk,rlk->ril", dh_lm, sources.cov, dh_lm) + _diag(std**2)
+    s_cov = _sandwich(dh_s, cov[owner]) + _sandwich(dh_lm, sources.cov) + _diag(std**2)
     e = wrap_channel(clusters.first[None, :, :] - h[:, None, :])
-    d2 = np.einsum("rji,rik,rjk->rj", e, np.linalg.inv(s_cov), e)
+    d2 = np.sum((e @ spd_inverse(s_cov)) * e, axis=-1)
     d2[:, ~allowed] = np.inf
     if taken is not None and len(taken.owner):
         d2[
@@ -231,13 +230,16 @@ def _posterior(
         h, dh_lm, dh_s, std = _first_paths(
             params, chosen.kind, chosen.mean, with_estimated(template, mean)[chosen.owner]
         )
-        noise = np.einsum("rij,rjk,rlk->ril", dh_lm, chosen.cov, dh_lm) + _diag(std**2)
+        noise = _sandwich(dh_lm, chosen.cov) + _diag(std**2)
         # linearised about the latest mean, expressed at the prediction
-        residual = wrap_channel(chosen.z - h) + np.einsum(
-            "rij,rj->ri", dh_s, mean[chosen.owner] - predicted[chosen.owner]
-        )
+        residual = wrap_channel(chosen.z - h) + (dh_s @ (mean - predicted)[chosen.owner][..., None])[..., 0]
         mean, cov = gaussian_posterior(predicted, predicted_cov, residual, dh_s, noise, chosen.owner)
     return mean, cov
+
+
+def _sandwich(jacobian: Array, cov: Array) -> Array:
+    """J P Jᵀ over the last two axes."""
+    return jacobian @ cov @ np.swapaxes(jacobian, -1, -2)
 
 
 def _diag(v: Array) -> Array:

@@ -16,7 +16,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from slam5g.frontend.gaussian import RowSums, inverse, row_sums, update
+from slam5g.frontend.gaussian import RowSums, row_sums, update
+from slam5g.frontend.linalg import spd_cholesky, spd_inverse
 from slam5g.frontend.parallel import map_slices
 from slam5g.model.channel import channel
 from slam5g.model.environment import scatterer_visible, surface_plane, surface_visible
@@ -176,7 +177,7 @@ def cluster_sums(
     Sums with batch shape (T,).
     """
     h, dh, _ = channel(kind, x_lin, state, bs)
-    e = wrap_channel(paths.first - row.bias - h) + np.einsum("tri,ti->tr", dh, x_lin - prior_mean)
+    e = wrap_channel(paths.first - row.bias - h) + (dh @ (x_lin - prior_mean)[..., None])[..., 0]
     first = row_sums(e[:, first_rows], dh[:, first_rows, :], row.std[first_rows] ** 2)
     if variant == "specular":
         return ClusterSums(first, None)
@@ -238,16 +239,17 @@ def _regression(scatter: Array, mean: Array, cov: Array, bs: Array) -> tuple[Arr
     Returns the mean ḡ (Q,), the regression Jacobian G (Q, 3) and the residual variance Ω (Q,),
     from the six symmetric sigma points mean ± √3 L e_i (L Lᵀ = cov).
     """
-    chol = np.linalg.cholesky(cov + 1e-12 * np.eye(3))
+    jittered = cov + 1e-12 * np.eye(3)
+    chol = spd_cholesky(jittered)
     offsets = np.sqrt(3.0) * np.concatenate([chol, -chol], axis=-1)  # (Q, 3, 6)
     points = np.swapaxes(mean[..., :, None] + offsets, -1, -2)
     x_e, n = surface_plane(points, bs)
     d = np.sum(n * (scatter[..., None, :] - x_e), axis=-1)
     mean_d = d.mean(axis=-1)
     dev = d - mean_d[..., None]
-    cross = np.einsum("...is,...s->...i", offsets, dev) / 6.0
-    g = np.linalg.solve(cov + 1e-12 * np.eye(3), cross[..., None])[..., 0]
-    omega = np.maximum(np.mean(dev**2, axis=-1) - np.einsum("...i,...i->...", g, cross), 0.0)
+    cross = (offsets @ dev[..., None])[..., 0] / 6.0
+    g = (spd_inverse(jittered) @ cross[..., None])[..., 0]
+    omega = np.maximum(np.mean(dev**2, axis=-1) - np.sum(g * cross, axis=-1), 0.0)
     return mean_d, g, omega
 
 
@@ -281,7 +283,7 @@ def condition(
     (iterated EKF, or iterated posterior linearisation with ``linearisation = "slr"``), always
     updating the prior.  The marginal likelihood is that of the last linearisation.
     """
-    prior_info = inverse(cov)
+    prior_info = spd_inverse(cov)
     x_lin, lin_cov = mean, (cov if linearisation == "slr" else None)
     post_cov, log_marginal = cov, np.zeros(len(mean))
     for _ in range(iterations):
@@ -298,9 +300,9 @@ def first_path_gate(
     """First-path Mahalanobis distance (S, J) of every landmark Gaussian (S) and cluster (J):
     eᵀ (H P Hᵀ + R)⁻¹ e with e = wrap(z0 - bias - h(μ, s)), H linearised at the mean."""
     h, dh, _ = channel(kind, mean, state, bs)
-    innovation = np.einsum("sri,sij,sqj->srq", dh, cov, dh) + np.diag(row.std**2)
+    innovation = dh @ cov @ np.swapaxes(dh, -1, -2) + np.diag(row.std**2)
     e = wrap_channel(clusters.first[None, :, :] - row.bias - h[:, None, :])
-    return np.einsum("sjr,srq,sjq->sj", e, np.linalg.inv(innovation), e)
+    return np.sum((e @ spd_inverse(innovation)) * e, axis=-1)
 
 
 def detection_probability(

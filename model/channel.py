@@ -22,23 +22,30 @@ CHANNEL_SIZE = 5
 CHANNEL_FIELDS = ("tau", "aoa_az", "aoa_el", "aod_az", "aod_el")
 
 
+def _chain(d_angles_dw: Array, dw: Array | float) -> Array:
+    """d_angles/dw · dw, where ``dw`` is a Jacobian (..., 3, 3) or a scalar s for s I."""
+    return d_angles_dw @ dw if isinstance(dw, np.ndarray) else d_angles_dw * dw
+
+
 def _assemble(
     state: Array,
     path_length: Array,
     dlength_dlm: Array,
     dlength_dp: Array,
     w_arrival: Array,
-    dwa_dlm: Array,
-    dwa_dp: Array,
+    dwa_dlm: Array | float,
+    dwa_dp: Array | float,
     w_departure: Array,
-    dwd_dlm: Array,
-    dwd_dp: Array,
+    dwd_dlm: Array | float,
+    dwd_dp: Array | float,
 ) -> tuple[Array, Array, Array]:
     """Stack TOA, AOA and AOD of a path from its geometry, with the chain rule.
 
     ``w_arrival`` is the world-frame direction the path arrives from (vehicle towards its last
     bounce), ``w_departure`` the direction it leaves the BS in.  Derivatives are w.r.t. the
-    landmark (``*_dlm``) and the vehicle position p = [x, y, z] (``*_dp``).
+    landmark (``*_dlm``) and the vehicle position p = [x, y, z] (``*_dp``); a direction's
+    derivative is a (..., 3, 3) Jacobian or a scalar s for s I (the identity's multiples need
+    no matrix product).
     """
     shape = np.broadcast_shapes(state.shape[:-1], path_length.shape)
     aoa, daoa_dw = az_el(w_arrival)
@@ -50,14 +57,13 @@ def _assemble(
     z[..., 3:5] = aod
     dz_dlm = np.empty(shape + (5, 3))
     dz_dlm[..., 0, :] = dlength_dlm
-    dz_dlm[..., 1:3, :] = daoa_dw @ dwa_dlm
-    dz_dlm[..., 3:5, :] = daod_dw @ dwd_dlm
-    dz_dp = np.empty(shape + (5, 3))
-    dz_dp[..., 0, :] = dlength_dp
-    dz_dp[..., 1:3, :] = daoa_dw @ dwa_dp
-    dz_dp[..., 3:5, :] = daod_dw @ dwd_dp
+    dz_dlm[..., 1:3, :] = _chain(daoa_dw, dwa_dlm)
+    dz_dlm[..., 3:5, :] = _chain(daod_dw, dwd_dlm)
     dz_dstate = np.zeros(shape + (5, 4))
-    dz_dstate[..., :, 0:2] = dz_dp[..., :, 0:2]  # the height z is known
+    # the height z is known: only d/dx and d/dy of the vehicle position
+    dz_dstate[..., 0, 0:2] = dlength_dp[..., 0:2]
+    dz_dstate[..., 1:3, 0:2] = _chain(daoa_dw, dwa_dp)[..., 0:2]
+    dz_dstate[..., 3:5, 0:2] = _chain(daod_dw, dwd_dp)[..., 0:2]
     dz_dstate[..., 1, 2] = -1.0  # aoa_az = az(w) - heading
     dz_dstate[..., 0, 3] = 1.0  # tau includes the clock bias
     return z, dz_dlm, dz_dstate
@@ -81,8 +87,7 @@ def los_channel(state: ArrayLike, bs: ArrayLike) -> tuple[Array, Array, Array]:
     b = np.asarray(bs, dtype=float)
     w = b - s[..., 0:3]
     length, grad = norm_and_gradient(w)
-    eye = np.broadcast_to(np.eye(3), w.shape[:-1] + (3, 3))
-    return _assemble(s, length, grad, -grad, w, eye, -eye, -w, -eye, eye)
+    return _assemble(s, length, grad, -grad, w, 1.0, -1.0, -w, -1.0, 1.0)
 
 
 def surface_channel(va: ArrayLike, state: ArrayLike, bs: ArrayLike) -> tuple[Array, Array, Array]:
@@ -110,8 +115,7 @@ def surface_channel(va: ArrayLike, state: ArrayLike, bs: ArrayLike) -> tuple[Arr
     w = v - p
     length, grad = norm_and_gradient(w)
     x0, dx0_dv, dx0_dp = incidence_point(v, p, b)
-    eye = np.broadcast_to(np.eye(3), w.shape[:-1] + (3, 3))
-    return _assemble(s, length, grad, -grad, w, eye, -eye, x0 - b, dx0_dv, dx0_dp)
+    return _assemble(s, length, grad, -grad, w, 1.0, -1.0, x0 - b, dx0_dv, dx0_dp)
 
 
 def scatter_channel(point: ArrayLike, state: ArrayLike, bs: ArrayLike) -> tuple[Array, Array, Array]:
@@ -137,8 +141,7 @@ def scatter_channel(point: ArrayLike, state: ArrayLike, bs: ArrayLike) -> tuple[
     w_d = q - b
     len_a, grad_a = norm_and_gradient(w_a)
     len_d, grad_d = norm_and_gradient(w_d)
-    eye = np.broadcast_to(np.eye(3), w_a.shape[:-1] + (3, 3))
-    return _assemble(s, len_a + len_d, grad_a + grad_d, -grad_a, w_a, eye, -eye, w_d, eye, np.zeros_like(eye))
+    return _assemble(s, len_a + len_d, grad_a + grad_d, -grad_a, w_a, 1.0, -1.0, w_d, 1.0, 0.0)
 
 
 def channel(

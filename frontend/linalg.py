@@ -1,0 +1,166 @@
+"""Batched linear algebra of small symmetric positive-definite matrices (docs/particles.md §Speed).
+
+The filter inverts and factors stacks of thousands of 3 x 3 to 5 x 5 covariances a step (the
+landmark Gaussians, the first-path innovations, the proposal's information matrices).
+``numpy.linalg`` calls LAPACK once per matrix, about 1.7 µs for a 5 x 5, most of it call
+overhead.  Here the Cholesky factorisation A = L Lᵀ runs entry by entry with every entry a numpy
+operation over the whole stack (n(n+1)/2 entries, each O(n) operations), which is 3-10 times
+faster from a few hundred matrices on.  A stack of at most :data:`SCALAR_BATCH` matrices runs the
+same operations on Python floats, matrix by matrix (the numpy calls' fixed cost would dominate).
+
+.. math:: L_{jj} = \\sqrt{A_{jj} - \\sum_{k<j} L_{jk}^2}, \\quad
+          L_{ij} = \\Big(A_{ij} - \\sum_{k<j} L_{ik} L_{jk}\\Big) / L_{jj} \\ (i > j),
+
+:math:`M = L^{-1}` by forward substitution, :math:`A^{-1} = M^T M` (symmetric by
+construction) and :math:`\\log\\det A = 2 \\sum_j \\log L_{jj}`.
+
+Every matrix of a stack sees the same floating-point operations whatever the stack's size (IEEE
++, -, ×, / and the correctly rounded square root are the same on Python floats and in numpy's
+loops), so a result does not depend on how a batch is sliced (docs/particles.md §Speed: threads).  The
+results agree with ``numpy.linalg`` to rounding (the operations differ, so not bit for bit).  A
+matrix that is not positive definite gives NaN in the entry loop; its result is then
+``numpy.linalg``'s (which raises ``LinAlgError`` where that fails).
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from collections.abc import Callable, Sequence
+
+import numpy as np
+from numpy.typing import NDArray
+
+Array = NDArray[np.float64]
+
+#: Stacks of at most this many matrices are computed on Python floats, one matrix at a time.
+SCALAR_BATCH = 4
+
+
+def _float_sqrt(x: float) -> float:
+    """√x of a Python float, NaN for x < 0 (as numpy's)."""
+    return math.sqrt(x) if x >= 0.0 else math.nan
+
+
+def _cholesky_entries(a: Sequence, sqrt: Callable) -> list[list]:
+    """The lower Cholesky factor as L[i][j] (i ≥ j) of the entries a[i][j] of a matrix: numpy
+    arrays over a stack, or Python floats.
+
+    L_jj = √(A_jj - Σ_{k<j} L_jk²), L_ij = (A_ij - Σ_{k<j} L_ik L_jk) / L_jj, summed in k order."""
+    n = len(a)
+    low: list[list] = [[] for _ in range(n)]
+    for j in range(n):
+        s = a[j][j]
+        for k in range(j):
+            s = s - low[j][k] * low[j][k]
+        low[j].append(sqrt(s))
+        for i in range(j + 1, n):
+            t = a[i][j]
+            for k in range(j):
+                t = t - low[i][k] * low[j][k]
+            low[i].append(t / low[j][j])
+    return low
+
+
+def _inverse_entries(low: list[list]) -> list[list]:
+    """(A⁻¹)_ij for i ≥ j from the Cholesky factor's entries: M = L⁻¹ by forward substitution,
+    M_ii = 1 / L_ii, M_ij = -(Σ_{j≤k<i} L_ik M_kj) M_ii, then A⁻¹ = Mᵀ M."""
+    n = len(low)
+    inv_low: list[list] = [[] for _ in range(n)]
+    for i in range(n):
+        diag = 1.0 / low[i][i]
+        for j in range(i):
+            t = low[i][j] * inv_low[j][j]
+            for k in range(j + 1, i):
+                t = t + low[i][k] * inv_low[k][j]
+            inv_low[i].append(-t * diag)
+        inv_low[i].append(diag)
+    out: list[list] = [[] for _ in range(n)]
+    for i in range(n):
+        for j in range(i + 1):
+            t = inv_low[i][i] * inv_low[i][j]
+            for k in range(i + 1, n):
+                t = t + inv_low[k][i] * inv_low[k][j]
+            out[i].append(t)
+    return out
+
+
+def _lower(a: Array, entries: Callable[[Sequence, Callable], list[list]]) -> Array:
+    """The lower triangle (i ≥ j) of ``entries`` of every matrix of a stack (..., n, n), as
+    (B, n(n+1)/2) in row order: vectorised over the stack, or on Python floats for a small one;
+    NaN where an entry would divide by zero."""
+    n = a.shape[-1]
+    flat = a.reshape(-1, n, n)
+    if len(flat) <= SCALAR_BATCH:
+        rows = []
+        for matrix in flat.tolist():
+            try:
+                rows.append([x for row in entries(matrix, _float_sqrt) for x in row])
+            except ZeroDivisionError:
+                rows.append([math.nan] * (n * (n + 1) // 2))
+        return np.array(rows, dtype=float).reshape(len(flat), n * (n + 1) // 2)
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        result = entries(np.ascontiguousarray(np.moveaxis(flat, 0, -1)), np.sqrt)
+    return np.stack([x for row in result for x in row], axis=-1)
+
+
+@functools.cache
+def _triangle(n: int) -> tuple[NDArray[np.intp], NDArray[np.intp], NDArray[np.intp]]:
+    """Rows and columns of the lower triangle of an n x n matrix in row order, and where in that
+    order the diagonal entries are."""
+    rows, cols = np.tril_indices(n)
+    return rows, cols, np.flatnonzero(rows == cols)
+
+
+def _full(lower: Array, n: int, symmetric: bool) -> Array:
+    """(B, n, n) from the row-ordered lower triangles (B, n(n+1)/2), mirrored if ``symmetric``."""
+    rows, cols, _ = _triangle(n)
+    out = np.zeros((len(lower), n, n))
+    out[:, rows, cols] = lower
+    if symmetric:
+        out[:, cols, rows] = lower
+    return out
+
+
+def spd_inverse(a: Array) -> Array:
+    """A⁻¹ of a stack of symmetric positive-definite matrices (..., n, n), symmetric, through
+    the Cholesky factor (module docstring); ``numpy.linalg.inv`` (symmetrised) for a matrix that
+    is not positive definite."""
+    a = np.asarray(a, dtype=float)
+    n = a.shape[-1]
+    lower = _lower(a, lambda m, sqrt: _inverse_entries(_cholesky_entries(m, sqrt)))
+    return _checked(_full(lower, n, True).reshape(a.shape), a, lambda m: _symmetric(np.linalg.inv(m)))
+
+
+def spd_cholesky(a: Array) -> Array:
+    """The lower Cholesky factor L (..., n, n) of a stack of symmetric positive-definite matrices,
+    A = L Lᵀ; ``numpy.linalg.cholesky`` for a matrix that is not positive definite (which
+    raises ``LinAlgError``)."""
+    a = np.asarray(a, dtype=float)
+    lower = _lower(a, _cholesky_entries)
+    return _checked(_full(lower, a.shape[-1], False).reshape(a.shape), a, np.linalg.cholesky)
+
+
+def spd_logdet(a: Array) -> Array:
+    """log det A = 2 Σ_j log L_jj of a stack of symmetric positive-definite matrices (..., n, n)
+    -> (...); ``numpy.linalg.slogdet``'s log |det A| for a matrix that is not positive
+    definite."""
+    a = np.asarray(a, dtype=float)
+    n = a.shape[-1]
+    diagonal = _lower(a, _cholesky_entries)[:, _triangle(n)[2]]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        out = 2.0 * np.sum(np.log(diagonal), axis=-1)
+    return _checked(out.reshape(a.shape[:-2]), a, lambda m: np.linalg.slogdet(m)[1])
+
+
+def _checked(out: Array, a: Array, fallback: Callable[[Array], Array]) -> Array:
+    """``out`` with ``fallback(a)`` in place of every matrix whose entries are not all finite
+    (a matrix that is not positive definite)."""
+    bad = ~np.isfinite(out).all(axis=tuple(range(a.ndim - 2, out.ndim)))
+    if np.any(bad):
+        out[bad] = fallback(a[bad])
+    return out
+
+
+def _symmetric(a: Array) -> Array:
+    return 0.5 * (a + np.swapaxes(a, -1, -2))
