@@ -135,8 +135,9 @@ def select(slam: ParticleSlam, selection: Selection = BEST) -> list[Hypothesis]:
     counting them all.  The ranking is by the heaviest pair's weight (docs/smoother.md §Which hypothesis).
     """
     groups: dict[frozenset, tuple[Hypothesis, int, list[float]]] = {}
+    histories: dict[int, tuple[tuple[int, int], ...]] = {}  # resampled copies share their nodes
     for w, n, h in ranked_pairs(slam, selection.every_particle):
-        tracks, bs = _map_of(slam, n, h)
+        tracks, bs = _map_of(slam, n, h, histories)
         key = structure(tracks, bs)
         if key in groups:
             groups[key][2].append(w)
@@ -147,10 +148,15 @@ def select(slam: ParticleSlam, selection: Selection = BEST) -> list[Hypothesis]:
 
 
 def _map_of(
-    slam: ParticleSlam, particle: int, hypothesis: int
+    slam: ParticleSlam,
+    particle: int,
+    hypothesis: int,
+    histories: dict[int, tuple[tuple[int, int], ...]] | None = None,
 ) -> tuple[tuple[Track, ...], tuple[tuple[int, int], ...]]:
     """The tracks (Bernoullis with existence >= ``estimate_existence``) and BS detections of a
-    (particle, global hypothesis) pair."""
+    (particle, global hypothesis) pair; ``histories`` caches the association history of each
+    node of the log across calls of one step."""
+    histories = {} if histories is None else histories
     pmbm = slam.map
     b = pmbm.bernoullis
     tracks = []
@@ -158,7 +164,10 @@ def _map_of(
         if row < 0 or b.existence[row] < pmbm.params.estimate_existence:
             continue
         t = int(np.argmax(b.type_weights[row]))
-        history = tuple(pmbm.log.history(int(b.history[row])))
+        node = int(b.history[row])
+        if node not in histories:
+            histories[node] = tuple(pmbm.log.history(node))
+        history = histories[node]
         tracks.append(
             Track(
                 f"{history[0][0]}:{history[0][1]}",

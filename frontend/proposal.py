@@ -84,9 +84,10 @@ def gaussian_posterior(
 
 
 def _accumulate(values: Array, owner: Index, n: int) -> Array:
-    out = np.zeros((n, *values.shape[1:]))
-    np.add.at(out, owner, values)
-    return out
+    """Σ of the rows of ``values`` (R, ...) by owner (R,) into (n, ...), each sum in row order."""
+    width = math.prod(values.shape[1:])
+    index = (owner[:, None] * width + np.arange(width)).ravel()
+    return np.bincount(index, values.reshape(-1), minlength=n * width).reshape(n, *values.shape[1:])
 
 
 def informed_proposal(

@@ -207,7 +207,7 @@ def diffuse_sums(
         d, g = surface_distance(points, x_q, bs)
         var = np.full(d.shape, row.diffuse_std**2)
     else:
-        d, g, omega = _regression(points, x_q, lin_cov[q], bs)
+        d, g, omega = _regression(points, q, x_lin, lin_cov, bs)
         var = row.diffuse_std**2 + omega
     e_d = row.diffuse_mean - d + np.sum(g * (x_q - prior_mean[q]), axis=-1)
     w = g / var[:, None]
@@ -232,23 +232,25 @@ def surface_distance(scatter: Array, va: Array, bs: Array) -> tuple[Array, Array
     return d, (offset - d[..., None] * n) / length[..., None] - 0.5 * n
 
 
-def _regression(scatter: Array, mean: Array, cov: Array, bs: Array) -> tuple[Array, Array, Array]:
-    """Statistical linear regression of d̂(z^l, s, x) over x ~ N(mean, cov), per diffuse path
-    with scatter point x̂ (Q, 3).
+def _regression(
+    scatter: Array, pair: Index, mean: Array, cov: Array, bs: Array
+) -> tuple[Array, Array, Array]:
+    """Statistical linear regression of d̂(z^l, s, x) over x ~ N(mean, cov) of each pair (T, 3)
+    and (T, 3, 3), per diffuse path with scatter point x̂ (Q, 3) of pair ``pair`` (Q,).
 
     Returns the mean ḡ (Q,), the regression Jacobian G (Q, 3) and the residual variance Ω (Q,),
-    from the six symmetric sigma points mean ± √3 L e_i (L Lᵀ = cov).
+    from the six symmetric sigma points mean ± √3 L e_i (L Lᵀ = cov).  The sigma points, their
+    planes and cov⁻¹ are the pair's, computed once for all its paths.
     """
     jittered = cov + 1e-12 * np.eye(3)
     chol = spd_cholesky(jittered)
-    offsets = np.sqrt(3.0) * np.concatenate([chol, -chol], axis=-1)  # (Q, 3, 6)
-    points = np.swapaxes(mean[..., :, None] + offsets, -1, -2)
-    x_e, n = surface_plane(points, bs)
-    d = np.sum(n * (scatter[..., None, :] - x_e), axis=-1)
+    offsets = np.sqrt(3.0) * np.concatenate([chol, -chol], axis=-1)  # (T, 3, 6)
+    x_e, n = surface_plane(np.swapaxes(mean[..., :, None] + offsets, -1, -2), bs)  # (T, 6, 3)
+    d = np.sum(n[pair] * (scatter[..., None, :] - x_e[pair]), axis=-1)
     mean_d = d.mean(axis=-1)
     dev = d - mean_d[..., None]
-    cross = (offsets @ dev[..., None])[..., 0] / 6.0
-    g = (spd_inverse(jittered) @ cross[..., None])[..., 0]
+    cross = (offsets[pair] @ dev[..., None])[..., 0] / 6.0
+    g = (spd_inverse(jittered)[pair] @ cross[..., None])[..., 0]
     omega = np.maximum(np.mean(dev**2, axis=-1) - np.sum(g * cross, axis=-1), 0.0)
     return mean_d, g, omega
 

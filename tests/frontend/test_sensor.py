@@ -21,13 +21,31 @@ def cluster(rng, n=6):
 
 def test_regression_tends_to_the_jacobian_as_the_covariance_shrinks(rng):
     paths = cluster(rng)[1:]
-    mean = np.broadcast_to(VA + [0.5, -1.0, 2.0], (len(paths), 3))
-    cov = np.broadcast_to(np.diag([1e-6, 2e-6, 1e-6]), (len(paths), 3, 3))
-    d, g, omega = _regression(scatter_point(paths, STATE, BS)[0], mean, cov, BS)
-    d0, _, _, g0 = diffuse_distance(paths, STATE, mean, BS)
+    mean = (VA + [0.5, -1.0, 2.0])[None]
+    cov = np.diag([1e-6, 2e-6, 1e-6])[None]
+    pair = np.zeros(len(paths), np.int64)
+    d, g, omega = _regression(scatter_point(paths, STATE, BS)[0], pair, mean, cov, BS)
+    d0, _, _, g0 = diffuse_distance(paths, STATE, mean[pair], BS)
     np.testing.assert_allclose(d, d0, atol=1e-9)
     np.testing.assert_allclose(g, g0, atol=1e-5)
     assert np.all(omega >= 0) and np.all(omega < 1e-10)
+
+
+def test_regression_of_pairs_is_that_of_each_pair_alone(rng):
+    """Paths of three pairs (Gaussians), interleaved: each path's regression is that of its
+    pair's Gaussian alone."""
+    paths = cluster(rng, 10)[1:]
+    points = scatter_point(paths, STATE, BS)[0]
+    mean = VA + rng.normal(0.0, 2.0, (3, 3))
+    a = rng.normal(0.0, 1.0, (3, 3, 3))
+    cov = a @ np.swapaxes(a, -1, -2) + 0.1 * np.eye(3)
+    pair = np.array([2, 0, 1, 0, 2, 2, 1, 0, 1])
+    together = _regression(points, pair, mean, cov, BS)
+    for p in range(3):
+        rows = np.flatnonzero(pair == p)
+        alone = _regression(points[rows], np.zeros(len(rows), np.int64), mean[p : p + 1], cov[p : p + 1], BS)
+        for x, y in zip(together, alone, strict=True):
+            np.testing.assert_allclose(x[rows], y, rtol=1e-13, atol=1e-13)
 
 
 def test_regression_against_monte_carlo(rng):
@@ -36,10 +54,7 @@ def test_regression_against_monte_carlo(rng):
     mean = VA + np.array([0.3, 0.0, -1.0])
     cov = np.diag([0.5, 4.0, 3.0]) ** 2
     d, g, omega = _regression(
-        scatter_point(paths, STATE, BS)[0],
-        np.broadcast_to(mean, (len(paths), 3)),
-        np.broadcast_to(cov, (len(paths), 3, 3)),
-        BS,
+        scatter_point(paths, STATE, BS)[0], np.zeros(len(paths), np.int64), mean[None], cov[None], BS
     )
     x = rng.multivariate_normal(mean, cov, 40000)
     samples, *_ = diffuse_distance(paths[None], STATE, x[:, None, :], BS)
