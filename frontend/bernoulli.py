@@ -99,13 +99,24 @@ class AssociationLog:
         self.parent = np.concatenate([self.parent, np.asarray(parent, np.int64)])
         return np.arange(start, start + len(cluster))
 
-    def history(self, node: int) -> list[tuple[int, int]]:
-        """The (step, cluster) detections ending at ``node``, oldest first."""
-        out = []
-        while node >= 0:
-            out.append((int(self.step[node]), int(self.cluster[node])))
+    def history(
+        self, node: int, cache: dict[int, tuple[tuple[int, int], ...]] | None = None
+    ) -> tuple[tuple[int, int], ...]:
+        """The (step, cluster) detections ending at ``node``, oldest first.
+
+        ``cache`` (node -> history), when given, holds the histories already built: the walk
+        stops at the first cached ancestor, and every node on the way is cached, so the
+        histories of many nodes with common ancestors cost one visit per node."""
+        cache = {} if cache is None else cache
+        path = []
+        while node >= 0 and node not in cache:
+            path.append(node)
             node = int(self.parent[node])
-        return out[::-1]
+        out = cache[node] if node >= 0 else ()
+        for n in reversed(path):
+            out = (*out, (int(self.step[n]), int(self.cluster[n])))
+            cache[n] = out
+        return out
 
     def compact(self, keep: Index) -> Index:
         """Drop the nodes no history in ``keep`` reaches; returns the new ids of ``keep``."""

@@ -156,7 +156,6 @@ def _map_of(
     """The tracks (Bernoullis with existence >= ``estimate_existence``) and BS detections of a
     (particle, global hypothesis) pair; ``histories`` caches the association history of each
     node of the log across calls of one step."""
-    histories = {} if histories is None else histories
     pmbm = slam.map
     b = pmbm.bernoullis
     tracks = []
@@ -164,10 +163,7 @@ def _map_of(
         if row < 0 or b.existence[row] < pmbm.params.estimate_existence:
             continue
         t = int(np.argmax(b.type_weights[row]))
-        node = int(b.history[row])
-        if node not in histories:
-            histories[node] = tuple(pmbm.log.history(node))
-        history = histories[node]
+        history = pmbm.log.history(int(b.history[row]), histories)
         tracks.append(
             Track(
                 f"{history[0][0]}:{history[0][1]}",
@@ -177,7 +173,7 @@ def _map_of(
                 history,
             )
         )
-    return tuple(tracks), tuple(pmbm.bs_detections(particle, hypothesis))
+    return tuple(tracks), pmbm.bs_detections(particle, hypothesis, histories)
 
 
 def from_filter(slam: ParticleSlam, particle: int, hypothesis: int, log_weight: float) -> Hypothesis:

@@ -419,11 +419,17 @@ class PmbmFilter:
             for i, t in zip(indices.tolist(), _split(table, flat_copies), strict=True)
         ]
 
-    def bs_detections(self, particle: int = 0, hypothesis: int | None = None) -> list[tuple[int, int]]:
-        """The (step, cluster) detections of the BS in one global hypothesis (default: the best)."""
+    def bs_detections(
+        self,
+        particle: int = 0,
+        hypothesis: int | None = None,
+        cache: dict[int, tuple[tuple[int, int], ...]] | None = None,
+    ) -> tuple[tuple[int, int], ...]:
+        """The (step, cluster) detections of the BS in one global hypothesis (default: the best);
+        ``cache`` as for :meth:`AssociationLog.history`."""
         hyp = self.hypotheses[particle]
         h = hyp.best if hypothesis is None else hypothesis
-        return self.log.history(int(hyp.bs_history[h]))
+        return self.log.history(int(hyp.bs_history[h]), cache)
 
     def landmarks(
         self, particle: int = 0, hypothesis: int | None = None, min_existence: float | None = None
@@ -446,7 +452,7 @@ class PmbmFilter:
                     cov=tuple(tuple(float(x) for x in r) for r in self.bernoullis.cov[row, t]),
                     existence=float(self.bernoullis.existence[row]),
                     type_weights=tuple(float(x) for x in w),
-                    history=tuple(self.log.history(int(self.bernoullis.history[row]))),
+                    history=self.log.history(int(self.bernoullis.history[row])),
                 )
             )
         return out

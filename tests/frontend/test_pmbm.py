@@ -267,6 +267,6 @@ def test_the_best_hypothesis_records_its_bs_detections(rng):
     run_one(f, [mr_cluster(3, rng), z_los], k=1)
     run_one(f, [z_los, mr_cluster(3, rng)], k=2)
     run_one(f, [mr_cluster(3, rng)], k=3)
-    assert f.bs_detections() == [(1, 1), (2, 0)]
+    assert f.bs_detections() == ((1, 1), (2, 0))
     (lm,) = f.landmarks()
     assert lm.history == ((1, 0), (2, 1), (3, 0))

@@ -1,0 +1,35 @@
+"""The association log: histories by walking the parents, with and without a cache."""
+
+import numpy as np
+
+from slam5g.frontend.bernoulli import AssociationLog
+
+
+def _random_log(rng, steps=12, width=30):
+    """A log where each step's detections extend random earlier nodes or start new landmarks."""
+    log = AssociationLog()
+    for k in range(steps):
+        parent = np.where(rng.random(width) < 0.2, -1, rng.integers(-1, max(len(log), 1), width))
+        parent = np.minimum(parent, len(log) - 1)
+        log.extend(k, rng.integers(0, 5, width), parent)
+    return log
+
+
+def _walk(log, node):
+    out = []
+    while node >= 0:
+        out.append((int(log.step[node]), int(log.cluster[node])))
+        node = int(log.parent[node])
+    return tuple(out[::-1])
+
+
+def test_histories_with_a_shared_cache_are_the_walks(rng):
+    log = _random_log(rng)
+    cache: dict = {}
+    nodes = rng.permutation(len(log))
+    for node in nodes:
+        assert log.history(int(node), cache) == _walk(log, int(node))
+        assert log.history(int(node)) == _walk(log, int(node))
+    assert set(cache) == set(range(len(log)))  # every node visited is cached with its history
+    assert all(cache[n] == _walk(log, n) for n in cache)
+    assert log.history(-1, cache) == ()
