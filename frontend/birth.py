@@ -26,8 +26,9 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.special import log_ndtr, logsumexp, ndtr
+from scipy.special import log_ndtr, ndtr
 
+from slam5g.frontend.logsum import logsumexp
 from slam5g.frontend.params import PmbmParams
 from slam5g.frontend.sensor import (
     AOD_ROWS,

@@ -15,8 +15,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.special import logsumexp
 
+from slam5g.frontend.logsum import logsumexp
 from slam5g.model.fields import UsageError
 
 if TYPE_CHECKING:

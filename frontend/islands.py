@@ -23,9 +23,9 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.special import logsumexp
 
 from slam5g.frontend.hypotheses import Hypothesis, Selection
+from slam5g.frontend.logsum import logsumexp
 from slam5g.frontend.particles import SlamStep, normalise_log_weights, weighted_estimate
 
 Array = NDArray[np.float64]

@@ -31,9 +31,9 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.special import logsumexp
 
 from slam5g.frontend.hypotheses import BEST, Hypothesis, Selection, best_pair, from_filter, select
+from slam5g.frontend.logsum import logsumexp
 from slam5g.frontend.params import PmbmParams
 from slam5g.frontend.pmbm import Landmark, PmbmFilter
 from slam5g.frontend.proposal import MappedLandmarks, informed_proposal, log_gaussian, sample_gaussian

@@ -25,8 +25,8 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.special import logsumexp
 
+from slam5g.frontend.logsum import logsumexp
 from slam5g.frontend.params import PmbmParams
 from slam5g.frontend.sensor import StepClusters, condition, detection_probability, first_path_gate
 from slam5g.model.channel import los_channel
