@@ -9,7 +9,7 @@ from numpy.typing import NDArray
 
 from slam5g.frontend.hypotheses import Hypothesis, Track
 from slam5g.model.fields import UsageError
-from slam5g.model.inverse import scatter_point, virtual_anchor_from_path
+from slam5g.model.inverse import scatter_position, virtual_anchor
 from slam5g.model.likelihood import LikelihoodModel
 from slam5g.model.measurements import Measurements, parse_source
 
@@ -42,8 +42,8 @@ def from_truth(
         k, j = histories[index][0]
         z = measurements.steps[k - 1].clusters[j].paths[0] - likelihood[kind].bias
         if kind == "SP":
-            mean = scatter_point(z, traj[k - 1], measurements.base_station)[0]
+            mean = scatter_position(z, traj[k - 1], measurements.base_station)
         else:
-            mean = virtual_anchor_from_path(z, traj[k - 1])[0]
+            mean = virtual_anchor(z, traj[k - 1])
         tracks.append(Track(f"{kind}:{index}", kind, mean, 1.0, tuple(histories[index])))
     return Hypothesis(0.0, np.asarray(traj, dtype=float), tuple(tracks), tuple(bs))

@@ -38,7 +38,7 @@ from slam5g.frontend.sensor import (
     detection_probability,
     diffuse_sums,
 )
-from slam5g.model.inverse import scatter_point, virtual_anchor_from_path
+from slam5g.model.inverse import scatter_position, virtual_anchor
 
 Array = NDArray[np.float64]
 Index = NDArray[np.int64]
@@ -76,8 +76,8 @@ class Newborns:
 
 def _inverse(kind: str, z: Array, state: Array, bs: Array) -> Array:
     if kind == "SP":
-        return scatter_point(z, state, bs)[0]
-    return virtual_anchor_from_path(z, state)[0]
+        return scatter_position(z, state, bs)
+    return virtual_anchor(z, state)
 
 
 def log_visibility(params: PmbmParams, kind: str, first: Array, state: Array, mean: Array) -> Array:

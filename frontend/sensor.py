@@ -22,7 +22,7 @@ from slam5g.frontend.parallel import map_slices
 from slam5g.model.channel import channel
 from slam5g.model.environment import scatterer_visible, surface_plane, surface_visible
 from slam5g.model.geometry import wrap_channel
-from slam5g.model.inverse import scatter_point
+from slam5g.model.inverse import scatter_position
 from slam5g.model.likelihood import TypeLikelihood, Variant
 
 Array = NDArray[np.float64]
@@ -73,7 +73,7 @@ class StepClusters:
 
     def scatter_points(self, states: Array, bs: Array, threads: int = 1) -> Array:
         """The scatter point x̂(z^l, s) of every diffuse path of the step at every state (N, 7)
-        -> (N, P, 3) (:func:`slam5g.model.inverse.scatter_point`), in blocks of
+        -> (N, P, 3) (:func:`slam5g.model.inverse.scatter_position`), in blocks of
         :data:`SCATTER_BLOCK` states shared by ``threads`` threads.
 
         x̂ depends on the path and the vehicle state only, so one particle's landmarks, types,
@@ -84,7 +84,7 @@ class StepClusters:
         def fill(part: slice) -> None:
             for start in range(part.start, part.stop, SCATTER_BLOCK):
                 stop = min(start + SCATTER_BLOCK, part.stop)
-                out[start:stop] = scatter_point(self.diffuse[None], states[start:stop, None, :], bs)[0]
+                out[start:stop] = scatter_position(self.diffuse[None], states[start:stop, None, :], bs)
 
         map_slices(fill, len(states), threads)
         return out
@@ -202,7 +202,7 @@ def diffuse_sums(
         raise ValueError(f"cluster_sums: the {kind} row has diffuse paths but no diffuse_mean or diffuse_std")
     q = paths.pair
     x_q = x_lin[q]
-    points = scatter_point(paths.diffuse, state[q], bs)[0] if paths.scatter is None else paths.scatter
+    points = scatter_position(paths.diffuse, state[q], bs) if paths.scatter is None else paths.scatter
     if lin_cov is None:
         d, g = surface_distance(points, x_q, bs)
         var = np.full(d.shape, row.diffuse_std**2)

@@ -1,9 +1,12 @@
 """Inverses of the measurement function: a VA from a first path, a scatter point from one path,
 and the diffuse distance d̂ (docs/model.md §Diffuse distance; paper §IV-B).
 
-Every function takes leading batch dimensions and returns analytic Jacobians w.r.t. the channel
+Every function takes leading batch dimensions.  :func:`virtual_anchor_from_path`,
+:func:`scatter_point` and :func:`diffuse_distance` return analytic Jacobians w.r.t. the channel
 parameters z = [tau, aoa_az, aoa_el, aod_az, aod_el] (..., k, 5) and the estimated state
-[x, y, heading, clock_bias] (..., k, 4); d̂ also w.r.t. the VA.
+[x, y, heading, clock_bias] (..., k, 4), d̂ also w.r.t. the VA; :func:`virtual_anchor` and
+:func:`scatter_position` the same points without them (the filter's births and d̂ rows need
+no Jacobian of the inverse), bit for bit.
 """
 
 from __future__ import annotations
@@ -43,12 +46,18 @@ class _Rays:
     dlength: Array
 
 
+def _directions(z: Array, s: Array) -> tuple[Array, Array, Array, Array]:
+    """World-frame arrival and departure unit vectors u_A, u_D and their derivatives (..., 3, 2)."""
+    u_a, du_a = unit_vector(z[..., 1] + s[..., HEADING], z[..., 2])
+    u_d, du_d = unit_vector(z[..., 3], z[..., 4])
+    return u_a, du_a, u_d, du_d
+
+
 def _rays(z: ArrayLike, state: ArrayLike) -> _Rays:
     z = np.asarray(z, dtype=float)
     s = np.asarray(state, dtype=float)
     shape = np.broadcast_shapes(z.shape[:-1], s.shape[:-1])
-    u_a, du_a = unit_vector(z[..., 1] + s[..., HEADING], z[..., 2])
-    u_d, du_d = unit_vector(z[..., 3], z[..., 4])
+    u_a, du_a, u_d, du_d = _directions(z, s)
     darrival = np.zeros(shape + (3, 9))
     darrival[..., _AOA_AZ] = du_a[..., 0]
     darrival[..., _AOA_EL] = du_a[..., 1]
@@ -100,13 +109,64 @@ def virtual_anchor_from_path(
     """
     rays = _rays(z, state)
     r = rays.length - np.asarray(toa_bias, dtype=float)
-    va = rays.position + r[..., None] * rays.arrival
+    va = _along_arrival(rays.position, r, rays.arrival)
     jac = (
         rays.dposition
         + rays.arrival[..., :, None] * rays.dlength[..., None, :]
         + r[..., None, None] * rays.darrival
     )
     return (va, *_split(jac))
+
+
+def _along_arrival(position: Array, r: Array, u_a: Array) -> Array:
+    """p + r u_A."""
+    return position + r[..., None] * u_a
+
+
+def virtual_anchor(z: ArrayLike, state: ArrayLike, toa_bias: ArrayLike = 0.0) -> Array:
+    """The VA of :func:`virtual_anchor_from_path` (..., 3) [m], without the Jacobians."""
+    z = np.asarray(z, dtype=float)
+    s = np.asarray(state, dtype=float)
+    u_a = _directions(z, s)[0]
+    r = z[..., 0] - s[..., CLOCK_BIAS] - np.asarray(toa_bias, dtype=float)
+    shape = np.broadcast_shapes(z.shape[:-1], s.shape[:-1])
+    return _along_arrival(np.broadcast_to(s[..., 0:3], shape + (3,)), r, u_a)
+
+
+@dataclass(frozen=True)
+class _Solve:
+    """The least-squares solve of :func:`scatter_point`: g, c, the floored gᵀg, whether it is
+    above the floor, gᵀc, d_1 and x̂."""
+
+    g: Array
+    c: Array
+    den: Array
+    free: Array
+    gc: Array
+    d1: Array
+    x_hat: Array
+
+
+def _solve(position: Array, r: Array, u_a: Array, u_d: Array, b: Array) -> _Solve:
+    g = u_d + u_a
+    c = position - b + r[..., None] * u_a
+    g2 = np.sum(g * g, axis=-1)
+    free = g2 > MIN_DIRECTION_SUM2
+    den = np.where(free, g2, MIN_DIRECTION_SUM2)
+    gc = np.sum(g * c, axis=-1)
+    d1 = gc / den
+    x_hat = 0.5 * (b + position + d1[..., None] * u_d + (r - d1)[..., None] * u_a)
+    return _Solve(g, c, den, free, gc, d1, x_hat)
+
+
+def scatter_position(z: ArrayLike, state: ArrayLike, bs: ArrayLike) -> Array:
+    """The scatter point x̂ of :func:`scatter_point` (..., 3) [m], without the Jacobians."""
+    z = np.asarray(z, dtype=float)
+    s = np.asarray(state, dtype=float)
+    u_a, _, u_d, _ = _directions(z, s)
+    shape = np.broadcast_shapes(z.shape[:-1], s.shape[:-1])
+    r = np.broadcast_to(z[..., 0] - s[..., CLOCK_BIAS], shape)
+    return _solve(np.broadcast_to(s[..., 0:3], shape + (3,)), r, u_a, u_d, np.asarray(bs, dtype=float)).x_hat
 
 
 def scatter_point(z: ArrayLike, state: ArrayLike, bs: ArrayLike) -> tuple[Array, Array, Array]:
@@ -134,21 +194,14 @@ def scatter_point(z: ArrayLike, state: ArrayLike, bs: ArrayLike) -> tuple[Array,
     x_hat : (..., 3) [m]; dx_dz : (..., 3, 5); dx_dstate : (..., 3, 4).
     """
     rays = _rays(z, state)
-    b = np.asarray(bs, dtype=float)
     u_a, u_d, r = rays.arrival, rays.departure, rays.length
-    g = u_d + u_a
+    solve = _solve(rays.position, r, u_a, u_d, np.asarray(bs, dtype=float))
+    g, c, den, gc, d1 = solve.g, solve.c, solve.den, solve.gc, solve.d1
     dg = rays.ddeparture + rays.darrival
-    c = rays.position - b + r[..., None] * u_a
     dc = rays.dposition + u_a[..., :, None] * rays.dlength[..., None, :] + r[..., None, None] * rays.darrival
-    g2 = np.sum(g * g, axis=-1)
-    free = g2 > MIN_DIRECTION_SUM2
-    den = np.where(free, g2, MIN_DIRECTION_SUM2)
-    gc = np.sum(g * c, axis=-1)
-    d1 = gc / den
     dgc = np.einsum("...i,...ij->...j", g, dc) + np.einsum("...i,...ij->...j", c, dg)
     dg2 = 2.0 * np.einsum("...i,...ij->...j", g, dg)
-    dd1 = dgc / den[..., None] - np.where(free, gc / den**2, 0.0)[..., None] * dg2
-    x_hat = 0.5 * (b + rays.position + d1[..., None] * u_d + (r - d1)[..., None] * u_a)
+    dd1 = dgc / den[..., None] - np.where(solve.free, gc / den**2, 0.0)[..., None] * dg2
     jac = 0.5 * (
         rays.dposition
         + (u_d - u_a)[..., :, None] * dd1[..., None, :]
@@ -156,7 +209,7 @@ def scatter_point(z: ArrayLike, state: ArrayLike, bs: ArrayLike) -> tuple[Array,
         + u_a[..., :, None] * rays.dlength[..., None, :]
         + (r - d1)[..., None, None] * rays.darrival
     )
-    return (x_hat, *_split(jac))
+    return (solve.x_hat, *_split(jac))
 
 
 def diffuse_distance(

@@ -13,7 +13,7 @@ import numpy as np
 from slam5g.metrics import estimator_label
 from slam5g.model.environment import surface_plane
 from slam5g.model.fields import UsageError
-from slam5g.model.inverse import scatter_point
+from slam5g.model.inverse import scatter_position
 from slam5g.model.measurements import Measurements, parse_source
 from slam5g.model.scenario import Scenario
 from slam5g.model.simulate import true_trajectory
@@ -79,7 +79,7 @@ def plot_scenario(scenario: Scenario, measurements: Measurements, step: int, pat
     for cluster in measurements.steps[step - 1].clusters:
         kind = parse_source(cluster.source)[0] if cluster.source else "clutter"
         colour = TYPE_COLOURS.get(kind, CLUTTER_COLOUR)
-        x_hat, _, _ = scatter_point(cluster.paths, states[step - 1], bs)
+        x_hat = scatter_position(cluster.paths, states[step - 1], bs)
         inside = np.all((x_hat[:, :2] >= lo) & (x_hat[:, :2] <= hi), axis=1)
         outside += int(np.sum(~inside))
         if kind == "BS":

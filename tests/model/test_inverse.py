@@ -4,7 +4,13 @@ from support import ESTIMATED, in_state, numerical_jacobian, random_geometry, re
 
 from slam5g.model.channel import scatter_channel, surface_channel
 from slam5g.model.environment import incidence_point, surface_plane
-from slam5g.model.inverse import diffuse_distance, scatter_point, virtual_anchor_from_path
+from slam5g.model.inverse import (
+    diffuse_distance,
+    scatter_point,
+    scatter_position,
+    virtual_anchor,
+    virtual_anchor_from_path,
+)
 
 
 def test_scatter_point_inverts_channel(rng):
@@ -12,6 +18,10 @@ def test_scatter_point_inverts_channel(rng):
     q = rng.uniform([-50, -50, 0], [50, 50, 30], size=(300, 3))
     z, *_ = scatter_channel(q, states, bs)
     np.testing.assert_allclose(scatter_point(z, states, bs)[0], q, atol=1e-7)
+    # without the Jacobians: the same point bit for bit, also broadcast (paths x states)
+    np.testing.assert_array_equal(scatter_position(z, states, bs), scatter_point(z, states, bs)[0])
+    grid = scatter_position(z[None, :40], states[:30, None], bs)
+    np.testing.assert_array_equal(grid, scatter_point(z[None, :40], states[:30, None], bs)[0])
 
 
 def test_virtual_anchor_inverts_first_path(rng):
@@ -20,6 +30,10 @@ def test_virtual_anchor_inverts_first_path(rng):
     z, *_ = surface_channel(va, states, bs)
     z[:, 0] += bias
     np.testing.assert_allclose(virtual_anchor_from_path(z, states, bias)[0], va, atol=1e-8)
+    full = virtual_anchor_from_path(z, states, bias)[0]
+    np.testing.assert_array_equal(virtual_anchor(z, states, bias), full)
+    grid = virtual_anchor(z[None, :40], states[:30, None])
+    np.testing.assert_array_equal(grid, virtual_anchor_from_path(z[None, :40], states[:30, None])[0])
 
 
 def test_diffuse_distance_zero_for_specular_positive_behind(rng):
