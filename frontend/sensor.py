@@ -176,7 +176,7 @@ def cluster_sums(
     -------
     Sums with batch shape (T,).
     """
-    h, dh, _ = channel(kind, x_lin, state, bs)
+    h, dh, _ = channel(kind, x_lin, state, bs, wrt_state=False)
     e = wrap_channel(paths.first - row.bias - h) + (dh @ (x_lin - prior_mean)[..., None])[..., 0]
     first = row_sums(e[:, first_rows], dh[:, first_rows, :], row.std[first_rows] ** 2)
     if variant == "specular":
@@ -301,7 +301,7 @@ def first_path_gate(
 ) -> Array:
     """First-path Mahalanobis distance (S, J) of every landmark Gaussian (S) and cluster (J):
     eᵀ (H P Hᵀ + R)⁻¹ e with e = wrap(z0 - bias - h(μ, s)), H linearised at the mean."""
-    h, dh, _ = channel(kind, mean, state, bs)
+    h, dh, _ = channel(kind, mean, state, bs, wrt_state=False)
     innovation = dh @ cov @ np.swapaxes(dh, -1, -2) + np.diag(row.std**2)
     e = wrap_channel(clusters.first[None, :, :] - row.bias - h[:, None, :])
     return np.sum((e @ spd_inverse(innovation)) * e, axis=-1)

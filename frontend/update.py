@@ -194,7 +194,7 @@ def bs_detections(params: PmbmParams, k: int, clusters: StepClusters, states: Ar
     """
     p_d = params.bs_detection_probability(k)
     row = params.likelihood["BS"]
-    h, _, _ = los_channel(states[:, None, :], params.bs)
+    h, _, _ = los_channel(states[:, None, :], params.bs, wrt_state=False)
     log_l = row.log_first_path(clusters.first, h)
     if params.variant == "all-paths":
         log_l = log_l + row.log_size(clusters.size)

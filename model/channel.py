@@ -38,14 +38,15 @@ def _assemble(
     w_departure: Array,
     dwd_dlm: Array | float,
     dwd_dp: Array | float,
-) -> tuple[Array, Array, Array]:
+    wrt_state: bool = True,
+) -> tuple[Array, Array, Array | None]:
     """Stack TOA, AOA and AOD of a path from its geometry, with the chain rule.
 
     ``w_arrival`` is the world-frame direction the path arrives from (vehicle towards its last
     bounce), ``w_departure`` the direction it leaves the BS in.  Derivatives are w.r.t. the
     landmark (``*_dlm``) and the vehicle position p = [x, y, z] (``*_dp``); a direction's
     derivative is a (..., 3, 3) Jacobian or a scalar s for s I (the identity's multiples need
-    no matrix product).
+    no matrix product).  Without ``wrt_state`` the state Jacobian is None (not computed).
     """
     shape = np.broadcast_shapes(state.shape[:-1], path_length.shape)
     aoa, daoa_dw = az_el(w_arrival)
@@ -59,6 +60,8 @@ def _assemble(
     dz_dlm[..., 0, :] = dlength_dlm
     dz_dlm[..., 1:3, :] = _chain(daoa_dw, dwa_dlm)
     dz_dlm[..., 3:5, :] = _chain(daod_dw, dwd_dlm)
+    if not wrt_state:
+        return z, dz_dlm, None
     dz_dstate = np.zeros(shape + (5, 4))
     # the height z is known: only d/dx and d/dy of the vehicle position
     dz_dstate[..., 0, 0:2] = dlength_dp[..., 0:2]
@@ -69,7 +72,7 @@ def _assemble(
     return z, dz_dlm, dz_dstate
 
 
-def los_channel(state: ArrayLike, bs: ArrayLike) -> tuple[Array, Array, Array]:
+def los_channel(state: ArrayLike, bs: ArrayLike, wrt_state: bool = True) -> tuple[Array, Array, Array | None]:
     """Channel parameters of the line-of-sight path (type BS).
 
     tau = ||b - p|| + B; AOD = az/el(p - b); AOA = az/el(R_z(alpha)^T (b - p)).
@@ -78,6 +81,8 @@ def los_channel(state: ArrayLike, bs: ArrayLike) -> tuple[Array, Array, Array]:
     ----------
     state : (..., 7) vehicle state.
     bs : (..., 3) base-station position [m].
+    wrt_state : also the Jacobian w.r.t. the state (else None: the map update needs only the
+        landmark's).
 
     Returns
     -------
@@ -87,10 +92,12 @@ def los_channel(state: ArrayLike, bs: ArrayLike) -> tuple[Array, Array, Array]:
     b = np.asarray(bs, dtype=float)
     w = b - s[..., 0:3]
     length, grad = norm_and_gradient(w)
-    return _assemble(s, length, grad, -grad, w, 1.0, -1.0, -w, -1.0, 1.0)
+    return _assemble(s, length, grad, -grad, w, 1.0, -1.0, -w, -1.0, 1.0, wrt_state)
 
 
-def surface_channel(va: ArrayLike, state: ArrayLike, bs: ArrayLike) -> tuple[Array, Array, Array]:
+def surface_channel(
+    va: ArrayLike, state: ArrayLike, bs: ArrayLike, wrt_state: bool = True
+) -> tuple[Array, Array, Array | None]:
     """Channel parameters of the specular path off a surface (types SM, MR, VR).
 
     Paper §II-D and eq. ``reflection point``: with x0 the incidence point,
@@ -101,6 +108,8 @@ def surface_channel(va: ArrayLike, state: ArrayLike, bs: ArrayLike) -> tuple[Arr
     va : (..., 3) virtual anchor [m].
     state : (..., 7) vehicle state [x, y, z, heading, speed, turn_rate, clock_bias].
     bs : (3,) base-station position [m].
+    wrt_state : also the Jacobian w.r.t. the state (else None: the map update needs only the
+        landmark's).
 
     Returns
     -------
@@ -115,10 +124,12 @@ def surface_channel(va: ArrayLike, state: ArrayLike, bs: ArrayLike) -> tuple[Arr
     w = v - p
     length, grad = norm_and_gradient(w)
     x0, dx0_dv, dx0_dp = incidence_point(v, p, b)
-    return _assemble(s, length, grad, -grad, w, 1.0, -1.0, x0 - b, dx0_dv, dx0_dp)
+    return _assemble(s, length, grad, -grad, w, 1.0, -1.0, x0 - b, dx0_dv, dx0_dp, wrt_state)
 
 
-def scatter_channel(point: ArrayLike, state: ArrayLike, bs: ArrayLike) -> tuple[Array, Array, Array]:
+def scatter_channel(
+    point: ArrayLike, state: ArrayLike, bs: ArrayLike, wrt_state: bool = True
+) -> tuple[Array, Array, Array | None]:
     """Channel parameters of a single-bounce path off a point scatterer q (type SP).
 
     tau = ||q - b|| + ||q - p|| + B; AOD = az/el(q - b); AOA = az/el(R_z(alpha)^T (q - p)).
@@ -129,6 +140,8 @@ def scatter_channel(point: ArrayLike, state: ArrayLike, bs: ArrayLike) -> tuple[
     point : (..., 3) scatter point [m].
     state : (..., 7) vehicle state.
     bs : (3,) base-station position [m].
+    wrt_state : also the Jacobian w.r.t. the state (else None: the map update needs only the
+        landmark's).
 
     Returns
     -------
@@ -141,20 +154,21 @@ def scatter_channel(point: ArrayLike, state: ArrayLike, bs: ArrayLike) -> tuple[
     w_d = q - b
     len_a, grad_a = norm_and_gradient(w_a)
     len_d, grad_d = norm_and_gradient(w_d)
-    return _assemble(s, len_a + len_d, grad_a + grad_d, -grad_a, w_a, 1.0, -1.0, w_d, 1.0, 0.0)
+    return _assemble(s, len_a + len_d, grad_a + grad_d, -grad_a, w_a, 1.0, -1.0, w_d, 1.0, 0.0, wrt_state)
 
 
 def channel(
-    landmark_type: str, landmark: ArrayLike, state: ArrayLike, bs: ArrayLike
-) -> tuple[Array, Array, Array]:
-    """h(x_LM, s) of the first (specular) path of a landmark of any type, with Jacobians.
+    landmark_type: str, landmark: ArrayLike, state: ArrayLike, bs: ArrayLike, wrt_state: bool = True
+) -> tuple[Array, Array, Array | None]:
+    """h(x_LM, s) of the first (specular) path of a landmark of any type, with Jacobians (the
+    state's only with ``wrt_state``).
 
     ``landmark`` is the BS position for type BS, the VA for SM/MR/VR, the point for SP.
     """
     if landmark_type == "BS":
-        return los_channel(state, landmark)
+        return los_channel(state, landmark, wrt_state)
     if landmark_type in ("SM", "MR", "VR"):
-        return surface_channel(landmark, state, bs)
+        return surface_channel(landmark, state, bs, wrt_state)
     if landmark_type == "SP":
-        return scatter_channel(landmark, state, bs)
+        return scatter_channel(landmark, state, bs, wrt_state)
     raise ValueError(f"channel: landmark type {landmark_type!r}, expected one of BS, SM, MR, VR, SP")

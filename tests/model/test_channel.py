@@ -100,6 +100,11 @@ def test_channel_jacobians(rng, kind, near_wall):
     num_s = numerical_jacobian(f_s, states[:, ESTIMATED])
     np.testing.assert_allclose(d_lm, num_lm, rtol=1e-5, atol=2e-7)
     np.testing.assert_allclose(d_s, num_s, rtol=1e-5, atol=2e-7)
+    # without the state Jacobian: the same channel and landmark Jacobian bit for bit
+    z, d_lm_only, none = channel(kind, landmark, states, bs, wrt_state=False)
+    np.testing.assert_array_equal(z, channel(kind, landmark, states, bs)[0])
+    np.testing.assert_array_equal(d_lm_only, d_lm)
+    assert none is None
 
 
 def test_paper_geometry_by_hand():
