@@ -24,7 +24,6 @@ matrix that is not positive definite gives NaN in the entry loop; its result is 
 
 from __future__ import annotations
 
-import functools
 import math
 from collections.abc import Callable, Sequence
 
@@ -85,41 +84,39 @@ def _inverse_entries(low: list[list]) -> list[list]:
     return out
 
 
-def _lower(a: Array, entries: Callable[[Sequence, Callable], list[list]]) -> Array:
-    """The lower triangle (i ≥ j) of ``entries`` of every matrix of a stack (..., n, n), as
-    (B, n(n+1)/2) in row order: vectorised over the stack, or on Python floats for a small one;
-    NaN where an entry would divide by zero."""
+def _matrices(a: Array, entries: Callable[[Sequence, Callable], list[list]], symmetric: bool) -> Array:
+    """``entries`` (the lower triangle, L[i][j] for i ≥ j) of every matrix of a stack (..., n, n)
+    as matrices (B, n, n), mirrored if ``symmetric`` and zero above the diagonal otherwise:
+    vectorised over the stack, or on Python floats for a small one; NaN where an entry would
+    divide by zero."""
     n = a.shape[-1]
     flat = a.reshape(-1, n, n)
     if len(flat) <= SCALAR_BATCH:
-        rows = []
+        out = []
         for matrix in flat.tolist():
             try:
-                rows.append([x for row in entries(matrix, _float_sqrt) for x in row])
+                low = entries(matrix, _float_sqrt)
             except ZeroDivisionError:
-                rows.append([math.nan] * (n * (n + 1) // 2))
-        return np.array(rows, dtype=float).reshape(len(flat), n * (n + 1) // 2)
+                out.append([[math.nan] * n] * n)
+                continue
+            out.append([[_entry(low, i, j, symmetric) for j in range(n)] for i in range(n)])
+        return np.array(out, dtype=float).reshape(len(flat), n, n)
     with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
-        result = entries(np.ascontiguousarray(np.moveaxis(flat, 0, -1)), np.sqrt)
-    return np.stack([x for row in result for x in row], axis=-1)
-
-
-@functools.cache
-def _triangle(n: int) -> tuple[NDArray[np.intp], NDArray[np.intp], NDArray[np.intp]]:
-    """Rows and columns of the lower triangle of an n x n matrix in row order, and where in that
-    order the diagonal entries are."""
-    rows, cols = np.tril_indices(n)
-    return rows, cols, np.flatnonzero(rows == cols)
-
-
-def _full(lower: Array, n: int, symmetric: bool) -> Array:
-    """(B, n, n) from the row-ordered lower triangles (B, n(n+1)/2), mirrored if ``symmetric``."""
-    rows, cols, _ = _triangle(n)
-    out = np.zeros((len(lower), n, n))
-    out[:, rows, cols] = lower
-    if symmetric:
-        out[:, cols, rows] = lower
+        low = entries(np.ascontiguousarray(np.moveaxis(flat, 0, -1)), np.sqrt)
+    out = np.zeros((len(flat), n, n))
+    for i in range(n):
+        for j in range(i + 1):
+            out[:, i, j] = low[i][j]
+            if symmetric:
+                out[:, j, i] = low[i][j]
     return out
+
+
+def _entry(low: list[list[float]], i: int, j: int, symmetric: bool) -> float:
+    """Entry (i, j) of a matrix given by its lower triangle: mirrored or zero above it."""
+    if j <= i:
+        return low[i][j]
+    return low[j][i] if symmetric else 0.0
 
 
 def spd_inverse(a: Array) -> Array:
@@ -127,9 +124,8 @@ def spd_inverse(a: Array) -> Array:
     the Cholesky factor (module docstring); ``numpy.linalg.inv`` (symmetrised) for a matrix that
     is not positive definite."""
     a = np.asarray(a, dtype=float)
-    n = a.shape[-1]
-    lower = _lower(a, lambda m, sqrt: _inverse_entries(_cholesky_entries(m, sqrt)))
-    return _checked(_full(lower, n, True).reshape(a.shape), a, lambda m: _symmetric(np.linalg.inv(m)))
+    out = _matrices(a, lambda m, sqrt: _inverse_entries(_cholesky_entries(m, sqrt)), True)
+    return _checked(out.reshape(a.shape), a, lambda m: _symmetric(np.linalg.inv(m)))
 
 
 def spd_cholesky(a: Array) -> Array:
@@ -137,8 +133,7 @@ def spd_cholesky(a: Array) -> Array:
     A = L Lᵀ; ``numpy.linalg.cholesky`` for a matrix that is not positive definite (which
     raises ``LinAlgError``)."""
     a = np.asarray(a, dtype=float)
-    lower = _lower(a, _cholesky_entries)
-    return _checked(_full(lower, a.shape[-1], False).reshape(a.shape), a, np.linalg.cholesky)
+    return _checked(_cholesky_or_nan(a), a, np.linalg.cholesky)
 
 
 def spd_logdet(a: Array) -> Array:
@@ -146,19 +141,26 @@ def spd_logdet(a: Array) -> Array:
     -> (...); ``numpy.linalg.slogdet``'s log |det A| for a matrix that is not positive
     definite."""
     a = np.asarray(a, dtype=float)
-    n = a.shape[-1]
-    diagonal = _lower(a, _cholesky_entries)[:, _triangle(n)[2]]
+    diagonal = np.diagonal(_cholesky_or_nan(a), axis1=-2, axis2=-1)
     with np.errstate(invalid="ignore", divide="ignore"):
         out = 2.0 * np.sum(np.log(diagonal), axis=-1)
-    return _checked(out.reshape(a.shape[:-2]), a, lambda m: np.linalg.slogdet(m)[1])
+    return _checked(out, a, lambda m: np.linalg.slogdet(m)[1])
+
+
+def _cholesky_or_nan(a: Array) -> Array:
+    """The lower Cholesky factor of :func:`spd_cholesky`, NaN for a matrix that is not positive
+    definite."""
+    return _matrices(a, _cholesky_entries, False).reshape(a.shape)
 
 
 def _checked(out: Array, a: Array, fallback: Callable[[Array], Array]) -> Array:
     """``out`` with ``fallback(a)`` in place of every matrix whose entries are not all finite
     (a matrix that is not positive definite)."""
-    bad = ~np.isfinite(out).all(axis=tuple(range(a.ndim - 2, out.ndim)))
-    if np.any(bad):
-        out[bad] = fallback(a[bad])
+    finite = np.isfinite(out)
+    if finite.all():
+        return out
+    bad = ~finite.all(axis=tuple(range(a.ndim - 2, out.ndim)))
+    out[bad] = fallback(a[bad])
     return out
 
 
