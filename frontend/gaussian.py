@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from slam5g.frontend.linalg import spd_inverse, spd_logdet
+from slam5g.frontend.linalg import spd_inverse, spd_inverse_logdet, spd_logdet
 
 Array = NDArray[np.float64]
 _LOG_2PI = math.log(2.0 * math.pi)
@@ -70,7 +70,7 @@ def row_sums(residual: Array, jacobian: Array, variance: Array) -> RowSums:
 
 
 def update(
-    mean: Array, cov: Array, sums: RowSums, cov_inv: Array | None = None
+    mean: Array, cov: Array, sums: RowSums, cov_inv: Array | None = None, cov_logdet: Array | None = None
 ) -> tuple[Array, Array, Array]:
     """Posterior mean, covariance and log marginal likelihood of a linearised update.
 
@@ -79,17 +79,20 @@ def update(
     mean : (..., 3) prior mean μ (the linearisation point of ``sums``' residuals).
     cov : (..., 3, 3) prior covariance P.
     sums : information sums of the measurement rows, broadcastable against ``mean``.
-    cov_inv : optional precomputed P⁻¹.
+    cov_inv, cov_logdet : optional precomputed P⁻¹ and log det P.
 
     Returns
     -------
     mean_post : (..., 3); cov_post : (..., 3, 3); log_marginal : (...) log N(e; 0, H P Hᵀ + R).
     """
     prior_info = spd_inverse(cov) if cov_inv is None else cov_inv
-    cov_post = spd_inverse(prior_info + sums.info)
+    cov_post, info_logdet = spd_inverse_logdet(prior_info + sums.info)  # log det P⁺ = -log det Λ
     shift = (cov_post @ sums.vector[..., None])[..., 0]
     log_marginal = -0.5 * (sums.quadratic - np.sum(sums.vector * shift, axis=-1)) - 0.5 * (
-        sums.rows * _LOG_2PI + sums.log_var + spd_logdet(cov) - spd_logdet(cov_post)
+        sums.rows * _LOG_2PI
+        + sums.log_var
+        + (spd_logdet(cov) if cov_logdet is None else cov_logdet)
+        + info_logdet
     )
     return mean + shift, cov_post, log_marginal
 

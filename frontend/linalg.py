@@ -141,9 +141,22 @@ def spd_logdet(a: Array) -> Array:
     -> (...); ``numpy.linalg.slogdet``'s log |det A| for a matrix that is not positive
     definite."""
     a = np.asarray(a, dtype=float)
-    diagonal = np.diagonal(_cholesky_or_nan(a), axis1=-2, axis2=-1)
+    return _logdet(_cholesky_or_nan(a), a)
+
+
+def spd_inverse_logdet(a: Array) -> tuple[Array, Array]:
+    """:func:`spd_inverse` and :func:`spd_logdet` of a stack from one Cholesky factorisation,
+    each bit for bit the same as alone."""
+    a = np.asarray(a, dtype=float)
+    low = _cholesky_or_nan(a)
+    inverse = _matrices(low, lambda m, sqrt: _inverse_entries(m), True).reshape(a.shape)
+    return _checked(inverse, a, lambda m: _symmetric(np.linalg.inv(m))), _logdet(low, a)
+
+
+def _logdet(low: Array, a: Array) -> Array:
+    """2 Σ_j log L_jj from Cholesky factors (..., n, n) of ``a`` (NaN: not positive definite)."""
     with np.errstate(invalid="ignore", divide="ignore"):
-        out = 2.0 * np.sum(np.log(diagonal), axis=-1)
+        out = 2.0 * np.sum(np.log(np.diagonal(low, axis1=-2, axis2=-1)), axis=-1)
     return _checked(out, a, lambda m: np.linalg.slogdet(m)[1])
 
 

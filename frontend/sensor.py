@@ -17,7 +17,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from slam5g.frontend.gaussian import RowSums, row_sums, update
-from slam5g.frontend.linalg import spd_cholesky, spd_inverse
+from slam5g.frontend.linalg import spd_cholesky, spd_inverse, spd_logdet
 from slam5g.frontend.parallel import map_slices
 from slam5g.model.channel import channel
 from slam5g.model.environment import scatterer_visible, surface_plane, surface_visible
@@ -150,6 +150,7 @@ def cluster_sums(
     bs: Array,
     first_rows: Index = FIRST_PATH_ROWS,
     lin_cov: Array | None = None,
+    linearised: tuple[Array, Array] | None = None,
 ) -> ClusterSums:
     """Rows of each pair's cluster for a landmark of type ``kind``, linearised at ``x_lin``.
 
@@ -171,12 +172,13 @@ def cluster_sums(
     state : (T, 7) the vehicle state of each pair.
     paths : the pairs' clusters.
     lin_cov : (T, 3, 3) covariance of the regression density, or None for the analytic rows.
+    linearised : h(x_lin, s) (T, 5) and ∂h/∂x (T, 5, 3) when the caller has them (the gate's).
 
     Returns
     -------
     Sums with batch shape (T,).
     """
-    h, dh, _ = channel(kind, x_lin, state, bs, wrt_state=False)
+    h, dh = channel(kind, x_lin, state, bs, wrt_state=False)[:2] if linearised is None else linearised
     e = wrap_channel(paths.first - row.bias - h) + (dh @ (x_lin - prior_mean)[..., None])[..., 0]
     first = row_sums(e[:, first_rows], dh[:, first_rows, :], row.std[first_rows] ** 2)
     if variant == "specular":
@@ -278,33 +280,49 @@ def condition(
     iterations: int = 1,
     linearisation: str = "slr",
     first_rows: Index = FIRST_PATH_ROWS,
+    at_prior: tuple[Array, Array] | None = None,
 ) -> Conditioned:
     """Condition N(mean, cov) (T, 3) on each pair's cluster rows (:func:`cluster_sums`).
 
     The first pass linearises about the prior; each further pass about the latest posterior
     (iterated EKF, or iterated posterior linearisation with ``linearisation = "slr"``), always
     updating the prior.  The marginal likelihood is that of the last linearisation.
+    ``at_prior``: h and ∂h/∂x at the prior mean, when the caller has them (:class:`Gate`).
     """
-    prior_info = spd_inverse(cov)
+    prior_info, prior_logdet = spd_inverse(cov), spd_logdet(cov)
     x_lin, lin_cov = mean, (cov if linearisation == "slr" else None)
     post_cov, log_marginal = cov, np.zeros(len(mean))
-    for _ in range(iterations):
-        sums = cluster_sums(kind, row, variant, mean, x_lin, state, paths, bs, first_rows, lin_cov)
-        x_lin, post_cov, log_marginal = update(mean, cov, sums.total, prior_info)
+    for i in range(iterations):
+        linearised = at_prior if i == 0 else None
+        sums = cluster_sums(
+            kind, row, variant, mean, x_lin, state, paths, bs, first_rows, lin_cov, linearised
+        )
+        x_lin, post_cov, log_marginal = update(mean, cov, sums.total, prior_info, prior_logdet)
         if lin_cov is not None:
             lin_cov = post_cov
     return Conditioned(x_lin, post_cov, log_marginal)
 
 
+@dataclass(frozen=True, eq=False)
+class Gate:
+    """The first-path gate of S landmark Gaussians against J clusters: the Mahalanobis
+    distances (S, J), and h (S, 5) and ∂h/∂x (S, 5, 3) at the means, which the update of a gated
+    pair linearises about first (:func:`condition`'s ``at_prior``)."""
+
+    distance: Array
+    h: Array
+    dh: Array
+
+
 def first_path_gate(
     kind: str, row: TypeLikelihood, mean: Array, cov: Array, state: Array, clusters: StepClusters, bs: Array
-) -> Array:
+) -> Gate:
     """First-path Mahalanobis distance (S, J) of every landmark Gaussian (S) and cluster (J):
     eᵀ (H P Hᵀ + R)⁻¹ e with e = wrap(z0 - bias - h(μ, s)), H linearised at the mean."""
     h, dh, _ = channel(kind, mean, state, bs, wrt_state=False)
     innovation = dh @ cov @ np.swapaxes(dh, -1, -2) + np.diag(row.std**2)
     e = wrap_channel(clusters.first[None, :, :] - row.bias - h[:, None, :])
-    return np.sum((e @ spd_inverse(innovation)) * e, axis=-1)
+    return Gate(np.sum((e @ spd_inverse(innovation)) * e, axis=-1), h, dh)
 
 
 def detection_probability(

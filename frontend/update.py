@@ -158,7 +158,7 @@ def detect(
         if live.size == 0 or j == 0:
             continue
         gate = first_path_gate(kind, row, mean[live, t], cov[live, t], states[live], clusters, params.bs)
-        i, c = np.nonzero(gate <= params.gate)
+        i, c = np.nonzero(gate.distance <= params.gate)
         if i.size == 0:
             continue
         rows = live[i]
@@ -173,6 +173,7 @@ def detect(
             params.bs,
             iterations=params.iterations,
             linearisation=params.linearisation,
+            at_prior=(gate.h[i], gate.dh[i]),
         )
         updated[rows, c, t] = count + np.arange(len(rows))
         count += len(rows)

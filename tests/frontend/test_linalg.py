@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from slam5g.frontend.linalg import SCALAR_BATCH, spd_cholesky, spd_inverse, spd_logdet
+from slam5g.frontend.linalg import SCALAR_BATCH, spd_cholesky, spd_inverse, spd_inverse_logdet, spd_logdet
 
 
 def _spd(rng, shape, n, floor=0.05):
@@ -24,6 +24,9 @@ def test_against_numpy(rng, n, shape):
     np.testing.assert_array_equal(np.triu(low, 1), 0.0)
     np.testing.assert_allclose(spd_logdet(a), np.linalg.slogdet(a)[1], rtol=1e-12, atol=1e-12)
     assert spd_logdet(a).shape == shape
+    both = spd_inverse_logdet(a)
+    np.testing.assert_array_equal(both[0], inverse)
+    np.testing.assert_array_equal(both[1], spd_logdet(a))
 
 
 @pytest.mark.parametrize("n", [3, 4, 5])
@@ -31,7 +34,7 @@ def test_a_result_does_not_depend_on_the_stack_it_is_in(rng, n):
     """Python floats for small stacks, numpy loops for large ones: the same operations, so a
     matrix's result is bit for bit the same alone, in a small stack or in a large one."""
     a = _spd(rng, (300,), n, floor=1e-3)
-    for f in (spd_inverse, spd_cholesky, spd_logdet):
+    for f in (spd_inverse, spd_cholesky, spd_logdet, lambda m: spd_inverse_logdet(m)[1]):
         whole = f(a)
         alone = np.concatenate([f(a[i : i + 1]) for i in range(len(a))])
         small = np.concatenate([f(a[i : i + SCALAR_BATCH]) for i in range(0, len(a), SCALAR_BATCH)])
@@ -48,6 +51,7 @@ def test_matrices_that_are_not_positive_definite_get_numpy_results(rng, count):
     np.testing.assert_allclose(inverse[0], np.linalg.inv(indefinite), rtol=1e-14)
     np.testing.assert_allclose(inverse[1:] @ a[1:], np.broadcast_to(np.eye(3), a[1:].shape), atol=1e-9)
     np.testing.assert_allclose(spd_logdet(a)[0], np.log(1.0), atol=1e-14)  # log |det| = log 1
+    np.testing.assert_array_equal(spd_inverse_logdet(a)[0], inverse)
     with pytest.raises(np.linalg.LinAlgError):
         spd_cholesky(a)
     singular = a.copy()
