@@ -74,6 +74,14 @@ class Bernoullis:
 _FIELDS = ("particle", "existence", "type_weights", "mean", "cov", "history")
 
 
+@dataclass(frozen=True)
+class HistoryCache:
+    """The log's arrays as lists (read per node) and the histories built so far, by node."""
+
+    log: tuple[list[int], list[int], list[int]]
+    built: dict[int, tuple[tuple[int, int], ...]]
+
+
 class AssociationLog:
     """Association histories as a persistent linked list: node i is the detection of a landmark
     at step ``step[i]`` by cluster ``cluster[i]`` (the index in that step's cluster list), and
@@ -99,24 +107,27 @@ class AssociationLog:
         self.parent = np.concatenate([self.parent, np.asarray(parent, np.int64)])
         return np.arange(start, start + len(cluster))
 
-    def history(
-        self, node: int, cache: dict[int, tuple[tuple[int, int], ...]] | None = None
-    ) -> tuple[tuple[int, int], ...]:
+    def history(self, node: int, cache: HistoryCache | None = None) -> tuple[tuple[int, int], ...]:
         """The (step, cluster) detections ending at ``node``, oldest first.
 
-        ``cache`` (node -> history), when given, holds the histories already built: the walk
-        stops at the first cached ancestor, and every node on the way is cached, so the
-        histories of many nodes with common ancestors cost one visit per node."""
-        cache = {} if cache is None else cache
+        ``cache`` (:meth:`cache`), when given, holds the histories already built: the walk stops
+        at the first cached ancestor, and every node on the way is cached, so the histories of
+        many nodes with common ancestors cost one visit per node."""
+        step, cluster, parent = (self.step, self.cluster, self.parent) if cache is None else cache.log
+        built = {} if cache is None else cache.built
         path = []
-        while node >= 0 and node not in cache:
+        while node >= 0 and node not in built:
             path.append(node)
-            node = int(self.parent[node])
-        out = cache[node] if node >= 0 else ()
+            node = int(parent[node])
+        out = built[node] if node >= 0 else ()
         for n in reversed(path):
-            out = (*out, (int(self.step[n]), int(self.cluster[n])))
-            cache[n] = out
+            out = (*out, (int(step[n]), int(cluster[n])))
+            built[n] = out
         return out
+
+    def cache(self) -> HistoryCache:
+        """A cache for :meth:`history` over many nodes, valid until the log changes."""
+        return HistoryCache((self.step.tolist(), self.cluster.tolist(), self.parent.tolist()), {})
 
     def compact(self, keep: Index) -> Index:
         """Drop the nodes no history in ``keep`` reaches; returns the new ids of ``keep``."""

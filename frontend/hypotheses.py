@@ -20,6 +20,7 @@ from slam5g.frontend.logsum import logsumexp
 from slam5g.model.fields import UsageError
 
 if TYPE_CHECKING:
+    from slam5g.frontend.bernoulli import HistoryCache
     from slam5g.frontend.particles import ParticleSlam
 
 Array = NDArray[np.float64]
@@ -135,7 +136,7 @@ def select(slam: ParticleSlam, selection: Selection = BEST) -> list[Hypothesis]:
     counting them all.  The ranking is by the heaviest pair's weight (docs/smoother.md §Which hypothesis).
     """
     groups: dict[frozenset, tuple[Hypothesis, int, list[float]]] = {}
-    histories: dict[int, tuple[tuple[int, int], ...]] = {}  # resampled copies share their nodes
+    histories = slam.map.log.cache()  # resampled copies share their nodes
     for w, n, h in ranked_pairs(slam, selection.every_particle):
         tracks, bs = _map_of(slam, n, h, histories)
         key = structure(tracks, bs)
@@ -151,7 +152,7 @@ def _map_of(
     slam: ParticleSlam,
     particle: int,
     hypothesis: int,
-    histories: dict[int, tuple[tuple[int, int], ...]] | None = None,
+    histories: HistoryCache | None = None,
 ) -> tuple[tuple[Track, ...], tuple[tuple[int, int], ...]]:
     """The tracks (Bernoullis with existence >= ``estimate_existence``) and BS detections of a
     (particle, global hypothesis) pair; ``histories`` caches the association history of each

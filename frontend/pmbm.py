@@ -29,7 +29,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from slam5g.frontend.assignment import kbest_iter
-from slam5g.frontend.bernoulli import AssociationLog, Bernoullis
+from slam5g.frontend.bernoulli import AssociationLog, Bernoullis, HistoryCache
 from slam5g.frontend.birth import Newborns, birth_terms, newborn_gaussians, newborns
 from slam5g.frontend.parallel import map_slices
 from slam5g.frontend.params import PmbmParams
@@ -423,7 +423,7 @@ class PmbmFilter:
         self,
         particle: int = 0,
         hypothesis: int | None = None,
-        cache: dict[int, tuple[tuple[int, int], ...]] | None = None,
+        cache: HistoryCache | None = None,
     ) -> tuple[tuple[int, int], ...]:
         """The (step, cluster) detections of the BS in one global hypothesis (default: the best);
         ``cache`` as for :meth:`AssociationLog.history`."""

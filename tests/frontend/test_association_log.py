@@ -25,11 +25,11 @@ def _walk(log, node):
 
 def test_histories_with_a_shared_cache_are_the_walks(rng):
     log = _random_log(rng)
-    cache: dict = {}
+    cache = log.cache()
     nodes = rng.permutation(len(log))
     for node in nodes:
         assert log.history(int(node), cache) == _walk(log, int(node))
         assert log.history(int(node)) == _walk(log, int(node))
-    assert set(cache) == set(range(len(log)))  # every node visited is cached with its history
-    assert all(cache[n] == _walk(log, n) for n in cache)
+    assert set(cache.built) == set(range(len(log)))  # every node visited is cached with its history
+    assert all(cache.built[n] == _walk(log, n) for n in cache.built)
     assert log.history(-1, cache) == ()
