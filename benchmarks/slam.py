@@ -8,7 +8,10 @@ forked processes (default 2 and this machine's cores, at most 2; docs/particles.
 with ``--threads`` T threads each (default 1, docs/particles.md §Speed), and, as the baseline, the
 previous approach (``--previous``): ``filter`` (one filter of N particles in one process, the
 default) or ``murty`` (that and ``PmbmParams(batched=False)``: every particle through Murty's
-enumeration and the scatter points computed per pair, docs/pmbm.md §Cost).  Printed: the wall
+enumeration and the scatter points computed per pair, docs/pmbm.md §Cost); with
+``--previous-python PYTHON`` the previous side is one filter run by that interpreter, an
+environment with an earlier checkout installed (``pip install`` of that checkout into its own
+venv), so that code changes that have no switch are measured in one run too.  Printed: the wall
 time per step, its ratio (the speed-up), the CPU time per step of both (all processes and
 threads), the CPU time of the critical path (the parent's own plus the longest island's when
 they run in processes: the wall time on an otherwise idle machine) and its ratio, the peak
@@ -36,17 +39,20 @@ comparison, and ``--repeats R`` runs R interleaved pairs and keeps the fastest r
 (the one least disturbed by other jobs).  ``--out DIR`` writes the table to ``DIR/slam.md`` too.
 
     python benchmarks/slam.py [--particles 100,500,2000] [--likelihood all-paths,specular]
-        [--islands W] [--processes P] [--threads T] [--previous filter|murty] [--repeats R]
-        [--seed 1] [--steps 40] [--out DIR]
+        [--islands W] [--processes P] [--threads T] [--previous filter|murty]
+        [--previous-python PYTHON] [--repeats R] [--seed 1] [--steps 40] [--out DIR]
 """
 
 from __future__ import annotations
 
 import argparse
 import functools
+import json
 import multiprocessing as mp
 import os
 import resource
+import subprocess
+import sys
 import time
 from collections import Counter
 from concurrent.futures import ProcessPoolExecutor
@@ -153,13 +159,33 @@ def _children_cpu() -> float:
     return usage.ru_utime + usage.ru_stime
 
 
-def fresh(config: tuple) -> dict:
-    """One configuration in a fresh process."""
-    with ProcessPoolExecutor(1, mp_context=mp.get_context("spawn")) as pool:
-        return pool.submit(run_config, config).result()
+def fresh(config: tuple, python: str | None = None) -> dict:
+    """One configuration in a fresh process: spawned from this interpreter, or run by
+    ``python`` (another environment's interpreter) through ``--worker``."""
+    if python is None:
+        with ProcessPoolExecutor(1, mp_context=mp.get_context("spawn")) as pool:
+            return pool.submit(run_config, config).result()
+    done = subprocess.run(
+        [python, __file__, "--worker", json.dumps(config)], capture_output=True, text=True, check=False
+    )
+    if done.returncode != 0:
+        raise SystemExit(f"{python} --worker {config}: exit {done.returncode}\n{done.stderr}")
+    result = json.loads(done.stdout.splitlines()[-1])
+    result["estimate"] = np.asarray(result["estimate"])
+    return result
+
+
+def _worker(config: str) -> None:
+    """``--worker CONFIG``: run one configuration (JSON) and print its result as one JSON line."""
+    result = run_config(tuple(json.loads(config)))
+    result["estimate"] = result["estimate"].tolist()
+    print(json.dumps(result))
 
 
 def main() -> None:
+    if len(sys.argv) == 3 and sys.argv[1] == "--worker":
+        _worker(sys.argv[2])
+        return
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--particles", default="100,500,2000")
     parser.add_argument("--likelihood", default="all-paths,specular")
@@ -167,6 +193,9 @@ def main() -> None:
     parser.add_argument("--processes", type=int, default=default_cores(), help="processes for the islands")
     parser.add_argument("--threads", type=int, default=1, help="threads of each filter (default 1)")
     parser.add_argument("--previous", choices=("filter", "murty"), default="filter")
+    parser.add_argument(
+        "--previous-python", default=None, help="the previous side run by this interpreter (another checkout)"
+    )
     parser.add_argument(
         "--repeats", type=int, default=1, help="interleaved pairs of runs; the fastest of each is shown"
     )
@@ -179,7 +208,8 @@ def main() -> None:
         f"Load average at the start: {' '.join(f'{x:.2f}' for x in os.getloadavg())} "
         f"({os.cpu_count()} cores); current: {args.islands} island(s) in {args.processes} process(es), "
         f"{args.threads} thread(s) each; previous: one filter, one process, one thread"
-        + (", batched=False (Murty for all)" if args.previous == "murty" else ""),
+        + (", batched=False (Murty for all)" if args.previous == "murty" else "")
+        + (f", run by {args.previous_python}" if args.previous_python else ""),
         "",
         "| particles | likelihood | s/step | s/step, previous | speed-up | CPU s/step | CPU s/step, previous "
         "| critical-path CPU s/step | critical-path speed-up "
@@ -199,7 +229,10 @@ def main() -> None:
                     fresh(
                         (n, variant, args.seed, args.steps, True, args.threads, args.islands, args.processes)
                     ),
-                    fresh((n, variant, args.seed, args.steps, args.previous == "filter", 1, 1, 1)),
+                    fresh(
+                        (n, variant, args.seed, args.steps, args.previous == "filter", 1, 1, 1),
+                        args.previous_python,
+                    ),
                 )
                 for _ in range(args.repeats)
             ]
@@ -220,12 +253,13 @@ def main() -> None:
                 + " |"
             )
             print(lines[-1], flush=True)
+    end = len(lines)
     lines += ["", f"Load average at the end: {' '.join(f'{x:.2f}' for x in os.getloadavg())}"]
     if len(counts) > 1:
         for variant, t in times.items():
             b = np.log(t[-1] / t[0]) / np.log(counts[-1] / counts[0])
             lines.append(f"{variant}: time per step ~ N^{b:.2f} between N = {counts[0]} and N = {counts[-1]}")
-    print("\n".join(lines[-len(times) - 2 :]), flush=True)
+    print("\n".join(lines[end:]), flush=True)
     if args.out is not None:
         args.out.mkdir(parents=True, exist_ok=True)
         (args.out / "slam.md").write_text("\n".join(lines) + "\n")
