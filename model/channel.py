@@ -37,7 +37,7 @@ def _assemble(
     dwa_dp: Array | float,
     w_departure: Array,
     dwd_dlm: Array | float,
-    dwd_dp: Array | float,
+    dwd_dp: Array | float | None,
     wrt_state: bool = True,
 ) -> tuple[Array, Array, Array | None]:
     """Stack TOA, AOA and AOD of a path from its geometry, with the chain rule.
@@ -123,7 +123,7 @@ def surface_channel(
     p = s[..., 0:3]
     w = v - p
     length, grad = norm_and_gradient(w)
-    x0, dx0_dv, dx0_dp = incidence_point(v, p, b)
+    x0, dx0_dv, dx0_dp = incidence_point(v, p, b, wrt_state)
     return _assemble(s, length, grad, -grad, w, 1.0, -1.0, x0 - b, dx0_dv, dx0_dp, wrt_state)
 
 

@@ -105,7 +105,9 @@ def signed_distance(point: ArrayLike, va: ArrayLike, bs: ArrayLike) -> Array:
     return np.sum(n * (np.asarray(point, dtype=float) - x_e), axis=-1)
 
 
-def incidence_point(va: ArrayLike, position: ArrayLike, bs: ArrayLike) -> tuple[Array, Array, Array]:
+def incidence_point(
+    va: ArrayLike, position: ArrayLike, bs: ArrayLike, wrt_position: bool = True
+) -> tuple[Array, Array, Array | None]:
     """Incidence point of the specular path and its Jacobians (paper eq. ``reflection point``).
 
     .. math:: x_0 = v + t\\,(p - v), \\quad
@@ -120,12 +122,13 @@ def incidence_point(va: ArrayLike, position: ArrayLike, bs: ArrayLike) -> tuple[
     va : (..., 3) virtual anchor [m].
     position : (..., 3) vehicle position [m].
     bs : (3,) base station [m].
+    wrt_position : also the Jacobian w.r.t. the position (else None).
 
     Returns
     -------
     x0 : (..., 3) [m]
     dx0_dva : (..., 3, 3)
-    dx0_dposition : (..., 3, 3)
+    dx0_dposition : (..., 3, 3), or None
     """
     va = np.asarray(va, dtype=float)
     p = np.asarray(position, dtype=float)
@@ -141,12 +144,14 @@ def incidence_point(va: ArrayLike, position: ArrayLike, bs: ArrayLike) -> tuple[
     # dt/dp = L / (2 a^2) n^T ;  dt/dv = -n^T / (2a) + L / (2 a^2) da/dv,
     # da/dv = -n^T + w^T (I - n n^T) / L.
     coef = (0.5 * length / a**2)[..., None]
-    dt_dp = coef * n
     proj_w = w - a[..., None] * n
     da_dv = -n + proj_w / length[..., None]
     dt_dv = -n / (2.0 * a[..., None]) + coef * da_dv
-    dx0_dp = t[..., None, None] * eye + w[..., :, None] * dt_dp[..., None, :]
     dx0_dv = (1.0 - t)[..., None, None] * eye + w[..., :, None] * dt_dv[..., None, :]
+    if not wrt_position:
+        return x0, dx0_dv, None
+    dt_dp = coef * n
+    dx0_dp = t[..., None, None] * eye + w[..., :, None] * dt_dp[..., None, :]
     return x0, dx0_dv, dx0_dp
 
 

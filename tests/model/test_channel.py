@@ -56,6 +56,10 @@ def test_incidence_point_jacobians(rng, near_wall):
     np.testing.assert_allclose(
         dp, numerical_jacobian(lambda x: incidence_point(va, x, bs)[0], p), rtol=1e-5, atol=1e-5
     )
+    x0, dv_only, none = incidence_point(va, p, bs, wrt_position=False)
+    np.testing.assert_array_equal(x0, incidence_point(va, p, bs)[0])
+    np.testing.assert_array_equal(dv_only, dv)
+    assert none is None
 
 
 def test_channels_match_independent_reference(rng):
