@@ -125,9 +125,25 @@ class AssociationLog:
             built[n] = out
         return out
 
-    def cache(self) -> HistoryCache:
-        """A cache for :meth:`history` over many nodes, valid until the log changes."""
-        return HistoryCache((self.step.tolist(), self.cluster.tolist(), self.parent.tolist()), {})
+    def cache(self, nodes: Index | None = None) -> HistoryCache:
+        """A cache for :meth:`history` over many nodes, valid until the log changes, holding the
+        histories of ``nodes`` already: their walks to the root run together, one array
+        operation per generation (a history of K detections has K generations)."""
+        built: dict[int, tuple[tuple[int, int], ...]] = {}
+        nodes = np.unique(np.asarray([] if nodes is None else nodes, np.int64))
+        if np.any(nodes >= 0):
+            chain = [nodes]
+            while np.any(chain[-1] >= 0):
+                last = chain[-1]
+                chain.append(np.where(last >= 0, self.parent[np.maximum(last, 0)], -1))
+            walks = np.stack(chain[-2::-1])  # (generations, nodes): oldest first, -1 above the root
+            depth = np.count_nonzero(walks >= 0, axis=0)
+            valid = np.maximum(walks, 0)
+            steps, clusters = self.step[valid].T.tolist(), self.cluster[valid].T.tolist()
+            start = (len(walks) - depth).tolist()
+            for node, s, c, k in zip(nodes.tolist(), steps, clusters, start, strict=True):
+                built[node] = tuple(zip(s[k:], c[k:], strict=True))
+        return HistoryCache((self.step.tolist(), self.cluster.tolist(), self.parent.tolist()), built)
 
     def compact(self, keep: Index) -> Index:
         """Drop the nodes no history in ``keep`` reaches; returns the new ids of ``keep``."""

@@ -135,17 +135,27 @@ def select(slam: ParticleSlam, selection: Selection = BEST) -> list[Hypothesis]:
     represented by its heaviest pair (its trajectory and means), with ``copies`` and ``log_mass``
     counting them all.  The ranking is by the heaviest pair's weight (docs/smoother.md §Which hypothesis).
     """
-    groups: dict[frozenset, tuple[Hypothesis, int, list[float]]] = {}
-    histories = slam.map.log.cache()  # resampled copies share their nodes
+    groups: dict[tuple, tuple[Hypothesis, int, list[float]]] = {}
+    # every node a pair can ask for, walked together (resampled copies share their nodes)
+    histories = slam.map.log.cache(
+        np.concatenate([slam.map.bernoullis.history] + [h.bs_history for h in slam.map.hypotheses])
+    )
     for w, n, h in ranked_pairs(slam, selection.every_particle):
         tracks, bs = _map_of(slam, n, h, histories)
-        key = structure(tracks, bs)
+        key = _group_key(tracks, bs)
         if key in groups:
             groups[key][2].append(w)
         else:  # the heaviest pair of its group: its trajectory is only built here
             groups[key] = (Hypothesis(w, _trajectory(slam, n), tracks, bs), n, [w])
     chosen = list(groups.values())[: selection.top]  # dicts keep the heaviest-first order
     return [replace(hyp, copies=len(ws), log_mass=float(logsumexp(ws))) for hyp, _, ws in chosen]
+
+
+def _group_key(tracks: tuple[Track, ...], bs: tuple[tuple[int, int], ...]) -> tuple:
+    """A key equal for two pairs exactly when their :func:`structure` is: each track is its type
+    and history (its label is its first detection, and no two tracks of a hypothesis start at
+    one cluster), and the BS its detections; cheaper to build than the set of associations."""
+    return frozenset((t.type, t.history) for t in tracks), bs
 
 
 def _map_of(

@@ -33,3 +33,16 @@ def test_histories_with_a_shared_cache_are_the_walks(rng):
     assert set(cache.built) == set(range(len(log)))  # every node visited is cached with its history
     assert all(cache.built[n] == _walk(log, n) for n in cache.built)
     assert log.history(-1, cache) == ()
+
+
+def test_a_cache_built_for_many_nodes_holds_their_walks(rng):
+    log = _random_log(rng)
+    nodes = rng.choice(len(log), 60, replace=False)
+    cache = log.cache(np.r_[nodes, nodes[:5], -1])
+    assert set(cache.built) == set(nodes.tolist()) | {-1}
+    for node in nodes.tolist():
+        assert cache.built[node] == _walk(log, node)
+    assert cache.built[-1] == ()
+    assert log.history(int(nodes[0]), cache) == _walk(log, int(nodes[0]))
+    assert log.cache(np.empty(0, np.int64)).built == {}
+    assert log.cache(np.array([-1, -1])).built == {}
