@@ -38,6 +38,7 @@ from slam5g.frontend.sensor import (
     detection_probability,
     diffuse_sums,
 )
+from slam5g.model.geometry import norm
 from slam5g.model.inverse import scatter_position, virtual_anchor
 
 Array = NDArray[np.float64]
@@ -104,7 +105,7 @@ def log_visibility(params: PmbmParams, kind: str, first: Array, state: Array, me
             return np.log(p_d / params.detection_probability)
     row = params.likelihood[kind]
     r = first[:, 0] - row.bias[0] - state[:, 6]
-    los = np.linalg.norm(state[:, 0:3] - params.bs, axis=-1)
+    los = norm(state[:, 0:3] - params.bs)
     x = (r - los) / row.std[0]
     # log Φ: exactly 0 where Φ rounds to 1 (x > 8.3), and finite far below the LOS (log_ndtr)
     return np.where(x > 0.0, np.log(ndtr(np.maximum(x, 0.0))), log_ndtr(np.minimum(x, 0.0)))
@@ -131,7 +132,7 @@ def birth_terms(params: PmbmParams, kind: str, paths: PairPaths, pair_state: Arr
     at their states (T, 7); the d̂ terms point-evaluated at μ_b (docs/pmbm.md §Birth)."""
     row, bs = params.likelihood[kind], params.bs
     mean = _inverse(kind, paths.first - row.bias, pair_state, bs)
-    away = np.where(np.linalg.norm(mean - bs, axis=-1) >= params.birth.min_bs_distance, 0.0, -math.inf)
+    away = np.where(norm(mean - bs) >= params.birth.min_bs_distance, 0.0, -math.inf)
     zero = np.zeros(len(paths))
     size, diffuse = zero, zero
     if params.variant == "all-paths":

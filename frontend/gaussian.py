@@ -23,6 +23,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from slam5g.frontend.linalg import spd_inverse, spd_inverse_logdet, spd_logdet
+from slam5g.model.geometry import inner, total
 
 Array = NDArray[np.float64]
 _LOG_2PI = math.log(2.0 * math.pi)
@@ -63,7 +64,7 @@ def row_sums(residual: Array, jacobian: Array, variance: Array) -> RowSums:
     return RowSums(
         info=w @ jacobian,
         vector=(w @ residual[..., None])[..., 0],
-        quadratic=np.sum(residual**2 / variance, axis=-1),
+        quadratic=total(residual**2 / variance),
         log_var=np.broadcast_to(np.sum(np.log(variance), axis=-1), residual.shape[:-1]).astype(float),
         rows=np.full(residual.shape[:-1], residual.shape[-1], dtype=float),
     )
@@ -88,7 +89,7 @@ def update(
     prior_info = spd_inverse(cov) if cov_inv is None else cov_inv
     cov_post, info_logdet = spd_inverse_logdet(prior_info + sums.info)  # log det P⁺ = -log det Λ
     shift = (cov_post @ sums.vector[..., None])[..., 0]
-    log_marginal = -0.5 * (sums.quadratic - np.sum(sums.vector * shift, axis=-1)) - 0.5 * (
+    log_marginal = -0.5 * (sums.quadratic - inner(sums.vector, shift)) - 0.5 * (
         sums.rows * _LOG_2PI
         + sums.log_var
         + (spd_logdet(cov) if cov_logdet is None else cov_logdet)
@@ -101,4 +102,4 @@ def mahalanobis(cov: Array, sums: RowSums, cov_inv: Array | None = None) -> Arra
     """eᵀ (H P Hᵀ + R)⁻¹ e of the rows in ``sums`` (Woodbury form), for gating."""
     prior_info = spd_inverse(cov) if cov_inv is None else cov_inv
     cov_post = spd_inverse(prior_info + sums.info)
-    return sums.quadratic - np.sum(sums.vector * (cov_post @ sums.vector[..., None])[..., 0], axis=-1)
+    return sums.quadratic - inner(sums.vector, (cov_post @ sums.vector[..., None])[..., 0])

@@ -23,7 +23,7 @@ from slam5g.frontend.parallel import map_slices
 from slam5g.frontend.params import PmbmParams
 from slam5g.frontend.sensor import StepClusters
 from slam5g.model.channel import channel
-from slam5g.model.geometry import wrap_channel
+from slam5g.model.geometry import inner, wrap_channel
 from slam5g.model.vehicle import with_estimated
 
 Array = NDArray[np.float64]
@@ -202,7 +202,7 @@ def _associate(
     h, dh_lm, dh_s, std = _first_paths(params, kind, sources.mean, with_estimated(template, mean)[owner])
     s_cov = _sandwich(dh_s, cov[owner]) + _sandwich(dh_lm, sources.cov) + _diag(std**2)
     e = wrap_channel(clusters.first[None, :, :] - h[:, None, :])
-    d2 = np.sum((e @ spd_inverse(s_cov)) * e, axis=-1)
+    d2 = inner(e @ spd_inverse(s_cov), e)
     d2[:, ~allowed] = np.inf
     if taken is not None and len(taken.owner):
         d2[

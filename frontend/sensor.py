@@ -21,7 +21,7 @@ from slam5g.frontend.linalg import spd_cholesky, spd_inverse, spd_logdet
 from slam5g.frontend.parallel import map_slices
 from slam5g.model.channel import channel
 from slam5g.model.environment import scatterer_visible, surface_plane, surface_visible
-from slam5g.model.geometry import wrap_channel
+from slam5g.model.geometry import inner, norm, wrap_channel
 from slam5g.model.inverse import scatter_position
 from slam5g.model.likelihood import TypeLikelihood, Variant
 
@@ -211,7 +211,7 @@ def diffuse_sums(
     else:
         d, g, omega = _regression(points, q, x_lin, lin_cov, bs)
         var = row.diffuse_std**2 + omega
-    e_d = row.diffuse_mean - d + np.sum(g * (x_q - prior_mean[q]), axis=-1)
+    e_d = row.diffuse_mean - d + inner(g, x_q - prior_mean[q])
     w = g / var[:, None]
     n = len(paths)
     return RowSums(
@@ -229,8 +229,8 @@ def surface_distance(scatter: Array, va: Array, bs: Array) -> tuple[Array, Array
     expressions), for callers that share x̂ across VAs."""
     x_e, n = surface_plane(va, bs)
     offset = scatter - x_e
-    d = np.sum(n * offset, axis=-1)
-    length = np.linalg.norm(va - np.asarray(bs, dtype=float), axis=-1)
+    d = inner(n, offset)
+    length = norm(va - np.asarray(bs, dtype=float))
     return d, (offset - d[..., None] * n) / length[..., None] - 0.5 * n
 
 
@@ -248,12 +248,12 @@ def _regression(
     chol = spd_cholesky(jittered)
     offsets = np.sqrt(3.0) * np.concatenate([chol, -chol], axis=-1)  # (T, 3, 6)
     x_e, n = surface_plane(np.swapaxes(mean[..., :, None] + offsets, -1, -2), bs)  # (T, 6, 3)
-    d = np.sum(n[pair] * (scatter[..., None, :] - x_e[pair]), axis=-1)
+    d = inner(n[pair], scatter[..., None, :] - x_e[pair])
     mean_d = d.mean(axis=-1)
     dev = d - mean_d[..., None]
     cross = (offsets[pair] @ dev[..., None])[..., 0] / 6.0
     g = (spd_inverse(jittered)[pair] @ cross[..., None])[..., 0]
-    omega = np.maximum(np.mean(dev**2, axis=-1) - np.sum(g * cross, axis=-1), 0.0)
+    omega = np.maximum(inner(dev, dev) / dev.shape[-1] - inner(g, cross), 0.0)
     return mean_d, g, omega
 
 
@@ -322,7 +322,7 @@ def first_path_gate(
     h, dh, _ = channel(kind, mean, state, bs, wrt_state=False)
     innovation = dh @ cov @ np.swapaxes(dh, -1, -2) + np.diag(row.std**2)
     e = wrap_channel(clusters.first[None, :, :] - row.bias - h[:, None, :])
-    return Gate(np.sum((e @ spd_inverse(innovation)) * e, axis=-1), h, dh)
+    return Gate(inner(e @ spd_inverse(innovation), e), h, dh)
 
 
 def detection_probability(

@@ -30,6 +30,7 @@ from slam5g.frontend.logsum import logsumexp
 from slam5g.frontend.params import PmbmParams
 from slam5g.frontend.sensor import StepClusters, condition, detection_probability, first_path_gate
 from slam5g.model.channel import los_channel
+from slam5g.model.geometry import inner, total
 
 Array = NDArray[np.float64]
 Index = NDArray[np.int64]
@@ -108,13 +109,13 @@ def detection_probabilities(params: PmbmParams, mean: Array, states: Array) -> A
 
 def misdetect(existence: Array, type_weights: Array, p_d: Array) -> Misdetections:
     """Case c) for existences (S,), type weights (S, M) and detection probabilities (S, M)."""
-    q = np.sum(type_weights * p_d, axis=-1)
+    q = inner(type_weights, p_d)
     miss = 1.0 - existence * q
     # a Bernoulli that cannot be missed (r = q = 1) has l = 0: its r' is irrelevant, 0 avoids 0/0
     r = np.where(miss > 0, existence * (1.0 - q) / np.where(miss > 0, miss, 1.0), 0.0)
     w = type_weights * (1.0 - p_d)
-    total = np.sum(w, axis=-1, keepdims=True)
-    w = np.where(total > 0, w / np.where(total > 0, total, 1.0), type_weights)
+    weight = total(w)[..., None]
+    w = np.where(weight > 0, w / np.where(weight > 0, weight, 1.0), type_weights)
     with np.errstate(divide="ignore"):
         return Misdetections(np.log(miss), r, w)
 

@@ -17,6 +17,8 @@ from typing import Literal
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from slam5g.model.geometry import inner, norm
+
 Array = NDArray[np.float64]
 
 SurfaceType = Literal["SM", "MR", "VR"]
@@ -81,7 +83,7 @@ def surface_plane(va: ArrayLike, bs: ArrayLike) -> tuple[Array, Array]:
     va = np.asarray(va, dtype=float)
     bs = np.asarray(bs, dtype=float)
     d = va - bs
-    return 0.5 * (va + bs), d / np.linalg.norm(d, axis=-1, keepdims=True)
+    return 0.5 * (va + bs), d / norm(d)[..., None]
 
 
 def virtual_anchor_from_plane(point: ArrayLike, normal: ArrayLike, bs: ArrayLike) -> Array:
@@ -94,15 +96,15 @@ def virtual_anchor_from_plane(point: ArrayLike, normal: ArrayLike, bs: ArrayLike
     point = np.asarray(point, dtype=float)
     normal = np.asarray(normal, dtype=float)
     bs = np.asarray(bs, dtype=float)
-    n = normal / np.linalg.norm(normal, axis=-1, keepdims=True)
-    offset = np.sum(n * (bs - point), axis=-1, keepdims=True)
+    n = normal / norm(normal)[..., None]
+    offset = inner(n, bs - point)[..., None]
     return bs - 2.0 * offset * n
 
 
 def signed_distance(point: ArrayLike, va: ArrayLike, bs: ArrayLike) -> Array:
     """n^T (x - x_e): negative on the BS side of the surface, positive behind it [m]."""
     x_e, n = surface_plane(va, bs)
-    return np.sum(n * (np.asarray(point, dtype=float) - x_e), axis=-1)
+    return inner(n, np.asarray(point, dtype=float) - x_e)
 
 
 def incidence_point(
@@ -134,10 +136,10 @@ def incidence_point(
     p = np.asarray(position, dtype=float)
     bs = np.asarray(bs, dtype=float)
     d = va - bs
-    length = np.linalg.norm(d, axis=-1)
+    length = norm(d)
     n = d / length[..., None]
     w = p - va
-    a = np.sum(w * n, axis=-1)
+    a = inner(w, n)
     t = -0.5 * length / a
     x0 = va + t[..., None] * w
     eye = np.eye(3)
@@ -163,4 +165,4 @@ def surface_visible(va: ArrayLike, position: ArrayLike, bs: ArrayLike) -> NDArra
 def scatterer_visible(scatterer: ArrayLike, position: ArrayLike, radius: float) -> NDArray[np.bool_]:
     """Whether a point scatterer is visible: within ``radius`` of the vehicle (3-D distance) [m]."""
     d = np.asarray(scatterer, dtype=float) - np.asarray(position, dtype=float)
-    return np.sum(d**2, axis=-1) <= radius**2
+    return inner(d, d) <= radius**2

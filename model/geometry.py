@@ -101,8 +101,34 @@ def unit_vector(az: ArrayLike, el: ArrayLike) -> tuple[Array, Array]:
     return u, du
 
 
+def total(a: ArrayLike) -> Array:
+    """Σ_i a_i over the last axis (..., n) -> (...), term by term in index order.
+
+    ``np.sum(a, axis=-1)`` adds in the same order for n < 8 (its pairwise summation starts at
+    blocks of eight), so this is bit for bit its value (up to the sign of a zero sum) for the
+    short axes of 3-vectors and channel parameters, where numpy's reduction costs about ten times
+    the additions."""
+    a = np.asarray(a, dtype=float)
+    if a.shape[-1] == 0:
+        return np.zeros(a.shape[:-1])
+    out = a[..., 0].copy()
+    for i in range(1, a.shape[-1]):
+        out += a[..., i]
+    return out
+
+
+def inner(a: ArrayLike, b: ArrayLike) -> Array:
+    """Σ_i a_i b_i over the last axis of (..., n) arrays (broadcast) -> (...) (:func:`total`)."""
+    return total(np.multiply(a, b))
+
+
+def norm(a: ArrayLike) -> Array:
+    """Euclidean norm over the last axis, √(Σ_i a_i²) (:func:`inner`; ``np.linalg.norm``'s value)."""
+    return np.sqrt(inner(a, a))
+
+
 def norm_and_gradient(w: ArrayLike) -> tuple[Array, Array]:
     """Euclidean norm of (..., 3) vectors and its gradient w / ||w|| (floored at 1e-12 m)."""
     w = np.asarray(w, dtype=float)
-    length = np.sqrt(np.sum(w**2, axis=-1))
+    length = norm(w)
     return length, w / np.maximum(length, 1e-12)[..., None]

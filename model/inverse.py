@@ -17,7 +17,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from slam5g.model.environment import surface_plane
-from slam5g.model.geometry import unit_vector
+from slam5g.model.geometry import inner, norm, unit_vector
 from slam5g.model.vehicle import CLOCK_BIAS, HEADING
 
 Array = NDArray[np.float64]
@@ -150,10 +150,10 @@ class _Solve:
 def _solve(position: Array, r: Array, u_a: Array, u_d: Array, b: Array) -> _Solve:
     g = u_d + u_a
     c = position - b + r[..., None] * u_a
-    g2 = np.sum(g * g, axis=-1)
+    g2 = inner(g, g)
     free = g2 > MIN_DIRECTION_SUM2
     den = np.where(free, g2, MIN_DIRECTION_SUM2)
-    gc = np.sum(g * c, axis=-1)
+    gc = inner(g, c)
     d1 = gc / den
     x_hat = 0.5 * (b + position + d1[..., None] * u_d + (r - d1)[..., None] * u_a)
     return _Solve(g, c, den, free, gc, d1, x_hat)
@@ -239,9 +239,9 @@ def diffuse_distance(
     x_hat, dx_dz, dx_ds = scatter_point(z, state, bs)
     v = np.asarray(va, dtype=float)
     x_e, n = surface_plane(v, bs)
-    length = np.linalg.norm(v - np.asarray(bs, dtype=float), axis=-1)
+    length = norm(v - np.asarray(bs, dtype=float))
     offset = x_hat - x_e
-    d = np.sum(n * offset, axis=-1)
+    d = inner(n, offset)
     dd_dz = np.einsum("...i,...ij->...j", n, dx_dz)
     dd_ds = np.einsum("...i,...ij->...j", n, dx_ds)
     dd_dva = (offset - d[..., None] * n) / length[..., None] - 0.5 * n

@@ -1,7 +1,8 @@
 import numpy as np
+import pytest
 from support import numerical_jacobian
 
-from slam5g.model.geometry import az_el, unit_vector, wrap, wrap_channel
+from slam5g.model.geometry import az_el, inner, norm, total, unit_vector, wrap, wrap_channel
 
 
 def test_wrap_range_and_identity(rng):
@@ -40,3 +41,17 @@ def test_unit_vector_jacobian(rng):
     _, du = unit_vector(ang[:, 0], ang[:, 1])
     num = numerical_jacobian(lambda a: unit_vector(a[..., 0], a[..., 1])[0], ang)
     np.testing.assert_allclose(du, num, atol=1e-8)
+
+
+@pytest.mark.parametrize("n", [0, 1, 2, 3, 5, 7])
+def test_total_and_inner_are_numpys_sums_bit_for_bit(rng, n):
+    a = rng.normal(0.0, 100.0, (40, 6, n))
+    b = rng.normal(0.0, 1.0, (6, n))  # broadcast
+    np.testing.assert_array_equal(total(a), np.sum(a, axis=-1))
+    np.testing.assert_array_equal(inner(a, b), np.sum(a * b, axis=-1))
+    np.testing.assert_array_equal(norm(a), np.linalg.norm(a, axis=-1))
+    assert total(a).shape == (40, 6)
+    one = np.ones((2, 1))
+    out = total(one)
+    out[0] = 5.0  # a new array, not a view of the input
+    assert one[0, 0] == 1.0
