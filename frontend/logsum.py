@@ -13,12 +13,27 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from slam5g.model.geometry import total
+
 Array = NDArray[np.float64]
 
 
 def logsumexp(a: ArrayLike, axis: int | None = None, keepdims: bool = False) -> Array:
-    """log Σ exp(a) over ``axis`` (all of ``a`` when None), as ``scipy.special.logsumexp``."""
+    """log Σ exp(a) over ``axis`` (all of ``a`` when None), as ``scipy.special.logsumexp``.
+
+    Over a last axis shorter than 8 (the filter's surface types) the maximum and the sum run term
+    by term (:func:`slam5g.model.geometry.total`: the same value as numpy's reductions, which
+    cost ten times more over so short an axis)."""
     a = np.asarray(a, dtype=float)
+    last = a.ndim > 0 and axis is not None and axis in (-1, a.ndim - 1)
+    if last and 0 < a.shape[-1] < 8:
+        m = a[..., :1].copy()
+        for i in range(1, a.shape[-1]):
+            m = np.maximum(m, a[..., i : i + 1])
+        m = np.where(np.isfinite(m), m, 0.0)
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            out = np.log(total(np.exp(a - m)))[..., None] + m
+        return out if keepdims else out[..., 0]
     m = np.max(a, axis=axis, keepdims=True) if a.size else np.zeros([1] * a.ndim)
     m = np.where(np.isfinite(m), m, 0.0)
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):

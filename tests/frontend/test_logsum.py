@@ -28,3 +28,11 @@ def test_small_cases_by_hand():
     assert logsumexp([]) == -np.inf
     assert np.isnan(logsumexp([np.nan, 1.0]))
     np.testing.assert_array_equal(logsumexp(np.zeros((2, 0)), axis=-1), [-np.inf, -np.inf])
+
+
+def test_the_short_last_axis_path_is_the_general_one_bit_for_bit(rng):
+    a = rng.normal(0.0, 50.0, (300, 4, 3))
+    a[rng.random(a.shape) < 0.5] = -np.inf
+    general = logsumexp(np.moveaxis(a, -1, 0), axis=0)  # an axis that is not the last
+    np.testing.assert_array_equal(logsumexp(a, axis=-1), general)
+    np.testing.assert_array_equal(logsumexp(a, axis=2, keepdims=True)[..., 0], general)
