@@ -122,7 +122,7 @@ def _segment_sum(values: Array, pair: Index, n: int) -> Array:
     """Sum ``values`` (Q, ...) over runs of equal, non-decreasing ``pair`` into (n, ...)."""
     out = np.zeros((n, *values.shape[1:]))
     if len(pair):
-        starts = np.flatnonzero(np.r_[True, pair[1:] != pair[:-1]])
+        starts = np.flatnonzero(np.concatenate(([True], pair[1:] != pair[:-1])))
         out[pair[starts]] = np.add.reduceat(values, starts, axis=0)
     return out
 
@@ -213,12 +213,22 @@ def diffuse_sums(
         var = row.diffuse_std**2 + omega
     e_d = row.diffuse_mean - d + inner(g, x_q - prior_mean[q])
     w = g / var[:, None]
-    n = len(paths)
+    # the four sums of every pair in one pass: columns info (9), vector (3), quadratic, log_var
+    rows = np.concatenate(
+        [
+            (w[:, :, None] * g[:, None, :]).reshape(-1, 9),
+            w * e_d[:, None],
+            (e_d**2 / var)[:, None],
+            np.log(var)[:, None],
+        ],
+        axis=1,
+    )
+    sums = _segment_sum(rows, q, len(paths))
     return RowSums(
-        info=_segment_sum(w[:, :, None] * g[:, None, :], q, n),
-        vector=_segment_sum(w * e_d[:, None], q, n),
-        quadratic=_segment_sum(e_d**2 / var, q, n),
-        log_var=_segment_sum(np.log(var), q, n),
+        info=sums[:, :9].reshape(-1, 3, 3),
+        vector=sums[:, 9:12],
+        quadratic=sums[:, 12],
+        log_var=sums[:, 13],
         rows=(paths.size - 1).astype(float),
     )
 
