@@ -21,9 +21,9 @@ from numpy.typing import NDArray
 from slam5g.frontend.linalg import spd_cholesky, spd_inverse
 from slam5g.frontend.parallel import map_slices
 from slam5g.frontend.params import PmbmParams
-from slam5g.frontend.sensor import StepClusters
+from slam5g.frontend.sensor import StepClusters, gated_distances
 from slam5g.model.channel import channel
-from slam5g.model.geometry import inner, wrap_channel
+from slam5g.model.geometry import wrap_channel
 from slam5g.model.vehicle import with_estimated
 
 Array = NDArray[np.float64]
@@ -201,8 +201,7 @@ def _associate(
         return _Chosen(owner[:0], kind[:0], sources.mean[:0], sources.cov[:0], owner[:0], np.empty((0, 5)))
     h, dh_lm, dh_s, std = _first_paths(params, kind, sources.mean, with_estimated(template, mean)[owner])
     s_cov = _sandwich(dh_s, cov[owner]) + _sandwich(dh_lm, sources.cov) + _diag(std**2)
-    e = wrap_channel(clusters.first[None, :, :] - h[:, None, :])
-    d2 = inner(e @ spd_inverse(s_cov), e)
+    d2 = gated_distances(clusters.first, h, s_cov, gate)
     d2[:, ~allowed] = np.inf
     if taken is not None and len(taken.owner):
         d2[

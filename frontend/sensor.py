@@ -324,15 +324,45 @@ class Gate:
     dh: Array
 
 
+#: The TOA pre-gate of :func:`gated_distances` is this much wider than the gate, so that rounding
+#: cannot drop a pair whose distance is the TOA's alone and on the gate.
+TOA_MARGIN = 1.0 + 1e-9
+
+
+def gated_distances(first: Array, h: Array, innovation: Array, gate: float) -> Array:
+    """Mahalanobis distances eᵀ S⁻¹ e (S, J), e = wrap(z0_j - h_s), of first paths (J, 5)
+    against predictions h (S, 5) with innovation covariances S (S, 5, 5); inf for the pairs
+    whose TOA alone is beyond ``gate``.
+
+    The TOA's term bounds the distance, e_τ² / S_ττ ≤ eᵀ S⁻¹ e (the Mahalanobis distance of a
+    marginal), so the pairs it rules out are beyond the gate and no pair within it is lost
+    (:data:`TOA_MARGIN`); the full distance is computed for the others alone (a landmark lies
+    within the TOA gate of about one of the step's clusters)."""
+    e_tau = first[None, :, 0] - h[:, None, 0]
+    s, j = np.nonzero(e_tau**2 <= (TOA_MARGIN * gate) * innovation[:, None, 0, 0])
+    out = np.full((len(h), len(first)), np.inf)
+    if s.size:
+        e = wrap_channel(first[j] - h[s])
+        out[s, j] = inner((e[:, None, :] @ spd_inverse(innovation)[s])[:, 0], e)
+    return out
+
+
 def first_path_gate(
-    kind: str, row: TypeLikelihood, mean: Array, cov: Array, state: Array, clusters: StepClusters, bs: Array
+    kind: str,
+    row: TypeLikelihood,
+    mean: Array,
+    cov: Array,
+    state: Array,
+    clusters: StepClusters,
+    bs: Array,
+    gate: float,
 ) -> Gate:
     """First-path Mahalanobis distance (S, J) of every landmark Gaussian (S) and cluster (J):
-    eᵀ (H P Hᵀ + R)⁻¹ e with e = wrap(z0 - bias - h(μ, s)), H linearised at the mean."""
+    eᵀ (H P Hᵀ + R)⁻¹ e with e = wrap(z0 - bias - h(μ, s)), H linearised at the mean; inf
+    where the TOA alone is beyond ``gate`` (:func:`gated_distances`)."""
     h, dh, _ = channel(kind, mean, state, bs, wrt_state=False)
     innovation = dh @ cov @ np.swapaxes(dh, -1, -2) + np.diag(row.std**2)
-    e = wrap_channel(clusters.first[None, :, :] - row.bias - h[:, None, :])
-    return Gate(inner(e @ spd_inverse(innovation), e), h, dh)
+    return Gate(gated_distances(clusters.first - row.bias, h, innovation, gate), h, dh)
 
 
 def detection_probability(

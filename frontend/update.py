@@ -158,7 +158,9 @@ def detect(
         live = np.flatnonzero((type_weights[:, t] > params.min_type_weight) & (p_d[:, t] > 0))
         if live.size == 0 or j == 0:
             continue
-        gate = first_path_gate(kind, row, mean[live, t], cov[live, t], states[live], clusters, params.bs)
+        gate = first_path_gate(
+            kind, row, mean[live, t], cov[live, t], states[live], clusters, params.bs, params.gate
+        )
         i, c = np.nonzero(gate.distance <= params.gate)
         if i.size == 0:
             continue

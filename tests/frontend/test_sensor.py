@@ -135,3 +135,24 @@ def test_shared_scatter_points_give_the_same_distances_bit_for_bit(rng):
         )
         for field in ("info", "vector", "quadratic", "log_var", "rows"):
             assert np.array_equal(getattr(a.diffuse, field), getattr(b.diffuse, field))
+
+
+def test_the_toa_pre_gate_loses_no_pair_within_the_gate(rng):
+    """gated_distances against the full Mahalanobis distance of every pair: equal within the
+    gate, inf only beyond it (the TOA's term bounds the distance)."""
+    from slam5g.frontend.sensor import gated_distances
+    from slam5g.model.geometry import wrap_channel
+
+    first = rng.normal(0.0, 1.0, (7, 5)) * [30.0, 2.0, 0.5, 2.0, 0.5]
+    h = first[rng.integers(0, 7, 300)] + rng.normal(0.0, 1.0, (300, 5)) * [3.0, 0.1, 0.05, 0.1, 0.05]
+    a = rng.normal(0.0, 1.0, (300, 5, 5)) * [1.0, 0.05, 0.05, 0.05, 0.05]
+    innovation = a @ np.swapaxes(a, -1, -2) + np.diag([0.5, 1e-3, 1e-3, 1e-3, 1e-3])
+    e = wrap_channel(first[None] - h[:, None])
+    full = np.einsum("sji,sik,sjk->sj", e, np.linalg.inv(innovation), e)
+    for gate in (5.0, 60.0, 1e4):
+        got = gated_distances(first, h, innovation, gate)
+        inside = full <= gate
+        assert 0 < inside.sum() < inside.size or gate == 1e4
+        np.testing.assert_allclose(got[inside], full[inside], rtol=1e-9)
+        assert np.all(np.isinf(got) <= ~inside)  # inf only for pairs beyond the gate
+        assert np.all((got <= gate) == inside)
