@@ -17,7 +17,9 @@ paths with their TOA, AOA, AOD and complex gain.  The steps, with H_m = H̃ resh
 3. **Model order.**  d = #{λ_i(R) > κ λ_noise}, λ_noise the median of the lower half of the
    eigenvalues of R, capped at L_τ/2.  The threshold κ is calibrated on noise-only data
    (:func:`calibrate_threshold`) to a false-alarm rate α = P(d ≥ 1 | H̃ = W), the probability
-   that a noise-only observation yields at least one path.
+   that a noise-only observation yields at least one path; with ``kept_columns``, to
+   α = P(d ≥ 1 | Y = W_r) for the step's own r_c kept columns, W_r an N × r_c white matrix
+   (:func:`kept_column_statistics`).
 4. **TLS-ESPRIT in delay** on the d principal eigenvectors U_s (L_τ × d): the shift invariance
    U_s[1:] ≈ U_s[:-1] Ψ, solved in total least squares, eig(Ψ) = z_l = exp(-j 2π τ_l / P), so
    τ_l = -P ∠z_l / 2π modulo P.  Delays within ``resolution`` c/B of each other are merged
@@ -88,6 +90,9 @@ class EspritParams:
         their angles differ).
     calibration_trials : noise-only draws of the Monte Carlo calibration of κ.
     calibration_seed : its seed (the calibration is reproducible and cached per configuration).
+    kept_columns : calibrate κ for the number r_c of columns the step keeps, κ(r_c), on white
+        noise in r_c columns (:func:`kept_column_statistics`), instead of on the noise-only
+        observation, whose compression keeps one column in almost every draw.
     """
 
     false_alarm: float = 0.01
@@ -102,6 +107,7 @@ class EspritParams:
     resolution: float = 0.5
     calibration_trials: int = 4000
     calibration_seed: int = 20201207
+    kept_columns: bool = False
 
     def __post_init__(self) -> None:
         if not 0.0 < self.false_alarm < 1.0:
@@ -320,17 +326,45 @@ def noise_only_statistics(
     return out
 
 
+def kept_column_statistics(
+    subcarriers: int, kept: int, params: EspritParams, trials: int, rng: np.random.Generator
+) -> Array:
+    """Samples of T = λ_max(R) / λ_noise when the r_c = ``kept`` compressed columns hold white
+    noise only: Y = W_r, N × r_c with CN(0, 1) entries.
+
+    This is the noise that r_c kept columns carry whatever kept them: Y = H_m V_{r_c} with
+    H_m = S + W, and for right singular vectors V_{r_c} set by the signal S (so independent of
+    W to first order) W V_{r_c} is N × r_c white with σ² per entry (V_{r_c} orthonormal).  A
+    spurious delay is a noise eigenvalue of R above κ λ_noise, so κ(r_c), the (1 − α) quantile of
+    T, gives P(d ≥ 1 | Y = W_r) = α.  For r_c = 1 this is the distribution of
+    :func:`noise_only_statistics` given one kept column (T is scale-free and a Gaussian column is
+    a Haar direction times a norm).  A column kept at the noise edge by noise itself holds more
+    noise (|s| ≈ σ(√N + √(N_R N_T)) against σ√N) than the white model gives it, so a step with
+    such columns has a false-alarm rate above α (docs/phy.md §Estimator).
+    """
+    if kept < 1:
+        raise ValueError(f"kept_column_statistics: kept {kept}, expected at least 1 column")
+    window = params.window_for(subcarriers)
+    out = np.empty(trials)
+    for i in range(trials):
+        y = rng.standard_normal((subcarriers, kept, 2)) @ np.array([1.0, 1j])
+        out[i] = _max_ratio(y, window)
+    return out
+
+
 def calibrate_threshold(
     subcarriers: int,
     columns: int,
     params: EspritParams,
     rng: np.random.Generator,
     trials: int | None = None,
+    kept: int | None = None,
 ) -> float:
     """κ such that P(d ≥ 1 | noise only) = α: the (1 - α) quantile of T over Monte Carlo draws.
 
-    T (:func:`noise_only_statistics`) is scale-free, so κ depends on N, N_R N_T and the
-    estimator's options but not on σ², the spacing or the orientation of the arrays.
+    T (:func:`noise_only_statistics`, or :func:`kept_column_statistics` for ``kept`` columns) is
+    scale-free, so κ depends on N, N_R N_T (or r_c) and the estimator's options but not on σ²,
+    the spacing or the orientation of the arrays.
 
     Parameters
     ----------
@@ -339,19 +373,28 @@ def calibrate_threshold(
     params : the estimator's options (α = ``params.false_alarm``).
     rng : the random stream.
     trials : draws; ``None`` is ``params.calibration_trials``.
+    kept : r_c: calibrate on white noise in r_c kept columns; ``None``: on the noise-only
+        observation.
     """
-    t = noise_only_statistics(subcarriers, columns, params, trials or params.calibration_trials, rng)
+    trials = trials or params.calibration_trials
+    if kept is None:
+        t = noise_only_statistics(subcarriers, columns, params, trials, rng)
+    else:
+        t = kept_column_statistics(subcarriers, kept, params, trials, rng)
     return float(np.quantile(t, 1.0 - params.false_alarm))
 
 
-_THRESHOLDS: dict[tuple[int, int, int, float, float, int, int], float] = {}
+_THRESHOLDS: dict[tuple[int, int, int, float, float, int, int, int | None], float] = {}
 
 
-def detection_threshold(phy: PhyConfig, params: EspritParams) -> float:
+def detection_threshold(phy: PhyConfig, params: EspritParams, kept: int | None = None) -> float:
     """κ for a configuration: ``params.threshold`` if given, else calibrated once per process
-    (cached on N, N_R N_T, L_τ, η, α, the trial count and the seed)."""
+    (cached on N, N_R N_T, L_τ, η, α, the trial count, the seed and, with
+    ``params.kept_columns``, the kept column count r_c = ``kept``; ``None`` there is the
+    noise-only observation's κ)."""
     if params.threshold is not None:
         return params.threshold
+    kept = kept if params.kept_columns else None
     n, columns = phy.subcarriers, phy.ue_array.elements * phy.bs_array.elements
     key = (
         n,
@@ -361,10 +404,11 @@ def detection_threshold(phy: PhyConfig, params: EspritParams) -> float:
         params.false_alarm,
         params.calibration_trials,
         params.calibration_seed,
+        kept,
     )
     if key not in _THRESHOLDS:
         rng = np.random.default_rng(params.calibration_seed)
-        _THRESHOLDS[key] = calibrate_threshold(n, columns, params, rng)
+        _THRESHOLDS[key] = calibrate_threshold(n, columns, params, rng, kept=kept)
     return _THRESHOLDS[key]
 
 
@@ -790,7 +834,7 @@ def estimate_paths(
     floor = noise_level(lam)
     if not floor > 0:
         return EstimatedPaths.empty()
-    kappa = detection_threshold(phy, params)
+    kappa = detection_threshold(phy, params, y.shape[1])
     d = min(params.order_cap(window), int(np.count_nonzero(lam > kappa * floor)))
     if d == 0:
         return EstimatedPaths.empty()

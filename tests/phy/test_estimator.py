@@ -8,6 +8,7 @@ import math
 
 import numpy as np
 import pytest
+from threadpoolctl import threadpool_limits
 
 from slam5g.model.geometry import az_el
 from slam5g.phy.array import direction, steering_from_frequencies
@@ -18,12 +19,16 @@ from slam5g.phy.estimator import (
     EspritParams,
     EstimatedPaths,
     calibrate_threshold,
+    compressed_columns,
     covariance_eigh,
     detection_threshold,
     duplicates,
     estimate_paths,
+    gram_matrix,
     hankel_covariance,
+    kept_column_statistics,
     merge_delays,
+    noise_level,
     noise_only_statistics,
     refine_frequency,
     unwrap_delays,
@@ -167,17 +172,83 @@ def test_equal_angle_paths_a_quarter_cell_apart_come_out_as_one(rng):
     assert both >= 0.8
 
 
-def test_the_false_alarm_rate_is_the_design_rate(rng):
+@pytest.mark.parametrize("kept_columns", [False, True])
+def test_the_false_alarm_rate_is_the_design_rate(rng, kept_columns):
     """P(≥ 1 path | noise only) over fresh noise tensors (not the calibration's shortcut), within
     three standard errors of the design (binomial, the calibration's own sampling included)."""
-    params = EspritParams(false_alarm=0.05, calibration_trials=4000)
+    params = EspritParams(false_alarm=0.05, calibration_trials=4000, kept_columns=kept_columns)
     detection_threshold(REDUCED, params)
     trials = 600
     zero = np.zeros((REDUCED.subcarriers, REDUCED.ue_array.elements, REDUCED.bs_array.elements), complex)
-    alarms = sum(len(estimate_paths(observe(zero, REDUCED, rng), REDUCED, params)) > 0 for _ in range(trials))
+    with threadpool_limits(limits=1, user_api="blas"):
+        alarms = sum(
+            len(estimate_paths(observe(zero, REDUCED, rng), REDUCED, params)) > 0 for _ in range(trials)
+        )
     rate, alpha = alarms / trials, params.false_alarm
     se = math.sqrt(alpha * (1 - alpha) * (1 / trials + 1 / params.calibration_trials))
     assert abs(rate - alpha) < 3 * se, (rate, alpha, se)
+
+
+def model_order(phy: PhyConfig, params: EspritParams, paths: PathSet, rng) -> tuple[int, int]:
+    """Steps 1-3 of the estimator on one observation of the paths: (d before the cap, r_c)."""
+    h_m = observed(phy, paths, rng).reshape(phy.subcarriers, -1)
+    lam_g, vec_g = np.linalg.eigh(gram_matrix(h_m))
+    y = compressed_columns(lam_g, vec_g, phy.noise_variance, h_m.shape[1], params.compression)
+    lam, _ = covariance_eigh(hankel_covariance(y, params.window_for(phy.subcarriers)), vectors=False)
+    kappa = detection_threshold(phy, params, y.shape[1])
+    return int(np.count_nonzero(lam > kappa * noise_level(lam))), y.shape[1]
+
+
+def four_strong_paths(rng, weak_db: float | None = None) -> PathSet:
+    """Four paths of 40 dB 3 c/B apart in delay, each with its own angles (so r_c = 4 columns keep
+    them), and optionally a fifth of ``weak_db`` 3 c/B behind the last, with the first one's
+    angles (inside the kept columns: only the order rule decides whether it is found)."""
+    count = 4 if weak_db is None else 5
+    toa = 200.0 + 3.0 * rayleigh(REDUCED) * np.arange(count)
+    nu_r, nu_t = rng.uniform(-0.5, 0.5, (count, 2)), rng.uniform(-0.5, 0.5, (count, 2))
+    gain = gain_of(REDUCED, 40.0, rng.uniform(0, 2 * np.pi, count))
+    if weak_db is not None:
+        nu_r[4], nu_t[4], gain[4] = nu_r[0], nu_t[0], gain_of(REDUCED, weak_db, 0.3)
+    return paths_of(REDUCED, toa, nu_r, nu_t, gain)
+
+
+def test_the_threshold_for_the_kept_columns_holds_the_design_rate_and_finds_weak_paths(rng):
+    """With r_c = 4 columns kept because of signal, κ(r_c) gives a spurious fifth delay at most at
+    the design rate (α + 3 s.e.; the signal takes the top of R's spectrum, so the rate is below
+    α), and finds an 18 dB path inside the kept columns almost always, which the noise-only
+    observation's κ (one kept column's) misses almost always (docs/phy.md §Estimator)."""
+    alpha, trials = 0.05, 200
+    kept = EspritParams(false_alarm=alpha, calibration_trials=1000, kept_columns=True)
+    shipped = EspritParams(false_alarm=alpha, calibration_trials=1000)
+    with threadpool_limits(limits=1, user_api="blas"):
+        runs = [model_order(REDUCED, kept, four_strong_paths(rng), rng) for _ in range(trials)]
+        weak = [
+            model_order(REDUCED, p, four_strong_paths(rng, 18.0), rng)[0]
+            for p in (kept, shipped)
+            for _ in range(40)
+        ]
+    d, columns = np.array(runs).T
+    assert np.mean(columns == 4) >= 0.95
+    se = math.sqrt(alpha * (1 - alpha) * (1 / trials + 1 / kept.calibration_trials))
+    assert np.mean(d > 4) <= alpha + 3 * se
+    found = np.array(weak).reshape(2, -1) >= 5
+    assert found[0].mean() >= 0.9 and found[1].mean() <= 0.1, found.mean(axis=1)
+
+
+def test_the_kept_column_threshold_is_the_noise_only_one_for_one_column_and_falls_with_more(rng):
+    """For r_c = 1 the white-column model is the noise-only observation given one kept column (T is
+    scale-free; a Gaussian column is a Haar direction times a norm): the same quantiles within the
+    Monte Carlo error; κ(r_c) falls with r_c as the noise eigenvalues of R concentrate."""
+    params = EspritParams(false_alarm=0.05, calibration_trials=800)
+    with threadpool_limits(limits=1, user_api="blas"):
+        one = kept_column_statistics(64, 1, params, 800, np.random.default_rng(3))
+        observation = noise_only_statistics(64, 256, params, 800, np.random.default_rng(4))
+        kappa = [calibrate_threshold(64, 256, params, np.random.default_rng(5), kept=r) for r in (1, 4, 16)]
+    for q in (0.5, 0.9):
+        assert np.quantile(one, q) == pytest.approx(np.quantile(observation, q), rel=0.1), q
+    assert kappa[0] > kappa[1] > kappa[2] and kappa[2] < kappa[0] / 3, kappa
+    with pytest.raises(ValueError, match="kept 0, expected at least 1"):
+        kept_column_statistics(64, 0, params, 10, rng)
 
 
 def test_the_calibration_is_scale_free_reproducible_and_cached(rng):
