@@ -1,20 +1,30 @@
 """Grouping estimated paths into clusters, one per source (docs/phy.md §Clusters; paper §II-D:
 "the estimator output is already grouped into clusters based on different sources").
 
-Single-linkage agglomerative clustering on the distance
+Both groupings work on the distance
 
 .. math:: D(l, l') = \\max\\Big(\\frac{\\|\\nu_{R,l} - \\nu_{R,l'}\\|}{\\delta_u},
           \\frac{\\|\\nu_{T,l} - \\nu_{T,l'}\\|}{\\delta_u},
-          \\frac{|\\tau_l - \\tau_{l'}|}{\\delta_\\tau}\\Big),
+          \\frac{|\\tau_l - \\tau_{l'}|}{\\delta_\\tau}\\Big).
 
-cut at D = 1: two paths share a cluster when a chain of paths links them with every link within
-δ_u in spatial frequency at both arrays and within δ_τ in delay.  The default δ_u = 0.5 is about
-twice the -3 dB beamwidth 0.886/(M s) of an 8-element half-wavelength axis in ν (0.22): the
-diffuse points of one rough wall, tens of metres apart and 100-300 m away, spread over more
-than a beam, and a beamwidth splits them into several clusters (docs/phy.md §Clusters); δ_τ
-[m] is the extent of a rough surface's diffuse excess delays.  Inside a cluster the paths are
-sorted by TOA (stable), so path 0 is z⁰ (docs/conventions.md §Clusters); clusters are ordered by
-their path 0's TOA.
+``single``: single-linkage clustering cut at D = 1: two paths share a cluster when a chain of
+paths links them with every link within δ_u in spatial frequency at both arrays and within δ_τ
+in delay.  Once a rough wall's weak diffuse paths are resolved, a few of them bridge two walls
+(at a corner, or where their delays and angles overlap) and the chain merges the walls.
+
+``modes``: mode seeking on the power density (quick shift, Vedaldi & Soatto 2008).  Each path's
+density is ρ_l = Σ_l' |g_l'|² max(0, 1 − D(l, l')); each path links to its nearest neighbour
+within D ≤ 1 of higher density, and each tree of links, climbing to one mode, is a cluster.  A
+wall's diffuse power peaks near its specular point, so its paths climb to one mode; a bridge of
+weak paths between two walls is split at the density's valley instead of merging them, and a
+path can join only one tree.  The estimator's output alone decides (no truth).
+
+The default δ_u = 0.5 is about twice the -3 dB beamwidth 0.886/(M s) of an 8-element
+half-wavelength axis in ν (0.22): the diffuse points of one rough wall, tens of metres apart and
+100-300 m away, spread over more than a beam, and a beamwidth splits them into several clusters
+(docs/phy.md §Clusters); δ_τ [m] is the extent of a rough surface's diffuse excess delays.
+Inside a cluster the paths are sorted by TOA (stable), so path 0 is z⁰ (docs/conventions.md
+§Clusters); clusters are ordered by their path 0's TOA.
 """
 
 from __future__ import annotations
@@ -23,13 +33,16 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.cluster.hierarchy import fcluster, linkage
-from scipy.spatial.distance import squareform
+from scipy.sparse import csr_array
+from scipy.sparse.csgraph import connected_components
 
 from slam5g.phy.estimator import EstimatedPaths
 
 Array = NDArray[np.float64]
 Index = NDArray[np.int64]
+
+#: The groupings of :func:`cluster_paths` (module docstring).
+LINKAGES = ("single", "modes")
 
 
 @dataclass(frozen=True)
@@ -40,16 +53,23 @@ class ClusterParams:
     ----------
     delta_u : δ_u, the spatial-frequency scale at both arrays [1].
     delta_tau : δ_τ, the delay scale [m].
+    linkage : "single" (chains of links D ≤ 1) or "modes" (trees climbing to the modes of the
+        power density, module docstring).
     """
 
     delta_u: float = 0.5
     delta_tau: float = 60.0
+    linkage: str = "single"
 
     def __post_init__(self) -> None:
         for name in ("delta_u", "delta_tau"):
             value = getattr(self, name)
             if not (np.isfinite(value) and value > 0):
                 raise ValueError(f"ClusterParams: {name} {value}, expected a number > 0")
+        if self.linkage not in LINKAGES:
+            raise ValueError(
+                f"ClusterParams: linkage {self.linkage!r}, expected one of {', '.join(LINKAGES)}"
+            )
 
 
 @dataclass(frozen=True, eq=False)
@@ -77,27 +97,59 @@ def path_distances(paths: EstimatedPaths, params: ClusterParams) -> Array:
     return np.maximum(np.maximum(rx, tx), tau)
 
 
+def mode_labels(distance: Array, power: Array) -> Index:
+    """Cluster labels 0, 1, … of K paths by climbing to the modes of their power density (module
+    docstring).
+
+    The density of path l is ρ_l = Σ_l' |g_l'|² max(0, 1 − D(l, l')) (a triangular Parzen window
+    of radius D = 1, weighted by power, path l included).  Each path links to its nearest
+    neighbour (smallest D ≤ 1) of higher density (ties in ρ: the higher row); a path with none is
+    a mode.  The links form a forest, one tree per mode, and each tree is a cluster.
+
+    Parameters
+    ----------
+    distance : (K, K) D [1], symmetric, zero diagonal.
+    power : (K,) |g|² [linear].
+    """
+    k = len(power)
+    density = np.clip(1.0 - distance, 0.0, None) @ power
+    rank = np.lexsort((np.arange(k), density))  # ascending density, then row
+    order = np.empty(k, dtype=np.int64)
+    order[rank] = np.arange(k)
+    uphill = (distance <= 1.0) & (order[None, :] > order[:, None])
+    candidates = np.where(uphill, distance, np.inf)
+    parent = np.argmin(candidates, axis=1)
+    parent = np.where(np.isfinite(candidates[np.arange(k), parent]), parent, np.arange(k))
+    forest = csr_array((np.ones(k), (np.arange(k), parent)), shape=(k, k))
+    return connected_components(forest, directed=False)[1].astype(np.int64)
+
+
+def single_labels(distance: Array) -> Index:
+    """Cluster labels 0, 1, … of single linkage cut at D = 1: the connected components of the
+    graph with an edge where D ≤ 1."""
+    return connected_components(csr_array(distance <= 1.0), directed=False)[1].astype(np.int64)
+
+
 def cluster_paths(paths: EstimatedPaths, params: ClusterParams | None = None) -> Clusters:
-    """Single-linkage clusters of estimated paths, cut at D = 1 (module docstring).
+    """The clusters of estimated paths, by ``params.linkage`` (module docstring).
 
     Parameters
     ----------
     paths : the estimator's output.
-    params : the scales; ``None`` is the default :class:`ClusterParams`.
+    params : the scales and the grouping; ``None`` is the default :class:`ClusterParams`.
 
     Returns
     -------
     Clusters, each sorted by TOA, ordered by their first TOA.
     """
     params = ClusterParams() if params is None else params
-    k = len(paths)
-    if k == 0:
+    if len(paths) == 0:
         return Clusters((), ())
-    if k == 1:
-        labels = np.zeros(1, dtype=np.int64)
+    distance = path_distances(paths, params)
+    if params.linkage == "single":
+        labels = single_labels(distance)
     else:
-        condensed = squareform(path_distances(paths, params), checks=False)
-        labels = fcluster(linkage(condensed, method="single"), t=1.0, criterion="distance") - 1
+        labels = mode_labels(distance, np.abs(paths.gain) ** 2)
     z = paths.z
     members = []
     for label in np.unique(labels):

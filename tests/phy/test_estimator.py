@@ -344,7 +344,7 @@ def test_noise_only_and_malformed_inputs():
 # --- clusters --------------------------------------------------------------------------------------
 
 
-def estimated(toa, nu_rx, nu_tx) -> EstimatedPaths:
+def estimated(toa, nu_rx, nu_tx, gain=None) -> EstimatedPaths:
     toa = np.asarray(toa, dtype=float)
     zeros = np.zeros(len(toa))
     return EstimatedPaths(
@@ -353,7 +353,7 @@ def estimated(toa, nu_rx, nu_tx) -> EstimatedPaths:
         zeros,
         zeros,
         zeros,
-        np.ones(len(toa), complex),
+        np.ones(len(toa), complex) if gain is None else np.asarray(gain, complex),
         np.asarray(nu_rx, float),
         np.asarray(nu_tx, float),
     )
@@ -402,3 +402,43 @@ def test_paths_from_two_sources_land_in_two_clusters_sorted_by_toa(rng):
         assert np.all(np.diff(cluster[:, 0]) >= 0)
         np.testing.assert_allclose(cluster[:, 0], toa, atol=0.3)
     np.testing.assert_array_equal(np.sort(np.concatenate(clusters.index)), np.arange(len(est)))
+
+
+def test_single_linkage_is_scipys_cut_at_one(rng):
+    """The connected components of D ≤ 1 are scipy's single-linkage clusters cut at D = 1."""
+    from scipy.cluster.hierarchy import fcluster, linkage
+    from scipy.spatial.distance import squareform
+
+    from slam5g.phy.clusters import single_labels
+
+    for _ in range(50):
+        x = rng.uniform(0.0, 4.0, (int(rng.integers(2, 30)), 3))
+        d = np.max(np.abs(x[:, None] - x[None]), axis=-1)
+        theirs = fcluster(linkage(squareform(d, checks=False), "single"), t=1.0, criterion="distance")
+        ours = single_labels(d)
+        assert len(set(zip(theirs, ours, strict=True))) == len(set(theirs)) == len(set(ours))
+
+
+def two_walls_and_a_bridge() -> EstimatedPaths:
+    """Two walls 0.85 apart in ν_1 at both arrays, each a strong path (|g| = 1) and two satellites
+    (|g| = 0.3) 0.1 and 0.15 off, and a bridge of two weak paths (|g| = 0.05) at ν_1 = 0.3 and
+    0.55: every link of the chain A - bridge - B is within δ_u = 0.5 and δ_τ = 60 m."""
+    nu = np.column_stack([[0.0, 0.1, -0.15, 0.3, 0.55, 0.85, 0.75, 1.0], np.zeros(8)])
+    toa = [200.0, 210.0, 215.0, 225.0, 240.0, 255.0, 262.0, 270.0]
+    return estimated(toa, nu, nu, [1.0, 0.3, 0.3, 0.05, 0.05, 1.0, 0.3, 0.3])
+
+
+def test_modes_keep_two_walls_apart_that_a_weak_bridge_chains():
+    """Hand-derived: single linkage chains the walls through the bridge.  The densities
+    ρ = Σ |g|² max(0, 1 − D) are 1.136 at both strong paths, 0.937 at the inner satellites (0.1
+    and 0.75) and 0.476 at both bridge paths; each bridge path's nearest denser neighbour is its
+    wall's inner satellite (D = 0.4), which climbs to its strong path (D = 0.2)."""
+    paths = two_walls_and_a_bridge()
+    assert len(cluster_paths(paths)) == 1
+    modes = cluster_paths(paths, ClusterParams(linkage="modes"))
+    assert [rows.tolist() for rows in modes.index] == [[0, 1, 2, 3], [4, 5, 6, 7]]
+    # isolated paths are modes of their own, as single linkage has them
+    far = estimated([100.0, 300.0, 500.0], np.zeros((3, 2)), np.zeros((3, 2)), [1.0, 0.1, 0.5])
+    assert len(cluster_paths(far, ClusterParams(linkage="modes"))) == 3
+    with pytest.raises(ValueError, match="linkage 'ward', expected one of single, modes"):
+        ClusterParams(linkage="ward")
