@@ -8,10 +8,12 @@ type: the records, the share of one-path records and their causes (unresolved, s
 under another label), split by the half of the lap (near: the vehicle closer to the wall's
 plane than the BS is; far: farther), and the first path's excess delay τ⁰ − h_τ against the
 first delay cell's power centroid of the true diffuse paths.  ``--diffuse-points`` and
-``--noise-psd`` change the scenario's ``[phy]`` table: the controlled experiments of the docs.
+``--noise-psd`` change the scenario's ``[phy]`` table, ``--kept-columns`` the estimator's order
+rule (κ for the step's kept column count) and ``--linkage`` the grouping: the controlled
+experiments of the docs.
 
     python examples/calibration_breakdown.py [SCENARIO] [--seeds 0:5] [--positions 10] [--steps K]
-        [--diffuse-points N] [--noise-psd DBM_HZ]
+        [--diffuse-points N] [--noise-psd DBM_HZ] [--kept-columns] [--linkage single|modes]
 """
 
 from __future__ import annotations
@@ -26,7 +28,9 @@ from slam5g.catalog import load_scenario
 from slam5g.model.environment import surface_plane
 from slam5g.model.scenario import parse_scenario, scenario_to_dict
 from slam5g.phy.breakdown import PLACES, SurfaceBreakdown, surface_breakdown
+from slam5g.phy.clusters import LINKAGES, ClusterParams
 from slam5g.phy.config import SPEED_OF_LIGHT, phy_config
+from slam5g.phy.estimator import EspritParams
 from slam5g.sweep import parse_seeds
 
 
@@ -72,6 +76,8 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=None, help="the first K steps of the trajectory only")
     parser.add_argument("--diffuse-points", type=int, default=None)
     parser.add_argument("--noise-psd", type=float, default=None)
+    parser.add_argument("--kept-columns", action="store_true", help="κ for the step's kept column count")
+    parser.add_argument("--linkage", choices=LINKAGES, default="single")
     args = parser.parse_args()
     doc = scenario_to_dict(load_scenario(args.scenario))
     phy = dict(doc.get("phy", {}))
@@ -92,10 +98,19 @@ def main() -> None:
             rows.append((b, half(scenario, b.label, state)))
 
     for seed in parse_seeds(args.seeds):
-        labelled_steps(scenario, "phy", seed, args.positions, on_step=on_step)
+        labelled_steps(
+            scenario,
+            "phy",
+            seed,
+            args.positions,
+            on_step=on_step,
+            estimation=EspritParams(kept_columns=args.kept_columns),
+            clustering=ClusterParams(linkage=args.linkage),
+        )
         print(f"seed {seed}: {len(rows)} surface-steps", flush=True)
     print(
-        f"\n{args.scenario}, seeds {args.seeds}, {args.positions} positions, phy: {phy or 'the defaults'}\n"
+        f"\n{args.scenario}, seeds {args.seeds}, {args.positions} positions, phy: {phy or 'the defaults'}, "
+        f"kept columns: {args.kept_columns}, linkage: {args.linkage}\n"
     )
     print("\n".join(summary(rows, SPEED_OF_LIGHT / config.bandwidth)))
 

@@ -25,7 +25,7 @@ from slam5g.model.scenario import Scenario
 from slam5g.model.simulate import true_trajectory
 from slam5g.phy.clusters import ClusterParams, Clusters, cluster_paths
 from slam5g.phy.config import PhyConfig, phy_record
-from slam5g.phy.estimator import EstimatedPaths, estimate_paths
+from slam5g.phy.estimator import EspritParams, EstimatedPaths, estimate_paths
 from slam5g.phy.geometric import geometric_paths
 from slam5g.phy.labels import LabelParams, cluster_labels
 from slam5g.phy.paths import PathSet
@@ -66,12 +66,14 @@ def phy_step(
     clustering: ClusterParams | None = None,
     labelling: LabelParams | None = None,
     paths_of: PathSource = geometric_paths,
+    estimation: EspritParams | None = None,
 ) -> PhyStep:
     """One step of the physical layer at the true state (7,) of step k (1-based), with the paths
-    of ``paths_of`` (default the geometric model)."""
+    of ``paths_of`` (default the geometric model), the estimator's options ``estimation`` and the
+    grouping's ``clustering`` (``None``: their defaults)."""
     paths = paths_of(scenario, phy, k, state, rng)
     observation = observe(channel_tensor(paths, phy), phy, rng)
-    estimated = estimate_paths(observation, phy)
+    estimated = estimate_paths(observation, phy, estimation)
     clusters = cluster_paths(estimated, clustering)
     labels, purity = cluster_labels(clusters, estimated, paths, scenario.landmarks(), phy, labelling)
     return PhyStep(k, paths, observation, estimated, clusters, tuple(labels), tuple(purity))

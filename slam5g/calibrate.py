@@ -49,6 +49,8 @@ from slam5g.phy.statistics import TYPES, RunRecords, run_records
 from slam5g.sweep import ERROR_FILE, TRIALS, content_identity, run_sweep
 
 if TYPE_CHECKING:
+    from slam5g.phy.clusters import ClusterParams
+    from slam5g.phy.estimator import EspritParams
     from slam5g.phy.simulate import PhyStep
 
 REPORT_FORMAT = "slam5g-calibration-report/1"
@@ -110,12 +112,15 @@ def labelled_steps(
     seed: int,
     positions: int,
     on_step: Callable[[PhyStep, np.ndarray], None] | None = None,
+    estimation: EspritParams | None = None,
+    clustering: ClusterParams | None = None,
 ) -> list[tuple[Step, np.ndarray]]:
     """The run's labelled steps with their true states (module docstring): for the ``phy``
     (``sionna``) channel the same steps ``slam5g simulate --channel phy`` (``sionna``) makes of
     the seed, for ``table`` those of the Table I generator.  ``on_step`` sees every
     physical-layer step with its true state (a diagnostic, e.g.
-    :func:`~slam5g.phy.breakdown.surface_breakdown`)."""
+    :func:`~slam5g.phy.breakdown.surface_breakdown`); ``estimation`` and ``clustering`` change
+    the physical layer's estimator and grouping (experiments; ``None``: the defaults)."""
     rng = seed_stream(seed, SIMULATOR_STREAM)
     trajectory = true_trajectory(scenario, rng)
     if channel in ("phy", "sionna"):
@@ -124,7 +129,7 @@ def labelled_steps(
 
         phy = phy_config(scenario)
         purity = LabelParams().min_purity
-        options: dict[str, Any] = {}
+        options: dict[str, Any] = {"estimation": estimation, "clustering": clustering}
         if channel == "sionna":
             from slam5g.phy.raytrace import raytrace_config, raytrace_source
 
