@@ -11,7 +11,10 @@ default) or ``murty`` (that and ``PmbmParams(batched=False)``: every particle th
 enumeration and the scatter points computed per pair, docs/pmbm.md §Cost); with
 ``--previous-python PYTHON`` the previous side is one filter run by that interpreter, an
 environment with an earlier checkout installed (``pip install`` of that checkout into its own
-venv), so that code changes that have no switch are measured in one run too.  Printed: the wall
+venv, not editable), so that code changes that have no switch are measured in one run too; that
+checkout needs this script's API (``ParticleParams(threads=, islands=)``, ``filter_slam(...,
+processes=)``, ``backend.filtering.run_islands``: 44d91e7 or later), and the folder each side
+imported ``slam5g`` from is printed below the table.  Printed: the wall
 time per step, its ratio (the speed-up), the CPU time per step of both (all processes and
 threads), the CPU time of the critical path (the parent's own plus the longest island's when
 they run in processes: the wall time on an otherwise idle machine) and its ratio, the peak
@@ -145,6 +148,7 @@ def run_config(args: tuple[int, str, int, int, bool, int, int, int]) -> dict:
         "stages": {k: v / steps for k, v in stages.items()},
         "peak_mb": (resource.getrusage(resource.RUSAGE_SELF).ru_maxrss + min(processes, islands) * children)
         / 1024.0,
+        "package": str(Path(slam5g.__file__).resolve().parent),
         "mae": metrics["vehicle"]["position_mae"],
         "gospa": metrics["gospa"]["overall"][-1],
         "estimate": np.concatenate(
@@ -222,6 +226,7 @@ def main() -> None:
     ]
     print("\n".join(lines), flush=True)
     times: dict[str, list[float]] = {}
+    packages: set[tuple[str, str]] = set()
     for variant in args.likelihood.split(","):
         for n in counts:
             runs = [
@@ -239,6 +244,7 @@ def main() -> None:
             new = min((a for a, _ in runs), key=lambda r: r["wall_per_step"])
             old = min((b for _, b in runs), key=lambda r: r["wall_per_step"])
             times.setdefault(variant, []).append(new["wall_per_step"])
+            packages.add((new["package"], old["package"]))
             same = np.array_equal(new["estimate"], old["estimate"])
             lines.append(
                 f"| {n} | {variant} | {new['wall_per_step']:.3f} | {old['wall_per_step']:.3f} "
@@ -255,6 +261,10 @@ def main() -> None:
             print(lines[-1], flush=True)
     end = len(lines)
     lines += ["", f"Load average at the end: {' '.join(f'{x:.2f}' for x in os.getloadavg())}"]
+    lines += [
+        f"slam5g imported from {current} (current) and {previous} (previous)"
+        for current, previous in packages
+    ]
     if len(counts) > 1:
         for variant, t in times.items():
             b = np.log(t[-1] / t[0]) / np.log(counts[-1] / counts[0])

@@ -76,10 +76,12 @@ _FIELDS = ("particle", "existence", "type_weights", "mean", "cov", "history")
 
 @dataclass(frozen=True)
 class HistoryCache:
-    """The log's arrays as lists (read per node) and the histories built so far, by node."""
+    """The log's arrays as lists (read per node) and the histories built so far, by node; the
+    log's ``parent`` array it was made from (a log that changes replaces its arrays)."""
 
     log: tuple[list[int], list[int], list[int]]
     built: dict[int, tuple[tuple[int, int], ...]]
+    source: NDArray[np.int64]
 
 
 class AssociationLog:
@@ -113,16 +115,25 @@ class AssociationLog:
         ``cache`` (:meth:`cache`), when given, holds the histories already built: the walk stops
         at the first cached ancestor, and every node on the way is cached, so the histories of
         many nodes with common ancestors cost one visit per node."""
-        step, cluster, parent = (self.step, self.cluster, self.parent) if cache is None else cache.log
-        built = {} if cache is None else cache.built
+        if cache is None:
+            out = []
+            while node >= 0:
+                out.append((int(self.step[node]), int(self.cluster[node])))
+                node = int(self.parent[node])
+            return tuple(out[::-1])
+        if cache.source is not self.parent:
+            raise ValueError(
+                "AssociationLog.history: the cache is of another log, or of this one before it changed"
+            )
+        step, cluster, parent = cache.log
         path = []
-        while node >= 0 and node not in built:
+        while node >= 0 and node not in cache.built:
             path.append(node)
-            node = int(parent[node])
-        out = built[node] if node >= 0 else ()
+            node = parent[node]
+        out = cache.built[node] if node >= 0 else ()
         for n in reversed(path):
-            out = (*out, (int(step[n]), int(cluster[n])))
-            built[n] = out
+            out = (*out, (step[n], cluster[n]))
+            cache.built[n] = out
         return out
 
     def cache(self, nodes: Index | None = None) -> HistoryCache:
@@ -143,7 +154,9 @@ class AssociationLog:
             start = (len(walks) - depth).tolist()
             for node, s, c, k in zip(nodes.tolist(), steps, clusters, start, strict=True):
                 built[node] = tuple(zip(s[k:], c[k:], strict=True))
-        return HistoryCache((self.step.tolist(), self.cluster.tolist(), self.parent.tolist()), built)
+        return HistoryCache(
+            (self.step.tolist(), self.cluster.tolist(), self.parent.tolist()), built, self.parent
+        )
 
     def compact(self, keep: Index) -> Index:
         """Drop the nodes no history in ``keep`` reaches; returns the new ids of ``keep``."""

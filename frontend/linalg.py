@@ -17,7 +17,8 @@ construction) and :math:`\\log\\det A = 2 \\sum_j \\log L_{jj}`.
 Every matrix of a stack sees the same floating-point operations whatever the stack's size (IEEE
 +, -, ×, / and the correctly rounded square root are the same on Python floats and in numpy's
 loops), so a result does not depend on how a batch is sliced (docs/particles.md §Speed: threads).  The
-results agree with ``numpy.linalg`` to rounding (the operations differ, so not bit for bit).  A
+results agree with ``numpy.linalg`` to rounding (the operations differ, so not bit for bit; and
+only the lower triangle is read, where LAPACK's inverse reads the whole matrix).  A
 matrix that is not positive definite gives NaN in the entry loop; its result is then
 ``numpy.linalg``'s (which raises ``LinAlgError`` where that fails).
 """
@@ -87,8 +88,8 @@ def _inverse_entries(low: list[list]) -> list[list]:
 def _matrices(a: Array, entries: Callable[[Sequence, Callable], list[list]], symmetric: bool) -> Array:
     """``entries`` (the lower triangle, L[i][j] for i ≥ j) of every matrix of a stack (..., n, n)
     as matrices (B, n, n), mirrored if ``symmetric`` and zero above the diagonal otherwise:
-    vectorised over the stack, or on Python floats for a small one; NaN where an entry would
-    divide by zero."""
+    vectorised over the stack, or on Python floats for a small one; not finite where an entry
+    would divide by zero (inf or NaN in the loop, NaN on Python floats)."""
     n = a.shape[-1]
     flat = a.reshape(-1, n, n)
     if len(flat) <= SCALAR_BATCH:
@@ -156,14 +157,19 @@ def spd_inverse_logdet(a: Array) -> tuple[Array, Array]:
 def _logdet(low: Array, a: Array) -> Array:
     """2 Σ_j log L_jj from Cholesky factors (..., n, n) of ``a`` (NaN: not positive definite)."""
     with np.errstate(invalid="ignore", divide="ignore"):
-        out = 2.0 * np.sum(np.log(np.diagonal(low, axis1=-2, axis2=-1)), axis=-1)
+        out = np.asarray(2.0 * np.sum(np.log(np.diagonal(low, axis1=-2, axis2=-1)), axis=-1))
     return _checked(out, a, lambda m: np.linalg.slogdet(m)[1])
 
 
 def _cholesky_or_nan(a: Array) -> Array:
     """The lower Cholesky factor of :func:`spd_cholesky`, NaN for a matrix that is not positive
-    definite."""
-    return _matrices(a, _cholesky_entries, False).reshape(a.shape)
+    definite: a pivot that is not finite or not > 0 (a singular matrix whose last pivot is 0 has
+    a finite factor, which LAPACK refuses too)."""
+    low = _matrices(a, _cholesky_entries, False).reshape(a.shape)
+    bad = ~(np.diagonal(low, axis1=-2, axis2=-1) > 0).all(axis=-1)
+    if np.any(bad):
+        low[bad] = math.nan
+    return low
 
 
 def _checked(out: Array, a: Array, fallback: Callable[[Array], Array]) -> Array:
@@ -178,4 +184,5 @@ def _checked(out: Array, a: Array, fallback: Callable[[Array], Array]) -> Array:
 
 
 def _symmetric(a: Array) -> Array:
+    """(A + Aᵀ) / 2 over the last two axes."""
     return 0.5 * (a + np.swapaxes(a, -1, -2))

@@ -325,8 +325,9 @@ class Gate:
 
 
 #: The TOA pre-gate of :func:`gated_distances` is this much wider than the gate, so that rounding
-#: cannot drop a pair whose distance is the TOA's alone and on the gate.
-TOA_MARGIN = 1.0 + 1e-9
+#: cannot drop a pair whose distance is the TOA's alone and on the gate: the rounding of eᵀS⁻¹e
+#: grows with cond(S) (2.8e-7 relative for a 5 x 5 with cond 2.5e10).
+TOA_MARGIN = 1.0 + 1e-6
 
 
 def gated_distances(first: Array, h: Array, innovation: Array, gate: float) -> Array:

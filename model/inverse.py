@@ -148,6 +148,8 @@ class _Solve:
 
 
 def _solve(position: Array, r: Array, u_a: Array, u_d: Array, b: Array) -> _Solve:
+    """The least-squares scatter point of :func:`scatter_point`: g = u_D + u_A,
+    c = p - b + r u_A, d_1 = gᵀc / max(gᵀg, ε), x̂ = ½ (b + p + d_1 u_D + (r - d_1) u_A)."""
     g = u_d + u_a
     c = position - b + r[..., None] * u_a
     g2 = inner(g, g)

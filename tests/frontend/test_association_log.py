@@ -1,6 +1,7 @@
 """The association log: histories by walking the parents, with and without a cache."""
 
 import numpy as np
+import pytest
 
 from slam5g.frontend.bernoulli import AssociationLog
 
@@ -46,3 +47,13 @@ def test_a_cache_built_for_many_nodes_holds_their_walks(rng):
     assert log.history(int(nodes[0]), cache) == _walk(log, int(nodes[0]))
     assert log.cache(np.empty(0, np.int64)).built == {}
     assert log.cache(np.array([-1, -1])).built == {}
+
+
+def test_a_cache_of_a_log_that_changed_is_refused(rng):
+    log = _random_log(rng)
+    cache = log.cache(np.arange(5))
+    log.extend(99, np.array([0]), np.array([3]))
+    with pytest.raises(ValueError, match="the cache is of another log, or of this one before it changed"):
+        log.history(0, cache)
+    with pytest.raises(ValueError, match="another log"):
+        _random_log(rng).history(0, log.cache())

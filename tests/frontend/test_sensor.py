@@ -111,6 +111,31 @@ def test_iterations_converge_towards_the_truth(rng, linearisation):
     assert np.all(np.linalg.eigvalsh(posts[2].cov[0]) > 0)
 
 
+@pytest.mark.parametrize("variant", ["all-paths", "specular"])
+def test_the_gates_linearisation_gives_the_update_bit_for_bit(rng, variant):
+    """condition(at_prior=h, dh at the prior means) is condition() bit for bit; another row's
+    linearisation changes it (the rows must line up)."""
+    from slam5g.model.channel import channel
+
+    clusters = StepClusters.from_paths([cluster(rng, 4), cluster(rng, 1), cluster(rng, 6)])
+    pairs = clusters.pairs(np.array([2, 0, 1, 0]))
+    mean = VA + rng.normal(0, 1, (4, 3))
+    cov = np.broadcast_to(np.diag([0.3, 0.5, 0.2]), (4, 3, 3))
+    state = STATE + np.column_stack([rng.normal(0, 0.5, (4, 2)), np.zeros((4, 4)), rng.normal(0, 1, 4)])
+    h, dh, _ = channel("VR", mean, state, BS, wrt_state=False)
+    args = ("VR", TABLE_I["VR"], variant, mean, cov, state, pairs, BS)
+    plain = condition(*args, iterations=2)
+    reused = condition(*args, iterations=2, at_prior=(h, dh))
+    for a, b in (
+        (plain.mean, reused.mean),
+        (plain.cov, reused.cov),
+        (plain.log_marginal, reused.log_marginal),
+    ):
+        np.testing.assert_array_equal(a, b)
+    shuffled = condition(*args, iterations=2, at_prior=(h[::-1], dh[::-1]))
+    assert not np.allclose(shuffled.mean, plain.mean)
+
+
 def test_shared_scatter_points_give_the_same_distances_bit_for_bit(rng):
     """d̂ and ∂d̂/∂v from the step's shared scatter points equal diffuse_distance's exactly, and
     the rows of a pair are the same with and without them."""
@@ -156,3 +181,19 @@ def test_the_toa_pre_gate_loses_no_pair_within_the_gate(rng):
         np.testing.assert_allclose(got[inside], full[inside], rtol=1e-9)
         assert np.all(np.isinf(got) <= ~inside)  # inf only for pairs beyond the gate
         assert np.all((got <= gate) == inside)
+
+
+def test_a_pair_on_the_gate_whose_distance_is_its_toa_alone_is_kept():
+    """e along S's first column: eᵀS⁻¹e = e_τ²/S_ττ, the TOA bound is tight, and with an
+    ill-conditioned S (cond 1e10) the computed distance falls below the bound by rounding; a
+    pair exactly on the gate must be kept (with a margin of 1e-9 half of these seeds fail)."""
+    from slam5g.frontend.sensor import gated_distances
+
+    for seed in range(40):
+        rng = np.random.default_rng(seed)
+        q, _ = np.linalg.qr(rng.normal(size=(5, 5)))
+        innovation = (q * np.logspace(0, -10, 5)) @ q.T
+        innovation = 0.5 * (innovation + innovation.T)
+        first, h = 0.05 * innovation[:1, :], np.zeros((1, 5))
+        own = gated_distances(first, h, innovation[None], np.inf)[0, 0]
+        assert gated_distances(first, h, innovation[None], own)[0, 0] == own
