@@ -77,11 +77,11 @@ _FIELDS = ("particle", "existence", "type_weights", "mean", "cov", "history")
 @dataclass(frozen=True)
 class HistoryCache:
     """The log's arrays as lists (read per node) and the histories built so far, by node; the
-    log's ``parent`` array it was made from (a log that changes replaces its arrays)."""
+    log's ``parent`` array it was made from, ``parents`` (a log that changes replaces its arrays)."""
 
     log: tuple[list[int], list[int], list[int]]
     built: dict[int, tuple[tuple[int, int], ...]]
-    source: NDArray[np.int64]
+    parents: NDArray[np.int64]
 
 
 class AssociationLog:
@@ -121,7 +121,7 @@ class AssociationLog:
                 out.append((int(self.step[node]), int(self.cluster[node])))
                 node = int(self.parent[node])
             return tuple(out[::-1])
-        if cache.source is not self.parent:
+        if cache.parents is not self.parent:
             raise ValueError(
                 "AssociationLog.history: the cache is of another log, or of this one before it changed"
             )
