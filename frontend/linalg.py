@@ -31,6 +31,8 @@ from collections.abc import Callable, Sequence
 import numpy as np
 from numpy.typing import NDArray
 
+from slam5g.model.geometry import total
+
 Array = NDArray[np.float64]
 
 #: Stacks of at most this many matrices are computed on Python floats, one matrix at a time.
@@ -157,7 +159,7 @@ def spd_inverse_logdet(a: Array) -> tuple[Array, Array]:
 def _logdet(low: Array, a: Array) -> Array:
     """2 Σ_j log L_jj from Cholesky factors (..., n, n) of ``a`` (NaN: not positive definite)."""
     with np.errstate(invalid="ignore", divide="ignore"):
-        out = np.asarray(2.0 * np.sum(np.log(np.diagonal(low, axis1=-2, axis2=-1)), axis=-1))
+        out = np.asarray(2.0 * total(np.log(np.diagonal(low, axis1=-2, axis2=-1))))
     return _checked(out, a, lambda m: np.linalg.slogdet(m)[1])
 
 

@@ -25,17 +25,15 @@ def logsumexp(a: ArrayLike, axis: int | None = None, keepdims: bool = False) -> 
     by term (:func:`slam5g.model.geometry.total`: the same value as numpy's reductions, which
     cost ten times more over so short an axis)."""
     a = np.asarray(a, dtype=float)
-    last = a.ndim > 0 and axis is not None and axis in (-1, a.ndim - 1)
-    if last and 0 < a.shape[-1] < 8:
+    short = a.ndim > 0 and axis in (-1, a.ndim - 1) and 0 < a.shape[-1] < 8
+    if short:
         m = a[..., :1].copy()
         for i in range(1, a.shape[-1]):
             m = np.maximum(m, a[..., i : i + 1])
-        m = np.where(np.isfinite(m), m, 0.0)
-        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-            out = np.log(total(np.exp(a - m)))[..., None] + m
-        return out if keepdims else out[..., 0]
-    m = np.max(a, axis=axis, keepdims=True) if a.size else np.zeros([1] * a.ndim)
+    else:
+        m = np.max(a, axis=axis, keepdims=True) if a.size else np.zeros([1] * a.ndim)
     m = np.where(np.isfinite(m), m, 0.0)
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        out = np.log(np.sum(np.exp(a - m), axis=axis, keepdims=True)) + m
+        terms = np.exp(a - m)
+        out = np.log(total(terms)[..., None] if short else np.sum(terms, axis=axis, keepdims=True)) + m
     return out if keepdims else (np.squeeze(out, axis) if axis is not None else out.reshape(()))
