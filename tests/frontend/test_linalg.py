@@ -3,7 +3,14 @@
 import numpy as np
 import pytest
 
-from slam5g.frontend.linalg import SCALAR_BATCH, spd_cholesky, spd_inverse, spd_inverse_logdet, spd_logdet
+from slam5g.frontend.linalg import (
+    SCALAR_BATCH,
+    spd_cholesky,
+    spd_cholesky_inverse,
+    spd_inverse,
+    spd_inverse_logdet,
+    spd_logdet,
+)
 
 
 def _spd(rng, shape, n, floor=0.05):
@@ -27,6 +34,9 @@ def test_against_numpy(rng, n, shape):
     both = spd_inverse_logdet(a)
     np.testing.assert_array_equal(both[0], inverse)
     np.testing.assert_array_equal(both[1], spd_logdet(a))
+    fused = spd_cholesky_inverse(a)
+    np.testing.assert_array_equal(fused[0], low)
+    np.testing.assert_array_equal(fused[1], inverse)
 
 
 @pytest.mark.parametrize("n", [3, 4, 5])
@@ -34,7 +44,13 @@ def test_a_result_does_not_depend_on_the_stack_it_is_in(rng, n):
     """Python floats for small stacks, numpy loops for large ones: the same operations, so a
     matrix's result is bit for bit the same alone, in a small stack or in a large one."""
     a = _spd(rng, (300,), n, floor=1e-3)
-    for f in (spd_inverse, spd_cholesky, spd_logdet, lambda m: spd_inverse_logdet(m)[1]):
+    for f in (
+        spd_inverse,
+        spd_cholesky,
+        spd_logdet,
+        lambda m: spd_inverse_logdet(m)[1],
+        lambda m: spd_cholesky_inverse(m)[1],
+    ):
         whole = f(a)
         alone = np.concatenate([f(a[i : i + 1]) for i in range(len(a))])
         small = np.concatenate([f(a[i : i + SCALAR_BATCH]) for i in range(0, len(a), SCALAR_BATCH)])
@@ -54,6 +70,8 @@ def test_matrices_that_are_not_positive_definite_get_numpy_results(rng, count):
     np.testing.assert_array_equal(spd_inverse_logdet(a)[0], inverse)
     with pytest.raises(np.linalg.LinAlgError):
         spd_cholesky(a)
+    with pytest.raises(np.linalg.LinAlgError):
+        spd_cholesky_inverse(a)
     singular = a.copy()
     singular[0] = np.zeros((3, 3))
     with pytest.raises(np.linalg.LinAlgError):
