@@ -30,6 +30,7 @@ from scipy.special import log_ndtr, ndtr
 
 from slam5g.frontend.logsum import logsumexp
 from slam5g.frontend.params import PmbmParams
+from slam5g.frontend.rows import RowTable, geometry_groups
 from slam5g.frontend.sensor import (
     AOD_ROWS,
     PairPaths,
@@ -81,9 +82,12 @@ def _inverse(kind: str, z: Array, state: Array, bs: Array) -> Array:
     return virtual_anchor(z, state)
 
 
-def log_visibility(params: PmbmParams, kind: str, first: Array, state: Array, mean: Array) -> Array:
-    """log v_m of newborns of type ``kind`` with first paths ``first`` (T, 5) at states (T, 7),
-    ``mean`` (T, 3) the inverse of the first path.
+def log_visibility(
+    params: PmbmParams, kind: str, rows: RowTable, first: Array, state: Array, mean: Array
+) -> Array:
+    """log v_m of newborns with first paths ``first`` (T, 5) at states (T, 7), each of the type
+    whose row is in ``rows`` (T,) and whose geometry is ``kind``'s; ``mean`` (T, 3) the inverse
+    of the first path.
 
     A surface at VA v is visible from p when ‖p − v‖ > ‖p − x_BS‖ (docs/conventions.md
     §Visibility: the vehicle on the BS side of the bisector plane), and the VA of a first path
@@ -103,48 +107,51 @@ def log_visibility(params: PmbmParams, kind: str, first: Array, state: Array, me
         )
         with np.errstate(divide="ignore"):
             return np.log(p_d / params.detection_probability)
-    row = params.likelihood[kind]
-    r = first[:, 0] - row.bias[0] - state[:, 6]
+    r = first[:, 0] - rows.bias[:, 0] - state[:, 6]
     los = norm(state[:, 0:3] - params.bs)
-    x = (r - los) / row.std[0]
+    x = (r - los) / rows.std[:, 0]
     # log Φ: exactly 0 where Φ rounds to 1 (x > 8.3), and finite far below the LOS (log_ndtr)
     return np.where(x > 0.0, np.log(ndtr(np.maximum(x, 0.0))), log_ndtr(np.minimum(x, 0.0)))
 
 
 @dataclass(frozen=True, eq=False)
 class BirthTerms:
-    """The factors of one type's term of ρ_U for T (particle, cluster) pairs, each (T,) in the
-    log domain (-inf: the factor is 0): the VA at least ``min_bs_distance`` from the BS, the
-    visibility v_m, p(|Z| | m) and the d̂ product (both 0 in the specular variant)."""
+    """The factors of the type terms of ρ_U for T (particle, cluster, type) triples, each (T,)
+    in the log domain (-inf: the factor is 0): the VA at least ``min_bs_distance`` from the BS,
+    the visibility v_m, p(|Z| | m) and the d̂ product (both 0 in the specular variant)."""
 
     away: Array
     visibility: Array
     size: Array
     diffuse: Array
 
-    def total(self, log_prior: float) -> Array:
-        """log π_m + the factors, summed in the order of the module docstring's product."""
+    def total(self, log_prior: Array) -> Array:
+        """log π_m (T,) + the factors, summed in the order of the module docstring's product."""
         return log_prior + self.away + self.visibility + self.size + self.diffuse
 
 
-def birth_terms(params: PmbmParams, kind: str, paths: PairPaths, pair_state: Array) -> BirthTerms:
-    """The factors of type ``kind``'s term of ρ_U (module docstring) for the pairs ``paths``
-    at their states (T, 7); the d̂ terms point-evaluated at μ_b (docs/pmbm.md §Birth)."""
-    row, bs = params.likelihood[kind], params.bs
-    mean = _inverse(kind, paths.first - row.bias, pair_state, bs)
+def birth_terms(
+    params: PmbmParams, kind: str, rows: RowTable, paths: PairPaths, pair_state: Array
+) -> BirthTerms:
+    """The factors of the type terms of ρ_U (module docstring) for the triples ``paths`` at
+    their states (T, 7), each of the type whose row is in ``rows`` (T,) and whose geometry is
+    ``kind``'s; the d̂ terms point-evaluated at μ_b (docs/pmbm.md §Birth)."""
+    bs = params.bs
+    mean = _inverse(kind, paths.first - rows.bias, pair_state, bs)
     away = np.where(norm(mean - bs) >= params.birth.min_bs_distance, 0.0, -math.inf)
     zero = np.zeros(len(paths))
     size, diffuse = zero, zero
     if params.variant == "all-paths":
-        size = row.log_size(paths.size)
-        dif = diffuse_sums(kind, row, mean, mean, pair_state, paths, bs)
+        size = rows.log_size(paths.size)
+        dif = diffuse_sums(rows, mean, mean, pair_state, paths, bs)
         if dif is not None:  # a type with diffuse paths, and some cluster has them
             diffuse = -0.5 * (dif.quadratic + dif.log_var + dif.rows * math.log(2 * math.pi))
-    return BirthTerms(away, log_visibility(params, kind, paths.first, pair_state, mean), size, diffuse)
+    return BirthTerms(away, log_visibility(params, kind, rows, paths.first, pair_state, mean), size, diffuse)
 
 
 def birth_gaussian(kind: str, first: Array, std: Array, state: Array, bs: Array) -> tuple[Array, Array]:
-    """μ_b and P_b of first paths ``first`` (T, 5) (bias removed) at states (T, 7).
+    """μ_b and P_b of first paths ``first`` (T, 5) (bias removed) with stds ``std`` (T, 5) at
+    states (T, 7).
 
     Symmetric sigma points z0 ± sqrt(d) σ_i e_i over the d parameters the inverse uses; the
     covariance is taken about the inverse of z0 itself, which is the mean.
@@ -152,14 +159,27 @@ def birth_gaussian(kind: str, first: Array, std: Array, state: Array, bs: Array)
     used = np.arange(5) if kind == "SP" else np.arange(3)
     d = used.size
     mean = _inverse(kind, first, state, bs)
-    offsets = np.zeros((2 * d, 5))
-    offsets[np.arange(d), used] = math.sqrt(d) * std[used]
-    offsets[d + np.arange(d), used] = -math.sqrt(d) * std[used]
-    sigma = first[:, None, :] + offsets[None, :, :]  # (T, 2d, 5)
+    offsets = np.zeros((len(first), 2 * d, 5))
+    offsets[:, np.arange(d), used] = math.sqrt(d) * std[:, used]
+    offsets[:, d + np.arange(d), used] = -math.sqrt(d) * std[:, used]
+    sigma = first[:, None, :] + offsets  # (T, 2d, 5)
     points = _inverse(kind, sigma, state[:, None, :], bs)  # (T, 2d, 3)
     dev = points - mean[:, None, :]
     cov = np.einsum("tsi,tsk->tik", dev, dev) / (2 * d)
     return mean, cov
+
+
+def _by_type(
+    params: PmbmParams, clusters: StepClusters, cluster: Index, particle: Index | None, scatter: Array | None
+):
+    """Each geometry group's triples (pair, type) of the pairs of clusters ``cluster`` (T,) and
+    particles ``particle`` (T,), type-major: the group's channel type, its type indices (G,),
+    the triples' rows (G T,) and their paths."""
+    t_count = len(cluster)
+    for kind, group in geometry_groups(params.types):
+        rows = params.rows.take(np.repeat(group, t_count))
+        tiled = None if particle is None else np.tile(particle, len(group))
+        yield kind, group, rows, clusters.pairs(np.tile(cluster, len(group)), tiled, scatter)
 
 
 def newborns(
@@ -170,11 +190,13 @@ def newborns(
     (:meth:`StepClusters.scatter_points`), computed here when absent."""
     n, j, m = len(states), clusters.count, len(params.types)
     pair_state = np.repeat(states, j, axis=0)  # pairs (particle, cluster), particle-major
-    paths = clusters.pairs(np.tile(np.arange(j), n), np.repeat(np.arange(n), j), scatter)
+    cluster, particle = np.tile(np.arange(j), n), np.repeat(np.arange(n), j)
     log_terms = np.full((n * j, m), -math.inf)
     log_prior = params.log_type_prior()
-    for t, kind in enumerate(params.types):
-        log_terms[:, t] = birth_terms(params, kind, paths, pair_state).total(log_prior[t])
+    for kind, group, rows, paths in _by_type(params, clusters, cluster, particle, scatter):
+        state = np.tile(pair_state, (len(group), 1))
+        terms = birth_terms(params, kind, rows, paths, state).total(np.repeat(log_prior[group], n * j))
+        log_terms[:, group] = terms.reshape(len(group), n * j).T
     log_rho = (
         params.birth.log_weight(params.clutter, params.detection_probability)
         + math.log(params.detection_probability)
@@ -201,21 +223,20 @@ def newborn_gaussians(
     states (T, 7): N(μ_b, P_b) per type, conditioned on the AOD and (all-paths) the d̂ rows.
     ``particle`` (T,) and ``scatter`` as in :func:`newborns`."""
     bs = params.bs
-    paths = clusters.pairs(cluster, particle, scatter)
     t_count, m = len(cluster), len(params.types)
     means = np.empty((t_count, m, 3))
     covs = np.empty((t_count, m, 3, 3))
-    for t, kind in enumerate(params.types):
-        row = params.likelihood[kind]
-        mean, cov = birth_gaussian(kind, paths.first - row.bias, row.std, states, bs)
+    for kind, group, rows, paths in _by_type(params, clusters, cluster, particle, scatter):
+        state = np.tile(states, (len(group), 1))
+        mean, cov = birth_gaussian(kind, paths.first - rows.bias, rows.std, state, bs)
         if kind != "SP" and t_count:
             post = condition(
                 kind,
-                row,
+                rows,
                 params.variant,
                 mean,
                 cov,
-                states,
+                state,
                 paths,
                 bs,
                 iterations=params.iterations,
@@ -223,5 +244,6 @@ def newborn_gaussians(
                 first_rows=AOD_ROWS,
             )
             mean, cov = post.mean, post.cov
-        means[:, t], covs[:, t] = mean, cov
+        means[:, group] = mean.reshape(len(group), t_count, 3).swapaxes(0, 1)
+        covs[:, group] = cov.reshape(len(group), t_count, 3, 3).swapaxes(0, 1)
     return means, covs

@@ -59,11 +59,17 @@ class RowSums:
 
 
 def row_sums(residual: Array, jacobian: Array, variance: Array) -> RowSums:
-    """Sums over the row axis -1 of residuals (..., R), Jacobians (..., R, 3), variances (..., R)."""
-    w = np.swapaxes(jacobian / variance[..., None], -1, -2)
+    """Sums over the row axis -1 of residuals (..., R), Jacobians (..., R, 3), variances (..., R).
+
+    The products run on C-ordered copies: numpy's matrix product takes another path (and
+    rounds differently) for operands of another memory layout, and the layout of an indexed
+    array can depend on the batch's size, so a stack's rows would not be bit for bit those of
+    each alone."""
+    jacobian = np.ascontiguousarray(jacobian)
+    w = np.ascontiguousarray(np.swapaxes(jacobian / variance[..., None], -1, -2))
     return RowSums(
         info=w @ jacobian,
-        vector=(w @ residual[..., None])[..., 0],
+        vector=(w @ np.ascontiguousarray(residual)[..., None])[..., 0],
         quadratic=total(residual**2 / variance),
         log_var=np.broadcast_to(np.sum(np.log(variance), axis=-1), residual.shape[:-1]).astype(float),
         rows=np.full(residual.shape[:-1], residual.shape[-1], dtype=float),

@@ -3,6 +3,7 @@ the sensor and likelihood of the estimator configuration (docs/estimator.md §Wh
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field, replace
 from typing import Any
@@ -10,6 +11,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from slam5g.frontend.rows import RowTable
 from slam5g.model.estimator import EstimatorConfig, in_step_ranges
 from slam5g.model.likelihood import ClutterModel, LikelihoodModel, Variant
 
@@ -135,6 +137,11 @@ class PmbmParams:
     @property
     def bs(self) -> NDArray[np.float64]:
         return np.asarray(self.base_station, dtype=float)
+
+    @functools.cached_property
+    def rows(self) -> RowTable:
+        """The likelihood rows of ``types``, in that order, as arrays (:class:`RowTable`)."""
+        return RowTable.of(self.likelihood, self.types)
 
     def bs_detection_probability(self, k: int) -> float:
         """p_D of the BS at step k: 0 where the line of sight is known to be blocked."""

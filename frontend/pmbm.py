@@ -603,8 +603,8 @@ def _unexplained(params: PmbmParams, k: int, clusters: StepClusters, state: Arra
         bs = "its weight underflows"
     paths = clusters.pairs(np.array([j]), np.array([0]), None)
     why = []
-    for kind in params.types:
-        terms = birth_terms(params, kind, paths, state[None])
+    for t, kind in enumerate(params.types):
+        terms = birth_terms(params, kind, params.rows.take([t]), paths, state[None])
         zero = [
             name
             for name, value in (

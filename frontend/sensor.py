@@ -17,19 +17,23 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from slam5g.frontend.gaussian import RowSums, row_sums, update
-from slam5g.frontend.linalg import spd_cholesky, spd_inverse, spd_logdet
+from slam5g.frontend.linalg import spd_cholesky_inverse, spd_inverse, spd_inverse_logdet
 from slam5g.frontend.parallel import map_slices
+from slam5g.frontend.rows import RowTable
 from slam5g.model.channel import channel
 from slam5g.model.environment import scatterer_visible, surface_plane, surface_visible
 from slam5g.model.geometry import inner, norm, wrap_channel
 from slam5g.model.inverse import scatter_position
-from slam5g.model.likelihood import TypeLikelihood, Variant
+from slam5g.model.likelihood import Variant
 
 Array = NDArray[np.float64]
 Index = NDArray[np.int64]
 
-FIRST_PATH_ROWS = np.arange(5)
-AOD_ROWS = np.array([3, 4])
+#: The first path's components a cluster's rows use: all five, or the AOD alone (the rows a
+#: newborn's Gaussian is conditioned on); slices, so that the rows are views of one layout
+#: whatever the batch (numpy's matrix product takes another path for another layout).
+FIRST_PATH_ROWS = slice(0, 5)
+AOD_ROWS = slice(3, 5)
 
 #: Particles per block when the scatter points of a step are computed (bounds the temporaries).
 SCATTER_BLOCK = 256
@@ -141,22 +145,22 @@ class ClusterSums:
 
 def cluster_sums(
     kind: str,
-    row: TypeLikelihood,
+    rows: RowTable,
     variant: Variant,
     prior_mean: Array,
     x_lin: Array,
     state: Array,
     paths: PairPaths,
     bs: Array,
-    first_rows: Index = FIRST_PATH_ROWS,
+    first_rows: slice = FIRST_PATH_ROWS,
     lin_cov: Array | None = None,
     linearised: tuple[Array, Array] | None = None,
 ) -> ClusterSums:
-    """Rows of each pair's cluster for a landmark of type ``kind``, linearised at ``x_lin``.
+    """Rows of each pair's cluster for a landmark of the pair's type, linearised at ``x_lin``.
 
-    First path: ẽ = wrap(z0 - bias - h(x_lin, s)) + H (x_lin - μ), variances first_path_std²
-    (the components ``first_rows`` only).  All-paths variant and a type with diffuse paths: one
-    row per diffuse path (paper eq. ``likelihoodfunction_final``), linearised
+    First path: ẽ = wrap(z0 - β_m - h(x_lin, s)) + H (x_lin - μ), variances σ_m² (the components
+    ``first_rows`` only).  All-paths variant and a type with diffuse paths: one row per diffuse
+    path (paper eq. ``likelihoodfunction_final``), linearised
 
     - analytically at x_lin (``lin_cov`` None): ẽ = μ_d - d̂(x_lin) + G (x_lin - μ), variance σ_d²;
     - by statistical linear regression over N(x_lin, lin_cov) (sigma points x_lin ± √3 L e_i):
@@ -168,6 +172,8 @@ def cluster_sums(
 
     Parameters
     ----------
+    kind : a type whose measurement function every pair's type shares (surfaces, or SP).
+    rows : (T,) each pair's row of the likelihood table (:meth:`RowTable.take`).
     prior_mean, x_lin : (T, 3) the prior mean and the linearisation point of each pair [m].
     state : (T, 7) the vehicle state of each pair.
     paths : the pairs' clusters.
@@ -176,19 +182,19 @@ def cluster_sums(
 
     Returns
     -------
-    Sums with batch shape (T,).
+    Sums with batch shape (T,); the diffuse sums are zero for pairs of a type without diffuse
+    paths.
     """
     h, dh = channel(kind, x_lin, state, bs, wrt_state=False)[:2] if linearised is None else linearised
-    e = wrap_channel(paths.first - row.bias - h) + (dh @ (x_lin - prior_mean)[..., None])[..., 0]
-    first = row_sums(e[:, first_rows], dh[:, first_rows, :], row.std[first_rows] ** 2)
+    e = wrap_channel(paths.first - rows.bias - h) + (dh @ (x_lin - prior_mean)[..., None])[..., 0]
+    first = row_sums(e[:, first_rows], dh[:, first_rows, :], rows.std[:, first_rows] ** 2)
     if variant == "specular":
         return ClusterSums(first, None)
-    return ClusterSums(first, diffuse_sums(kind, row, prior_mean, x_lin, state, paths, bs, lin_cov))
+    return ClusterSums(first, diffuse_sums(rows, prior_mean, x_lin, state, paths, bs, lin_cov))
 
 
 def diffuse_sums(
-    kind: str,
-    row: TypeLikelihood,
+    rows: RowTable,
     prior_mean: Array,
     x_lin: Array,
     state: Array,
@@ -196,25 +202,28 @@ def diffuse_sums(
     bs: Array,
     lin_cov: Array | None = None,
 ) -> RowSums | None:
-    """The d̂ rows of :func:`cluster_sums` alone (None for a type without diffuse paths or
-    pairs without them)."""
-    if not row.multipath or len(paths.pair) == 0:
+    """The d̂ rows of :func:`cluster_sums` alone: zero for the pairs of a type without diffuse
+    paths, None when no pair has diffuse rows."""
+    used = rows.multipath[paths.pair]
+    if not used.any():
         return None
-    if row.diffuse_mean is None or row.diffuse_std is None:
-        raise ValueError(f"cluster_sums: the {kind} row has diffuse paths but no diffuse_mean or diffuse_std")
-    q = paths.pair
+    pairs = np.flatnonzero(rows.multipath)  # the pairs whose rows are computed, and their paths'
+    local = np.cumsum(rows.multipath) - 1  # index among them
+    q = paths.pair[used]
     x_q = x_lin[q]
-    points = scatter_position(paths.diffuse, state[q], bs) if paths.scatter is None else paths.scatter
+    points = (
+        scatter_position(paths.diffuse[used], state[q], bs) if paths.scatter is None else paths.scatter[used]
+    )
     if lin_cov is None:
         d, g = surface_distance(points, x_q, bs)
-        var = np.full(d.shape, row.diffuse_std**2)
+        var = rows.diffuse_std[q] ** 2
     else:
-        d, g, omega = _regression(points, q, x_lin, lin_cov, bs)
-        var = row.diffuse_std**2 + omega
-    e_d = row.diffuse_mean - d + inner(g, x_q - prior_mean[q])
+        d, g, omega = _regression(points, local[q], x_lin[pairs], lin_cov[pairs], bs)
+        var = rows.diffuse_std[q] ** 2 + omega
+    e_d = rows.diffuse_mean[q] - d + inner(g, x_q - prior_mean[q])
     w = g / var[:, None]
     # the four sums of every pair in one pass: columns info (9), vector (3), quadratic, log_var
-    rows = np.concatenate(
+    terms = np.concatenate(
         [
             (w[:, :, None] * g[:, None, :]).reshape(-1, 9),
             w * e_d[:, None],
@@ -223,13 +232,13 @@ def diffuse_sums(
         ],
         axis=1,
     )
-    sums = _segment_sum(rows, q, len(paths))
+    sums = _segment_sum(terms, q, len(paths))
     return RowSums(
         info=sums[:, :9].reshape(-1, 3, 3),
         vector=sums[:, 9:12],
         quadratic=sums[:, 12],
         log_var=sums[:, 13],
-        rows=(paths.size - 1).astype(float),
+        rows=np.where(rows.multipath, paths.size - 1, 0).astype(float),
     )
 
 
@@ -255,14 +264,14 @@ def _regression(
     planes and cov⁻¹ are the pair's, computed once for all its paths.
     """
     jittered = cov + 1e-12 * np.eye(3)
-    chol = spd_cholesky(jittered)
+    chol, inverse = spd_cholesky_inverse(jittered)
     offsets = np.sqrt(3.0) * np.concatenate([chol, -chol], axis=-1)  # (T, 3, 6)
     x_e, n = surface_plane(np.swapaxes(mean[..., :, None] + offsets, -1, -2), bs)  # (T, 6, 3)
     d = inner(n[pair], scatter[..., None, :] - x_e[pair])
     mean_d = d.mean(axis=-1)
     dev = d - mean_d[..., None]
     cross = (offsets[pair] @ dev[..., None])[..., 0] / 6.0
-    g = (spd_inverse(jittered)[pair] @ cross[..., None])[..., 0]
+    g = (inverse[pair] @ cross[..., None])[..., 0]
     omega = np.maximum(inner(dev, dev) / dev.shape[-1] - inner(g, cross), 0.0)
     return mean_d, g, omega
 
@@ -279,7 +288,7 @@ class Conditioned:
 
 def condition(
     kind: str,
-    row: TypeLikelihood,
+    rows: RowTable,
     variant: Variant,
     mean: Array,
     cov: Array,
@@ -289,23 +298,24 @@ def condition(
     *,
     iterations: int = 1,
     linearisation: str = "slr",
-    first_rows: Index = FIRST_PATH_ROWS,
+    first_rows: slice = FIRST_PATH_ROWS,
     at_prior: tuple[Array, Array] | None = None,
 ) -> Conditioned:
-    """Condition N(mean, cov) (T, 3) on each pair's cluster rows (:func:`cluster_sums`).
+    """Condition N(mean, cov) (T, 3) on each pair's cluster rows (:func:`cluster_sums`; ``kind``
+    and the pairs' ``rows`` as there).
 
     The first pass linearises about the prior; each further pass about the latest posterior
     (iterated EKF, or iterated posterior linearisation with ``linearisation = "slr"``), always
     updating the prior.  The marginal likelihood is that of the last linearisation.
     ``at_prior``: h and ∂h/∂x at the prior mean, when the caller has them (:class:`Gate`).
     """
-    prior_info, prior_logdet = spd_inverse(cov), spd_logdet(cov)
+    prior_info, prior_logdet = spd_inverse_logdet(cov)
     x_lin, lin_cov = mean, (cov if linearisation == "slr" else None)
     post_cov, log_marginal = cov, np.zeros(len(mean))
     for i in range(iterations):
         linearised = at_prior if i == 0 else None
         sums = cluster_sums(
-            kind, row, variant, mean, x_lin, state, paths, bs, first_rows, lin_cov, linearised
+            kind, rows, variant, mean, x_lin, state, paths, bs, first_rows, lin_cov, linearised
         )
         x_lin, post_cov, log_marginal = update(mean, cov, sums.total, prior_info, prior_logdet)
         if lin_cov is not None:
@@ -330,27 +340,30 @@ class Gate:
 TOA_MARGIN = 1.0 + 1e-6
 
 
-def gated_distances(first: Array, h: Array, innovation: Array, gate: float) -> Array:
-    """Mahalanobis distances eᵀ S⁻¹ e (S, J), e = wrap(z0_j - h_s), of first paths (J, 5)
-    against predictions h (S, 5) with innovation covariances S (S, 5, 5); inf for the pairs
-    whose TOA alone is beyond ``gate``.
+def gated_distances(
+    first: Array, h: Array, innovation: Array, gate: float, bias: Array | None = None
+) -> Array:
+    """Mahalanobis distances eᵀ S⁻¹ e (S, J), e = wrap(z0_j - β_s - h_s), of first paths (J, 5)
+    against predictions h (S, 5) with innovation covariances S (S, 5, 5) and, when given, the
+    bias β (S, 5) of each prediction's row; inf for the pairs whose TOA alone is beyond ``gate``.
 
     The TOA's term bounds the distance, e_τ² / S_ττ ≤ eᵀ S⁻¹ e (the Mahalanobis distance of a
     marginal), so the pairs it rules out are beyond the gate and no pair within it is lost
     (:data:`TOA_MARGIN`); the full distance is computed for the others alone (a landmark lies
     within the TOA gate of about one of the step's clusters)."""
-    e_tau = first[None, :, 0] - h[:, None, 0]
+    toa = first[None, :, 0] if bias is None else first[None, :, 0] - bias[:, None, 0]
+    e_tau = toa - h[:, None, 0]
     s, j = np.nonzero(e_tau**2 <= (TOA_MARGIN * gate) * innovation[:, None, 0, 0])
     out = np.full((len(h), len(first)), np.inf)
     if s.size:
-        e = wrap_channel(first[j] - h[s])
+        e = wrap_channel((first[j] if bias is None else first[j] - bias[s]) - h[s])
         out[s, j] = inner((e[:, None, :] @ spd_inverse(innovation)[s])[:, 0], e)
     return out
 
 
 def first_path_gate(
     kind: str,
-    row: TypeLikelihood,
+    rows: RowTable,
     mean: Array,
     cov: Array,
     state: Array,
@@ -358,12 +371,15 @@ def first_path_gate(
     bs: Array,
     gate: float,
 ) -> Gate:
-    """First-path Mahalanobis distance (S, J) of every landmark Gaussian (S) and cluster (J):
-    eᵀ (H P Hᵀ + R)⁻¹ e with e = wrap(z0 - bias - h(μ, s)), H linearised at the mean; inf
-    where the TOA alone is beyond ``gate`` (:func:`gated_distances`)."""
+    """First-path Mahalanobis distance (S, J) of every landmark Gaussian (S), each with its
+    type's row ``rows`` (S,), and cluster (J): eᵀ (H P Hᵀ + R)⁻¹ e with
+    e = wrap(z0 - β - h(μ, s)), H linearised at the mean; inf where the TOA alone is beyond
+    ``gate`` (:func:`gated_distances`).  ``kind`` as in :func:`cluster_sums`."""
     h, dh, _ = channel(kind, mean, state, bs, wrt_state=False)
-    innovation = dh @ cov @ np.swapaxes(dh, -1, -2) + np.diag(row.std**2)
-    return Gate(gated_distances(clusters.first - row.bias, h, innovation, gate), h, dh)
+    innovation = dh @ cov @ np.swapaxes(dh, -1, -2)
+    diagonal = np.arange(5)
+    innovation[:, diagonal, diagonal] += rows.std**2
+    return Gate(gated_distances(clusters.first, h, innovation, gate, rows.bias), h, dh)
 
 
 def detection_probability(

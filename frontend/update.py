@@ -28,6 +28,7 @@ from numpy.typing import NDArray
 
 from slam5g.frontend.logsum import logsumexp
 from slam5g.frontend.params import PmbmParams
+from slam5g.frontend.rows import geometry_groups
 from slam5g.frontend.sensor import StepClusters, condition, detection_probability, first_path_gate
 from slam5g.model.channel import los_channel
 from slam5g.model.geometry import inner, total
@@ -153,37 +154,51 @@ def detect(
     count = 0
     with np.errstate(divide="ignore"):
         log_prior = np.log(type_weights * p_d) + np.log(existence)[:, None]
-    for t, kind in enumerate(params.types):
-        row = params.likelihood[kind]
-        live = np.flatnonzero((type_weights[:, t] > params.min_type_weight) & (p_d[:, t] > 0))
-        if live.size == 0 or j == 0:
+    live = (type_weights > params.min_type_weight) & (p_d > 0)
+    for kind, group in geometry_groups(params.types) if j else ():
+        # the live (Bernoulli, type) pairs of the group's types, type by type
+        live_t, live_s = np.nonzero(live[:, group].T)
+        if live_s.size == 0:
             continue
+        types = group[live_t]
+        rows = params.rows.take(types)
+        prior_mean, prior_cov = mean[live_s, types], cov[live_s, types]
         gate = first_path_gate(
-            kind, row, mean[live, t], cov[live, t], states[live], clusters, params.bs, params.gate
+            kind,
+            rows,
+            prior_mean,
+            prior_cov,
+            states[live_s],
+            clusters,
+            params.bs,
+            params.gate,
         )
         i, c = np.nonzero(gate.distance <= params.gate)
         if i.size == 0:
             continue
-        rows = live[i]
+        b, t = live_s[i], types[i]
+        pair_rows = rows.take(i)
         post = condition(
             kind,
-            row,
+            pair_rows,
             params.variant,
-            mean[rows, t],
-            cov[rows, t],
-            states[rows],
-            clusters.pairs(c, None if particle is None else particle[rows], scatter),
+            prior_mean[i],
+            prior_cov[i],
+            states[b],
+            clusters.pairs(c, None if particle is None else particle[b], scatter),
             params.bs,
             iterations=params.iterations,
             linearisation=params.linearisation,
             at_prior=(gate.h[i], gate.dh[i]),
         )
-        updated[rows, c, t] = count + np.arange(len(rows))
-        count += len(rows)
+        updated[b, c, t] = count + np.arange(len(b))
+        count += len(b)
         means.append(post.mean)
         covs.append(post.cov)
-        log_l = post.log_marginal + (row.log_size(clusters.size[c]) if params.variant == "all-paths" else 0.0)
-        log_terms[rows, c, t] = log_prior[rows, t] + log_l
+        log_l = post.log_marginal + (
+            pair_rows.log_size(clusters.size[c]) if params.variant == "all-paths" else 0.0
+        )
+        log_terms[b, c, t] = log_prior[b, t] + log_l
     log_weight = logsumexp(log_terms, axis=-1)
     with np.errstate(invalid="ignore"):
         w = np.exp(log_terms - log_weight[..., None])

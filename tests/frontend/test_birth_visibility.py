@@ -53,11 +53,12 @@ def test_far_longer_paths_keep_a_visibility_of_one():
     finite (no underflow to an impossible cluster)."""
     params = PmbmParams(tuple(BS), TABLE_I, CLUTTER, 0.9)
     z, _, _ = surface_channel(SM_VA, STATE, BS)
-    for kind in ("SM", "MR", "VR"):
+    for t, kind in enumerate(params.types):
         row = TABLE_I[kind]
         excess = np.array([8.3, -8.0, -60.0])[:, None] * row.first_path_std[0]
         first = np.array([shortened(z, row.first_path_bias[0] + e) for e in excess[:, 0]])
-        log_v = log_visibility(params, kind, first, np.repeat(STATE[None], 3, axis=0), SM_VA[None])
+        rows = params.rows.take([t] * 3)
+        log_v = log_visibility(params, kind, rows, first, np.repeat(STATE[None], 3, axis=0), SM_VA[None])
         assert log_v[0] == 0.0 and log_v[1] < math.log(1e-15)
         assert log_v[2] == pytest.approx(stats.norm.logcdf(-60.0), rel=1e-9)
     _, log_l = run_one([shortened(z, 8.3 * TABLE_I["SM"].first_path_std[0])])

@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 from support import BS, STATE
 
+from slam5g.frontend.rows import RowTable
 from slam5g.frontend.sensor import StepClusters, _regression, cluster_sums, condition, surface_distance
 from slam5g.model.channel import surface_channel
 from slam5g.model.inverse import diffuse_distance, scatter_point
@@ -11,6 +12,11 @@ from slam5g.model.likelihood import TABLE_I
 from slam5g.model.simulate import diffuse_paths
 
 VA = np.array([0.0, 200.0, 40.0])
+
+
+def vr(pairs: int) -> RowTable:
+    """The VR row of Table I for each of ``pairs`` pairs."""
+    return RowTable.of(TABLE_I, ("VR",)).take(np.zeros(pairs, np.int64))
 
 
 def cluster(rng, n=6):
@@ -72,17 +78,17 @@ def test_sums_of_a_cluster_count_its_rows(rng):
     pairs = clusters.pairs(np.array([2, 0, 1, 0]))
     mean = np.broadcast_to(VA, (4, 3))
     state = np.tile(STATE, (4, 1))
-    sums = cluster_sums("VR", TABLE_I["VR"], "all-paths", mean, mean, state, pairs, BS)
+    sums = cluster_sums("VR", vr(4), "all-paths", mean, mean, state, pairs, BS)
     np.testing.assert_array_equal(sums.total.rows, [7, 9, 5, 9])
     np.testing.assert_array_equal(pairs.diffuse[pairs.pair == 1], paths[1:])
     np.testing.assert_array_equal(pairs.diffuse[pairs.pair == 0], paths[1:3])
     # the sums of a pair do not depend on the other pairs of the batch
     alone = cluster_sums(
-        "VR", TABLE_I["VR"], "all-paths", mean[:1], mean[:1], state[:1], clusters.pairs(np.array([0])), BS
+        "VR", vr(1), "all-paths", mean[:1], mean[:1], state[:1], clusters.pairs(np.array([0])), BS
     )
     np.testing.assert_allclose(alone.total.info[0], sums.total.info[1])
     np.testing.assert_allclose(alone.total.quadratic[0], sums.total.quadratic[3])
-    assert cluster_sums("VR", TABLE_I["VR"], "specular", mean, mean, state, pairs, BS).diffuse is None
+    assert cluster_sums("VR", vr(4), "specular", mean, mean, state, pairs, BS).diffuse is None
 
 
 @pytest.mark.parametrize("linearisation", ["ekf", "slr"])
@@ -94,7 +100,7 @@ def test_iterations_converge_towards_the_truth(rng, linearisation):
     posts = [
         condition(
             "VR",
-            TABLE_I["VR"],
+            vr(1),
             "all-paths",
             prior[None],
             cov[None],
@@ -123,7 +129,7 @@ def test_the_gates_linearisation_gives_the_update_bit_for_bit(rng, variant):
     cov = np.broadcast_to(np.diag([0.3, 0.5, 0.2]), (4, 3, 3))
     state = STATE + np.column_stack([rng.normal(0, 0.5, (4, 2)), np.zeros((4, 4)), rng.normal(0, 1, 4)])
     h, dh, _ = channel("VR", mean, state, BS, wrt_state=False)
-    args = ("VR", TABLE_I["VR"], variant, mean, cov, state, pairs, BS)
+    args = ("VR", vr(4), variant, mean, cov, state, pairs, BS)
     plain = condition(*args, iterations=2)
     reused = condition(*args, iterations=2, at_prior=(h, dh))
     for a, b in (
@@ -152,12 +158,8 @@ def test_shared_scatter_points_give_the_same_distances_bit_for_bit(rng):
     cov = np.broadcast_to(np.diag([0.3, 0.5, 0.2]), (4, 3, 3))
     plain = clusters.pairs(np.array([2, 0, 1, 0]))
     for lin_cov in (None, cov):
-        a = cluster_sums(
-            "VR", TABLE_I["VR"], "all-paths", mean, mean, states[particle], pairs, BS, lin_cov=lin_cov
-        )
-        b = cluster_sums(
-            "VR", TABLE_I["VR"], "all-paths", mean, mean, states[particle], plain, BS, lin_cov=lin_cov
-        )
+        a = cluster_sums("VR", vr(4), "all-paths", mean, mean, states[particle], pairs, BS, lin_cov=lin_cov)
+        b = cluster_sums("VR", vr(4), "all-paths", mean, mean, states[particle], plain, BS, lin_cov=lin_cov)
         for field in ("info", "vector", "quadratic", "log_var", "rows"):
             assert np.array_equal(getattr(a.diffuse, field), getattr(b.diffuse, field))
 
