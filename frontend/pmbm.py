@@ -43,6 +43,12 @@ Index = NDArray[np.int64]
 #: hypothesis that misses it weigh e^-690 relative to the others instead of breaking the costs.
 LOG_MISS_FLOOR = -690.0
 
+#: The association log is compacted once it holds more than LOG_SLACK times the nodes its last
+#: compaction kept (and at least LOG_SLACK * LOG_MIN_NODES): its memory stays within that
+#: factor of what is reachable, and a step rarely pays for the walk.
+LOG_SLACK = 2
+LOG_MIN_NODES = 2048
+
 
 class FilterError(RuntimeError):
     """The filter cannot explain the data (every association is impossible)."""
@@ -120,6 +126,7 @@ class PmbmFilter:
         self.bernoullis = Bernoullis.empty(len(params.types))
         self.hypotheses = [GlobalHypotheses.initial() for _ in range(particles)]
         self.log = AssociationLog()
+        self.log_alive = 0  # nodes the association log kept at its last compaction
         self.last = UpdateStats(particles, 0, 0)
 
     @property
@@ -335,7 +342,10 @@ class PmbmFilter:
     def _compact(
         self, new_store: Bernoullis, old_store: Bernoullis, hypotheses: list[GlobalHypotheses | None]
     ) -> None:
-        """Keep only the referenced Bernoulli rows (and association nodes), renumbering tables.
+        """Keep only the referenced Bernoulli rows, renumbering tables, and the referenced
+        association nodes once the log has grown :data:`LOG_SLACK` times past what its last
+        compaction kept (a compaction walks every history, one generation a pass; it renumbers
+        the nodes in their order, so when it runs does not change any result).
 
         Particles without any possible association (``None``) keep their prior hypotheses, whose
         rows are those of ``old_store``.  The tables are renumbered as one flat array.
@@ -354,7 +364,12 @@ class PmbmFilter:
         renumber[used] = np.arange(len(used))
         compact = merged.take(used)
         bs = np.concatenate([h.bs_history for h in fixed])
-        kept = self.log.compact(np.concatenate([compact.history, bs]))
+        nodes = np.concatenate([compact.history, bs])
+        if len(self.log) > LOG_SLACK * max(self.log_alive, LOG_MIN_NODES):
+            kept = self.log.compact(nodes)
+            self.log_alive = len(self.log)
+        else:  # dropping the unreachable nodes keeps the others' order, so it can wait
+            kept = nodes
         history, bs = kept[: len(compact)], kept[len(compact) :]
         self.bernoullis = Bernoullis(
             compact.particle, compact.existence, compact.type_weights, compact.mean, compact.cov, history

@@ -200,3 +200,30 @@ def test_a_step_is_read_before_its_resampling_and_not_after():
     slam.trajectory()
     with pytest.raises(RuntimeError, match="resampled by trajectory"):
         slam.hypotheses()
+
+
+def test_when_the_association_log_is_compacted_does_not_change_the_estimate(monkeypatch):
+    """The log's compaction renumbers its nodes in their order, so compacting at every step and
+    only once the log has doubled give the same SLAM estimate bit for bit (60 particles, the
+    paper's first 12 steps: the lazy rule compacts four times)."""
+    import slam5g.frontend.pmbm as pmbm
+    from slam5g.backend.filtering import filter_slam
+
+    scenario = load_scenario("paper").truncated(12)
+    m = simulate(scenario, seed_stream(2, 0))
+    params = PmbmParams.from_config(scenario.estimator, "all-paths")
+    runs = []
+    for slack, floor in ((0, 0), (2, 64)):
+        monkeypatch.setattr(pmbm, "LOG_SLACK", slack)
+        monkeypatch.setattr(pmbm, "LOG_MIN_NODES", floor)
+        est = filter_slam(
+            m, scenario.estimator, params, ParticleParams(particles=60), np.random.default_rng(3)
+        )
+        runs.append(est)
+    eager, lazy = runs
+    np.testing.assert_array_equal(eager.final.trajectory, lazy.final.trajectory)
+    for a, b in zip(eager.steps, lazy.steps, strict=True):
+        np.testing.assert_array_equal(a.vehicle, b.vehicle)
+        assert [(e.type, e.position.tolist()) for e in a.map] == [
+            (e.type, e.position.tolist()) for e in b.map
+        ]
