@@ -206,7 +206,9 @@ class PmbmFilter:
         log_likelihood = np.empty(self.particles)
         log_likelihood[single.particle] = single.log_weight
         general: dict[int, _Posterior] = {}
-        for n in np.setdiff1d(np.arange(self.particles), single.particle).tolist():
+        through_murty = np.ones(self.particles, bool)
+        through_murty[single.particle] = False
+        for n in np.flatnonzero(through_murty).tolist():
             prior = self.hypotheses[n]
             costs, bases = _cost_matrices(
                 prior, det.log_weight, log_miss, bs_log[n], bs_miss, born.log_weight[n]
@@ -331,10 +333,11 @@ class PmbmFilter:
         the BS nodes ``parents`` of their priors and the cluster each assigns to the BS (-1:
         none): one node per distinct (parent, cluster), so that equal histories stay equal."""
         detected = clusters >= 0
-        pairs, inverse = np.unique(
-            np.column_stack([parents[detected], clusters[detected]]), axis=0, return_inverse=True
-        )
-        created = self.log.extend(k, pairs[:, 1], pairs[:, 0])
+        # (parent, cluster) as one key, ordered as the pairs are (parents >= -1, 0 <= cluster < J)
+        width = int(clusters.max(initial=0)) + 1
+        keys, inverse = np.unique(parents[detected] * width + clusters[detected], return_inverse=True)
+        parent, cluster = np.divmod(keys, width)
+        created = self.log.extend(k, cluster, parent)
         nodes = parents.copy()
         nodes[detected] = created[inverse.reshape(-1)]
         return nodes
@@ -454,23 +457,31 @@ class PmbmFilter:
         hyp = self.hypotheses[particle]
         h = hyp.best if hypothesis is None else hypothesis
         threshold = self.params.estimate_existence if min_existence is None else min_existence
-        out = []
-        for row in hyp.table[h]:
-            if row < 0 or self.bernoullis.existence[row] < threshold:
-                continue
-            w = self.bernoullis.type_weights[row]
-            t = int(np.argmax(w))
-            out.append(
-                Landmark(
-                    type=self.params.types[t],
-                    position=tuple(float(x) for x in self.bernoullis.mean[row, t]),
-                    cov=tuple(tuple(float(x) for x in r) for r in self.bernoullis.cov[row, t]),
-                    existence=float(self.bernoullis.existence[row]),
-                    type_weights=tuple(float(x) for x in w),
-                    history=self.log.history(int(self.bernoullis.history[row])),
-                )
+        store = self.bernoullis
+        rows = hyp.table[h]
+        rows = rows[rows >= 0]
+        rows = rows[store.existence[rows] >= threshold]
+        weights = store.type_weights[rows]
+        best = np.argmax(weights, axis=1)
+        return [
+            Landmark(
+                type=self.params.types[t],
+                position=tuple(position),
+                cov=tuple(tuple(r) for r in cov),
+                existence=existence,
+                type_weights=tuple(w),
+                history=self.log.history(node),
             )
-        return out
+            for t, position, cov, existence, w, node in zip(
+                best.tolist(),
+                store.mean[rows, best].tolist(),
+                store.cov[rows, best].tolist(),
+                store.existence[rows].tolist(),
+                weights.tolist(),
+                store.history[rows].tolist(),
+                strict=True,
+            )
+        ]
 
 
 @dataclass(frozen=True, eq=False)

@@ -101,9 +101,14 @@ class Detections:
 def detection_probabilities(params: PmbmParams, mean: Array, states: Array) -> Array:
     """p_D,m of every Bernoulli's type means (S, M, 3) at its particle's state (S, 7) -> (S, M)."""
     out = np.empty(mean.shape[:2])
-    for t, kind in enumerate(params.types):
-        out[:, t] = detection_probability(
-            kind, mean[:, t], states, params.bs, params.detection_probability, params.visibility_radius
+    for kind, group in geometry_groups(params.types):
+        out[:, group] = detection_probability(
+            kind,
+            mean[:, group],
+            states[:, None],
+            params.bs,
+            params.detection_probability,
+            params.visibility_radius,
         )
     return out
 

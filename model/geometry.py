@@ -108,11 +108,13 @@ def total(a: ArrayLike) -> Array:
     blocks of eight), so this is bit for bit its value (up to the sign of a zero sum) for the
     short axes of 3-vectors and channel parameters, where numpy's reduction costs about ten times
     the additions."""
-    a = np.asarray(a, dtype=float)
-    if a.shape[-1] == 0:
-        return np.zeros(a.shape[:-1])
-    out = a[..., 0].copy()
-    for i in range(1, a.shape[-1]):
+    if not (isinstance(a, np.ndarray) and a.dtype == np.float64):
+        a = np.asarray(a, dtype=float)
+    n = a.shape[-1]
+    if n < 2:
+        return a[..., 0].copy() if n else np.zeros(a.shape[:-1])
+    out = a[..., 0] + a[..., 1]
+    for i in range(2, n):
         out += a[..., i]
     return out
 
