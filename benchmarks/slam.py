@@ -19,7 +19,9 @@ time per step, its ratio (the speed-up), the CPU time per step of both (all proc
 threads), the CPU time of the critical path (the parent's own plus the longest island's when
 they run in processes: the wall time on an otherwise idle machine) and its ratio, the peak
 resident memory (with islands in processes: the parent's peak plus P times the largest island
-process's, an upper bound since forked pages are shared), whether the two
+process's, an upper bound since forked pages are shared) and the peak of the proportional set
+size summed over the run's processes, sampled every 50 ms (Linux: forked pages counted once,
+the memory the run takes), whether the two
 runs' estimates are bit-identical (with W > 1 they are not: another estimator, the 10-seed check
 is benchmarks/accuracy.py), the position MAE (k >= 3) and the final GOSPA, and the wall time per
 step by stage of the previous approach's run (one filter: the stages of the islands' processes
@@ -56,6 +58,7 @@ import os
 import resource
 import subprocess
 import sys
+import threading
 import time
 from collections import Counter
 from concurrent.futures import ProcessPoolExecutor
@@ -83,6 +86,47 @@ def _timed(owner, name: str, clock: Counter, key: str) -> None:
             clock[key] += time.perf_counter() - start
 
     setattr(owner, name, wrapper)
+
+
+def _pss_kb(pid: int) -> int:
+    """The proportional set size of process ``pid`` [kB] (its private pages, and its share of the
+    pages it shares: forked pages are counted once over the processes); 0 if it has ended."""
+    try:
+        with open(f"/proc/{pid}/smaps_rollup") as f:
+            return next(int(line.split()[1]) for line in f if line.startswith("Pss:"))
+    except (OSError, StopIteration):
+        return 0
+
+
+def _tree_pss_kb(pid: int) -> int:
+    """Σ Pss of ``pid`` and its descendants [kB]."""
+    children: list[int] = []
+    try:
+        for task in os.listdir(f"/proc/{pid}/task"):
+            with open(f"/proc/{pid}/task/{task}/children") as f:
+                children += [int(c) for c in f.read().split()]
+    except OSError:
+        pass
+    return _pss_kb(pid) + sum(_tree_pss_kb(c) for c in children)
+
+
+class _PssSampler(threading.Thread):
+    """The peak of Σ Pss over this process and its children, sampled every ``interval`` s (Linux;
+    None elsewhere): the memory the run took, forked pages counted once."""
+
+    def __init__(self, interval: float = 0.05) -> None:
+        super().__init__(daemon=True)
+        self.interval, self.peak_kb = interval, 0
+        self.done = threading.Event()
+
+    def run(self) -> None:
+        while not self.done.wait(self.interval):
+            self.peak_kb = max(self.peak_kb, _tree_pss_kb(os.getpid()))
+
+    def stop(self) -> float | None:
+        self.done.set()
+        self.join()
+        return self.peak_kb / 1024.0 if os.path.exists("/proc/self/smaps_rollup") else None
 
 
 def run_config(args: tuple[int, str, int, int, bool, int, int, int]) -> dict:
@@ -119,6 +163,8 @@ def run_config(args: tuple[int, str, int, int, bool, int, int, int]) -> dict:
     estimator = scenario.estimator
     m = slam5g.simulate(scenario, slam5g.seed_stream(seed, SIMULATOR_STREAM))
     params = replace(slam5g.PmbmParams.from_config(estimator, variant), batched=batched)
+    sampler = _PssSampler()
+    sampler.start()
     t0, c0, d0 = time.perf_counter(), time.process_time(), _children_cpu()
     est = slam5g.filter_slam(
         m,
@@ -131,6 +177,7 @@ def run_config(args: tuple[int, str, int, int, bool, int, int, int]) -> dict:
     wall = time.perf_counter() - t0
     own = time.process_time() - c0
     cpu = own + _children_cpu() - d0
+    pss = sampler.stop()
     metrics = slam5g.evaluate(est, "benchmark", truth=m.truth)
     stages = {
         "proposal": clock["proposal"],
@@ -148,6 +195,7 @@ def run_config(args: tuple[int, str, int, int, bool, int, int, int]) -> dict:
         "stages": {k: v / steps for k, v in stages.items()},
         "peak_mb": (resource.getrusage(resource.RUSAGE_SELF).ru_maxrss + min(processes, islands) * children)
         / 1024.0,
+        "peak_pss_mb": pss,
         "package": str(Path(slam5g.__file__).resolve().parent),
         "mae": metrics["vehicle"]["position_mae"],
         "gospa": metrics["gospa"]["overall"][-1],
@@ -155,6 +203,10 @@ def run_config(args: tuple[int, str, int, int, bool, int, int, int]) -> dict:
             [est.final.trajectory.ravel()] + [np.r_[s.vehicle, s.vehicle_cov.ravel()] for s in est.steps]
         ),
     }
+
+
+def _mb(value: float | None) -> str:
+    return "n/a" if value is None else f"{value:.0f}"
 
 
 def _children_cpu() -> float:
@@ -217,12 +269,13 @@ def main() -> None:
         "",
         "| particles | likelihood | s/step | s/step, previous | speed-up | CPU s/step | CPU s/step, previous "
         "| critical-path CPU s/step | critical-path speed-up "
-        "| peak MB | peak MB, previous | identical | position MAE [m] | final GOSPA [m] | "
+        "| peak MB | peak MB, previous | peak PSS MB | peak PSS MB, previous "
+        "| identical | position MAE [m] | final GOSPA [m] | "
         + " | ".join(f"{s} s/step, previous" for s in STAGES)
         + " | "
         + " | ".join(f"{s} s/step" for s in ISLAND_STAGES)
         + " |",
-        "|---" * (14 + len(STAGES) + len(ISLAND_STAGES)) + "|",
+        "|---" * (16 + len(STAGES) + len(ISLAND_STAGES)) + "|",
     ]
     print("\n".join(lines), flush=True)
     times: dict[str, list[float]] = {}
@@ -251,7 +304,8 @@ def main() -> None:
                 f"| {old['wall_per_step'] / new['wall_per_step']:.2f} | {new['cpu_per_step']:.3f} "
                 f"| {old['cpu_per_step']:.3f} | {new['critical_per_step']:.3f} "
                 f"| {old['critical_per_step'] / new['critical_per_step']:.2f} | {new['peak_mb']:.0f} "
-                f"| {old['peak_mb']:.0f} | {'yes' if same else 'NO'} | {new['mae']:.4f} "
+                f"| {old['peak_mb']:.0f} | {_mb(new['peak_pss_mb'])} | {_mb(old['peak_pss_mb'])} "
+                f"| {'yes' if same else 'NO'} | {new['mae']:.4f} "
                 f"| {new['gospa']:.3f} | "
                 + " | ".join(f"{old['stages'][s]:.3f}" for s in STAGES)
                 + " | "
