@@ -21,6 +21,7 @@ from numpy.typing import NDArray
 from slam5g.frontend.linalg import spd_cholesky, spd_inverse
 from slam5g.frontend.parallel import map_slices
 from slam5g.frontend.params import PmbmParams
+from slam5g.frontend.rows import geometry_groups
 from slam5g.frontend.sensor import StepClusters, gated_distances
 from slam5g.model.channel import channel
 from slam5g.model.geometry import wrap_channel
@@ -256,13 +257,19 @@ def _first_paths(params: PmbmParams, kind: Index, landmark: Array, state: Array)
     dh_lm = np.empty((r, 5, 3))
     dh_s = np.empty((r, 5, 4))
     std = np.empty((r, 5))
-    for t, name in [(-1, "BS"), *enumerate(params.types)]:
-        sel = np.flatnonzero(kind == t)
+    bs_row = params.likelihood["BS"]
+    groups = [("BS", np.array([-1]), bs_row.bias[None], bs_row.std[None])]
+    groups += [
+        (name, group, params.rows.bias[group], params.rows.std[group])
+        for name, group in geometry_groups(params.types)
+    ]
+    for name, group, bias, noise in groups:
+        sel = np.flatnonzero(np.isin(kind, group))
         if sel.size == 0:
             continue
-        row = params.likelihood[name]
+        row = np.searchsorted(group, kind[sel])  # each row's type within the group
         z, d_lm, d_s = channel(name, landmark[sel], state[sel], params.bs)
-        h[sel], dh_lm[sel], dh_s[sel], std[sel] = z + row.bias, d_lm, d_s, row.std
+        h[sel], dh_lm[sel], dh_s[sel], std[sel] = z + bias[row], d_lm, d_s, noise[row]
     return h, dh_lm, dh_s, std
 
 
