@@ -71,7 +71,7 @@ def row_sums(residual: Array, jacobian: Array, variance: Array) -> RowSums:
         info=w @ jacobian,
         vector=(w @ np.ascontiguousarray(residual)[..., None])[..., 0],
         quadratic=total(residual**2 / variance),
-        log_var=np.broadcast_to(np.sum(np.log(variance), axis=-1), residual.shape[:-1]).astype(float),
+        log_var=np.broadcast_to(total(np.log(variance)), residual.shape[:-1]).astype(float),
         rows=np.full(residual.shape[:-1], residual.shape[-1], dtype=float),
     )
 

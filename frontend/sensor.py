@@ -22,7 +22,7 @@ from slam5g.frontend.parallel import map_slices
 from slam5g.frontend.rows import RowTable
 from slam5g.model.channel import channel
 from slam5g.model.environment import scatterer_visible, surface_plane, surface_visible
-from slam5g.model.geometry import inner, norm, wrap_channel
+from slam5g.model.geometry import inner, norm, total, wrap_channel
 from slam5g.model.inverse import scatter_position
 from slam5g.model.likelihood import Variant
 
@@ -268,7 +268,7 @@ def _regression(
     offsets = np.sqrt(3.0) * np.concatenate([chol, -chol], axis=-1)  # (T, 3, 6)
     x_e, n = surface_plane(np.swapaxes(mean[..., :, None] + offsets, -1, -2), bs)  # (T, 6, 3)
     d = inner(n[pair], scatter[..., None, :] - x_e[pair])
-    mean_d = d.mean(axis=-1)
+    mean_d = total(d) / d.shape[-1]  # np.mean's sum and division, term by term
     dev = d - mean_d[..., None]
     cross = (offsets[pair] @ dev[..., None])[..., 0] / 6.0
     g = (inverse[pair] @ cross[..., None])[..., 0]
