@@ -97,6 +97,9 @@ class AssociationLog:
         self.step = np.empty(0, np.int64)
         self.cluster = np.empty(0, np.int64)
         self.parent = np.empty(0, np.int64)
+        # the histories asked for without a cache, by node: a node's history never changes while
+        # nodes are only appended, so they are kept until a compaction renumbers the nodes
+        self.built: dict[int, tuple[tuple[int, int], ...]] = {}
 
     def __len__(self) -> int:
         return len(self.step)
@@ -114,27 +117,16 @@ class AssociationLog:
 
         ``cache`` (:meth:`cache`), when given, holds the histories already built: the walk stops
         at the first cached ancestor, and every node on the way is cached, so the histories of
-        many nodes with common ancestors cost one visit per node."""
+        many nodes with common ancestors cost one visit per node.  Without it the log's own
+        store of the histories asked for so far serves (``built``, kept until a compaction),
+        so a landmark's history each step costs its newest detection."""
         if cache is None:
-            out = []
-            while node >= 0:
-                out.append((int(self.step[node]), int(self.cluster[node])))
-                node = int(self.parent[node])
-            return tuple(out[::-1])
+            return _walk(node, self.built, self.step, self.cluster, self.parent)
         if cache.parents is not self.parent:
             raise ValueError(
                 "AssociationLog.history: the cache is of another log, or of this one before it changed"
             )
-        step, cluster, parent = cache.log
-        path = []
-        while node >= 0 and node not in cache.built:
-            path.append(node)
-            node = parent[node]
-        out = cache.built[node] if node >= 0 else ()
-        for n in reversed(path):
-            out = (*out, (step[n], cluster[n]))
-            cache.built[n] = out
-        return out
+        return _walk(node, cache.built, *cache.log)
 
     def cache(self, nodes: Index | None = None) -> HistoryCache:
         """A cache for :meth:`history` over many nodes, valid until the log changes, holding the
@@ -171,6 +163,7 @@ class AssociationLog:
             parents = self.parent[nodes]
             frontier[:] = False
             frontier[parents[parents >= 0]] = True
+        self.built = {}
         new_id = np.cumsum(alive) - 1
         if not alive.any():
             self.step, self.cluster, self.parent = self.step[:0], self.cluster[:0], self.parent[:0]
@@ -180,3 +173,18 @@ class AssociationLog:
         self.step = self.step[alive]
         self.cluster = self.cluster[alive]
         return np.where(keep >= 0, new_id[np.maximum(keep, 0)], -1)
+
+
+def _walk(node: int, built: dict, step, cluster, parent) -> tuple[tuple[int, int], ...]:
+    """The history of ``node`` from the log's ``step``, ``cluster`` and ``parent`` (arrays or
+    lists): up to the first ancestor in ``built``, whose history it extends; every node on the
+    way is added to ``built``."""
+    path = []
+    while node >= 0 and node not in built:
+        path.append(node)
+        node = int(parent[node])
+    out = built[node] if node >= 0 else ()
+    for n in reversed(path):
+        out = (*out, (int(step[n]), int(cluster[n])))
+        built[n] = out
+    return out

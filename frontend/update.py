@@ -30,7 +30,7 @@ from slam5g.frontend.logsum import logsumexp
 from slam5g.frontend.params import PmbmParams
 from slam5g.frontend.rows import geometry_groups
 from slam5g.frontend.sensor import StepClusters, condition, detection_probability, first_path_gate
-from slam5g.model.channel import los_channel
+from slam5g.model.channel import los_path
 from slam5g.model.geometry import inner, total
 
 Array = NDArray[np.float64]
@@ -218,7 +218,7 @@ def bs_detections(params: PmbmParams, k: int, clusters: StepClusters, states: Ar
     """
     p_d = params.bs_detection_probability(k)
     row = params.likelihood["BS"]
-    h, _, _ = los_channel(states[:, None, :], params.bs, wrt_state=False)
+    h = los_path(states[:, None, :], params.bs)
     log_l = row.log_first_path(clusters.first, h)
     if params.variant == "all-paths":
         log_l = log_l + row.log_size(clusters.size)

@@ -13,7 +13,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from slam5g.model.environment import incidence_point
-from slam5g.model.geometry import az_el, norm_and_gradient, wrap
+from slam5g.model.geometry import az_el, azimuth_elevation, norm, norm_and_gradient, wrap
 from slam5g.model.vehicle import CLOCK_BIAS, HEADING
 
 Array = NDArray[np.float64]
@@ -93,6 +93,20 @@ def los_channel(state: ArrayLike, bs: ArrayLike, wrt_state: bool = True) -> tupl
     w = b - s[..., 0:3]
     length, grad = norm_and_gradient(w)
     return _assemble(s, length, grad, -grad, w, 1.0, -1.0, -w, -1.0, 1.0, wrt_state)
+
+
+def los_path(state: ArrayLike, bs: ArrayLike) -> Array:
+    """The channel parameters z (..., 5) of :func:`los_channel` alone, without the Jacobians
+    (the same operations on the same values)."""
+    s = np.asarray(state, dtype=float)
+    w = np.asarray(bs, dtype=float) - s[..., 0:3]
+    aoa, aod = azimuth_elevation(w), azimuth_elevation(-w)
+    z = np.empty(aoa.shape[:-1] + (5,))
+    z[..., 0] = norm(w) + s[..., CLOCK_BIAS]
+    z[..., 1] = wrap(aoa[..., 0] - s[..., HEADING])
+    z[..., 2] = aoa[..., 1]
+    z[..., 3:5] = aod
+    return z
 
 
 def surface_channel(

@@ -62,9 +62,7 @@ def az_el(w: ArrayLike) -> tuple[Array, Array]:
     rho2 = np.maximum(wx**2 + wy**2, 1e-24)
     rho = np.sqrt(rho2)
     r2 = rho2 + wz**2
-    angles = np.empty(w.shape[:-1] + (2,))
-    angles[..., 0] = np.arctan2(wy, wx)
-    angles[..., 1] = np.arctan2(wz, rho)
+    angles = _angles(wx, wy, wz, rho)
     jac = np.zeros(w.shape[:-1] + (2, 3))
     jac[..., 0, 0] = -wy / rho2
     jac[..., 0, 1] = wx / rho2
@@ -72,6 +70,21 @@ def az_el(w: ArrayLike) -> tuple[Array, Array]:
     jac[..., 1, 1] = -wy * wz / (r2 * rho)
     jac[..., 1, 2] = rho / r2
     return angles, jac
+
+
+def azimuth_elevation(w: ArrayLike) -> Array:
+    """The angles of :func:`az_el` alone (..., 2), without their Jacobian."""
+    w = np.asarray(w, dtype=float)
+    wx, wy, wz = w[..., 0], w[..., 1], w[..., 2]
+    return _angles(wx, wy, wz, np.sqrt(np.maximum(wx**2 + wy**2, 1e-24)))
+
+
+def _angles(wx: Array, wy: Array, wz: Array, rho: Array) -> Array:
+    """[atan2(w_y, w_x), atan2(w_z, ρ)] (..., 2)."""
+    angles = np.empty(wx.shape + (2,))
+    angles[..., 0] = np.arctan2(wy, wx)
+    angles[..., 1] = np.arctan2(wz, rho)
+    return angles
 
 
 def unit_vector(az: ArrayLike, el: ArrayLike) -> tuple[Array, Array]:
@@ -87,10 +100,7 @@ def unit_vector(az: ArrayLike, el: ArrayLike) -> tuple[Array, Array]:
     """
     az, el = np.broadcast_arrays(np.asarray(az, dtype=float), np.asarray(el, dtype=float))
     ca, sa, ce, se = np.cos(az), np.sin(az), np.cos(el), np.sin(el)
-    u = np.empty(az.shape + (3,))
-    u[..., 0] = ce * ca
-    u[..., 1] = ce * sa
-    u[..., 2] = se
+    u = _unit(ca, sa, ce, se)
     du = np.empty(az.shape + (3, 2))
     du[..., 0, 0] = -ce * sa
     du[..., 0, 1] = -se * ca
@@ -99,6 +109,21 @@ def unit_vector(az: ArrayLike, el: ArrayLike) -> tuple[Array, Array]:
     du[..., 2, 0] = 0.0
     du[..., 2, 1] = ce
     return u, du
+
+
+def direction(az: ArrayLike, el: ArrayLike) -> Array:
+    """The unit vector of :func:`unit_vector` alone (..., 3), without its Jacobian."""
+    az, el = np.broadcast_arrays(np.asarray(az, dtype=float), np.asarray(el, dtype=float))
+    return _unit(np.cos(az), np.sin(az), np.cos(el), np.sin(el))
+
+
+def _unit(ca: Array, sa: Array, ce: Array, se: Array) -> Array:
+    """[cos el cos az, cos el sin az, sin el] from the four (...) cosines and sines."""
+    u = np.empty(ca.shape + (3,))
+    u[..., 0] = ce * ca
+    u[..., 1] = ce * sa
+    u[..., 2] = se
+    return u
 
 
 def total(a: ArrayLike) -> Array:

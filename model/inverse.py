@@ -17,7 +17,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from slam5g.model.environment import surface_plane
-from slam5g.model.geometry import inner, norm, unit_vector
+from slam5g.model.geometry import direction, inner, norm, unit_vector
 from slam5g.model.vehicle import CLOCK_BIAS, HEADING
 
 Array = NDArray[np.float64]
@@ -48,9 +48,14 @@ class _Rays:
 
 def _directions(z: Array, s: Array) -> tuple[Array, Array, Array, Array]:
     """World-frame arrival and departure unit vectors u_A, u_D and their derivatives (..., 3, 2)."""
-    u_a, du_a = unit_vector(z[..., 1] + s[..., HEADING], z[..., 2])
+    u_a, du_a = unit_vector(_arrival_azimuth(z, s), z[..., 2])
     u_d, du_d = unit_vector(z[..., 3], z[..., 4])
     return u_a, du_a, u_d, du_d
+
+
+def _arrival_azimuth(z: Array, s: Array) -> Array:
+    """The world-frame azimuth of the arrival: the AOA's plus the heading."""
+    return z[..., 1] + s[..., HEADING]
 
 
 def _rays(z: ArrayLike, state: ArrayLike) -> _Rays:
@@ -127,7 +132,7 @@ def virtual_anchor(z: ArrayLike, state: ArrayLike, toa_bias: ArrayLike = 0.0) ->
     """The VA of :func:`virtual_anchor_from_path` (..., 3) [m], without the Jacobians."""
     z = np.asarray(z, dtype=float)
     s = np.asarray(state, dtype=float)
-    u_a = _directions(z, s)[0]
+    u_a = direction(_arrival_azimuth(z, s), z[..., 2])
     r = z[..., 0] - s[..., CLOCK_BIAS] - np.asarray(toa_bias, dtype=float)
     shape = np.broadcast_shapes(z.shape[:-1], s.shape[:-1])
     return _along_arrival(np.broadcast_to(s[..., 0:3], shape + (3,)), r, u_a)
@@ -165,7 +170,7 @@ def scatter_position(z: ArrayLike, state: ArrayLike, bs: ArrayLike) -> Array:
     """The scatter point x̂ of :func:`scatter_point` (..., 3) [m], without the Jacobians."""
     z = np.asarray(z, dtype=float)
     s = np.asarray(state, dtype=float)
-    u_a, _, u_d, _ = _directions(z, s)
+    u_a, u_d = direction(_arrival_azimuth(z, s), z[..., 2]), direction(z[..., 3], z[..., 4])
     shape = np.broadcast_shapes(z.shape[:-1], s.shape[:-1])
     r = np.broadcast_to(z[..., 0] - s[..., CLOCK_BIAS], shape)
     return _solve(np.broadcast_to(s[..., 0:3], shape + (3,)), r, u_a, u_d, np.asarray(bs, dtype=float)).x_hat

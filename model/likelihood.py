@@ -21,7 +21,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from slam5g.model.channel import channel
-from slam5g.model.geometry import wrap_channel
+from slam5g.model.geometry import total, wrap_channel
 from slam5g.model.inverse import diffuse_distance
 
 Array = NDArray[np.float64]
@@ -103,7 +103,7 @@ class TypeLikelihood:
     def log_first_path(self, z0: ArrayLike, h: ArrayLike) -> Array:
         """log N(z0; h + bias, diag(std)^2), the azimuth residuals wrapped."""
         r = wrap_channel(np.asarray(z0, dtype=float) - h - self.bias) / self.std
-        return -0.5 * np.sum(r**2, axis=-1) - np.sum(np.log(self.std)) - 2.5 * _LOG_2PI
+        return -0.5 * total(r**2) - np.sum(np.log(self.std)) - 2.5 * _LOG_2PI
 
     def log_diffuse(self, d: ArrayLike) -> Array:
         """log N(d; diffuse_mean, diffuse_std^2) of diffuse distances d̂ [m]."""

@@ -57,3 +57,20 @@ def test_a_cache_of_a_log_that_changed_is_refused(rng):
         log.history(0, cache)
     with pytest.raises(ValueError, match="another log"):
         _random_log(rng).history(0, log.cache())
+
+
+def test_the_logs_own_store_of_histories_survives_appends_and_not_a_compaction(rng):
+    """Histories asked for without a cache are kept by the log: still the walks after more
+    detections are appended (extending a stored one), and rebuilt after a compaction renumbers
+    the nodes."""
+    log = _random_log(rng, steps=6)
+    first = rng.permutation(len(log))[:40]
+    assert all(log.history(int(n)) == _walk(log, int(n)) for n in first)
+    assert set(first.tolist()) <= set(log.built)
+    new = log.extend(6, rng.integers(0, 5, 20), rng.choice(first, 20))
+    assert all(log.history(int(n)) == _walk(log, int(n)) for n in new)
+    keep = rng.choice(len(log), 25, replace=False)
+    before = [_walk(log, int(n)) for n in keep]
+    renumbered = log.compact(keep)
+    assert log.built == {}
+    assert [log.history(int(n)) for n in renumbered] == before
