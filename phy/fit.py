@@ -211,7 +211,8 @@ class TypeFit:
         """The likelihood row.  A one-path type (min_paths = 1, p̂ = 1) carries no d̂ fields;
         ``one_path`` makes the row one-path whatever the sizes were (the BS and point scatterers,
         whose clusters the model defines as single paths; the fraction that were not is
-        ``size.multipath``).  ``estimate`` says which location and scale the Gaussians get:
+        ``size.multipath``).  A type with fewer than two d̂ (no diffuse fit, :func:`fit_type`)
+        also gets a one-path row.  ``estimate`` says which location and scale the Gaussians get:
         ``moments`` (mean and std, the paper's) or ``robust`` (median and 1.4826 MAD: the core
         of a heavy-tailed sample, docs/calibration.md §Fits)."""
         if estimate not in ESTIMATES:
@@ -219,7 +220,9 @@ class TypeFit:
         robust = estimate == "robust"
         multipath = not one_path and (self.size.min_paths > 1 or self.size.geometric_p < 1.0)
         if multipath and self.diffuse is None:
-            raise ValueError("TypeFit: a type with diffuse paths needs a diffuse fit")
+            if self.size.min_paths > 1:
+                raise ValueError("TypeFit: a type with diffuse paths needs a diffuse fit")
+            multipath = False  # one two-path cluster among one-path ones: one d̂, no Gaussian (fit_type)
         bias = self.first.median if robust else self.first.bias
         std = self.first.robust_std if robust else self.first.std
         diffuse = self.diffuse if multipath else None
@@ -234,11 +237,15 @@ class TypeFit:
 
 
 def fit_type(records: TypeRecords, floor: float = 0.01) -> TypeFit:
-    """All fits of one type's records; a type with diffuse paths needs at least two d̂."""
+    """All fits of one type's records.  The d̂ Gaussian needs at least two d̂; with fewer there
+    is no diffuse fit (``diffuse`` None) and :meth:`TypeFit.row` makes the row one-path.  The BS
+    and point scatterers record no d̂ (their rows are one-path).  A surface has fewer than two
+    only when one of its C ≥ 2 clusters has two paths and every other one has one (min_paths = 1
+    then, and p̂ = C / (C + 1)): a one-path type (SM) with one stray two-path cluster, which its
+    size fit and ``size.multipath`` still report."""
     size = fit_size(records.size, floor)
     first = fit_first_path(records.first)
-    multipath = size.min_paths > 1 or size.geometric_p < 1.0
-    diffuse = fit_diffuse(records.diffuse) if multipath or len(records.diffuse) >= 2 else None
+    diffuse = fit_diffuse(records.diffuse) if len(records.diffuse) >= 2 else None
     detection = records.detected / records.visible if records.visible else math.nan
     return TypeFit(size, first, diffuse, detection, records.visible, records.merged)
 

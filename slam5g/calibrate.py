@@ -231,7 +231,7 @@ def calibrate(
             )
         try:
             fits[kind] = fit_type(records)
-        except ValueError as e:  # too few records of some kind (e.g. no diffuse paths)
+        except ValueError as e:  # a fit that refuses its records
             raise UsageError(f"calibrate: type {kind}: {e} (more seeds, or --positions)") from None
     rows = {k: f.row(one_path=k in ONE_PATH, estimate=estimate) for k, f in fits.items()}
 

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -58,6 +59,45 @@ def test_the_gaussian_fits_recover_their_parameters():
     assert diffuse.ks < 0.03 and abs(diffuse.skewness) < 0.15
     skewed = fit_diffuse(rng.exponential(0.5, 3000))
     assert skewed.ks > 0.1 and skewed.skewness > 1.5
+
+
+# a resample that draws the stray cluster's run twice has two equal d̂ (scipy's skewness warns)
+@pytest.mark.filterwarnings("ignore:Precision loss:RuntimeWarning")
+def test_a_one_path_type_with_one_stray_two_path_cluster_calibrates():
+    """An SM with one two-path cluster among one-path ones has one d̂: no Gaussian to fit, so its
+    row is one-path (docs/calibration.md §Fits), as is the BS's with a stray two-path cluster (the
+    BS records no d̂); the size fit still reports p̂ = C / (C + 1).  The MR row keeps its d̂."""
+    rng = np.random.default_rng(4)
+
+    def run(sm_size: list[int]) -> RunRecords:
+        n = len(sm_size)
+        first = 0.01 * rng.normal(size=(n, 5))
+        sm = np.asarray(sm_size, dtype=np.int64)
+        bs = np.r_[2, np.ones(n - 1, dtype=np.int64)]
+        mr = np.full(n, 3, dtype=np.int64)
+        return RunRecords(
+            {
+                "BS": TypeRecords(bs, first, np.zeros(0), n, n),
+                "SM": TypeRecords(sm, first, rng.normal(size=int((sm - 1).sum())), n, n),
+                "MR": TypeRecords(mr, first, rng.normal(0.4, 0.3, 2 * n), n, n),
+            },
+            n,
+            0,
+            0,
+        )
+
+    runs = [run([1, 1, 2, 1, 1]), run([1] * 5), run([1] * 5)]
+    result = calibrate(runs, 20, np.random.default_rng(0), ("BS", "SM", "MR"))
+    sm = result.fits["SM"]
+    assert sm.diffuse is None and sm.size.min_paths == 1 and sm.size.geometric_p == pytest.approx(15 / 16)
+    for kind in ("BS", "SM"):
+        row = result.model[kind]
+        assert (row.min_paths, row.geometric_p, row.diffuse_mean, row.diffuse_std) == (1, 1.0, None, None)
+    assert result.model["MR"].min_paths == 3 and result.fits["MR"].diffuse.count == 30
+    assert all(math.isfinite(v) for v in result.intervals["SM"]["first_path_std.toa"])
+    # a type whose floor is two paths has at least two d̂; without a diffuse fit its row is refused
+    with pytest.raises(ValueError, match="needs a diffuse fit"):
+        replace(result.fits["MR"], diffuse=None).row()
 
 
 def _run(rng, effect_std: float, n: int = 15) -> RunRecords:
@@ -113,7 +153,6 @@ def test_the_table_i_generator_comes_back_through_the_fit():
 
 def test_records_count_splits_and_refuse_unlabelled_or_invisible_clusters():
     (step, state, _), *_ = labelled_steps(PAPER, "table", 0, 0)
-    from dataclasses import replace
 
     from slam5g.model.measurements import Cluster
 
