@@ -9,11 +9,12 @@ under another label), split by the half of the lap (near: the vehicle closer to 
 plane than the BS is; far: farther), and the first path's excess delay τ⁰ − h_τ against the
 first delay cell's power centroid of the true diffuse paths.  ``--diffuse-points`` and
 ``--noise-psd`` change the scenario's ``[phy]`` table, ``--kept-columns`` the estimator's order
-rule (κ for the step's kept column count) and ``--linkage`` the grouping: the controlled
-experiments of the docs.
+rule (κ for the step's kept column count), ``--delay-crb`` its delay floor, ``--linkage`` the
+grouping and ``--fermat`` its Fermat rule: the controlled experiments of the docs.
 
     python examples/calibration_breakdown.py [SCENARIO] [--seeds 0:5] [--positions 10] [--steps K]
         [--diffuse-points N] [--noise-psd DBM_HZ] [--kept-columns] [--linkage single|modes]
+        [--delay-crb SHARE] [--fermat K]
 """
 
 from __future__ import annotations
@@ -78,6 +79,8 @@ def main() -> None:
     parser.add_argument("--noise-psd", type=float, default=None)
     parser.add_argument("--kept-columns", action="store_true", help="κ for the step's kept column count")
     parser.add_argument("--linkage", choices=LINKAGES, default="single")
+    parser.add_argument("--delay-crb", type=float, default=None, help="delay bound ≤ SHARE c/B")
+    parser.add_argument("--fermat", type=float, default=None, help="the Fermat rule's k (delay bounds)")
     args = parser.parse_args()
     doc = scenario_to_dict(load_scenario(args.scenario))
     phy = dict(doc.get("phy", {}))
@@ -104,13 +107,14 @@ def main() -> None:
             seed,
             args.positions,
             on_step=on_step,
-            estimation=EspritParams(kept_columns=args.kept_columns),
-            clustering=ClusterParams(linkage=args.linkage),
+            estimation=EspritParams(kept_columns=args.kept_columns, delay_crb=args.delay_crb),
+            clustering=ClusterParams(linkage=args.linkage, fermat=args.fermat),
         )
         print(f"seed {seed}: {len(rows)} surface-steps", flush=True)
     print(
         f"\n{args.scenario}, seeds {args.seeds}, {args.positions} positions, phy: {phy or 'the defaults'}, "
-        f"kept columns: {args.kept_columns}, linkage: {args.linkage}\n"
+        f"kept columns: {args.kept_columns}, delay floor: {args.delay_crb}, linkage: {args.linkage}, "
+        f"Fermat rule: {args.fermat}\n"
     )
     print("\n".join(summary(rows, SPEED_OF_LIGHT / config.bandwidth)))
 

@@ -19,6 +19,15 @@ wall's diffuse power peaks near its specular point, so its paths climb to one mo
 weak paths between two walls is split at the density's valley instead of merging them, and a
 path can join only one tree.  The estimator's output alone decides (no truth).
 
+``fermat`` (after either grouping, off by default): a cluster whose strongest path holds at
+least ``specular_share`` of its power is a specular reflection, and by Fermat's principle its
+specular path is the earliest path off its plane; its diffuse paths come later.  A path of such
+a cluster earlier than the strongest one by more than k = ``fermat`` combined delay bounds,
+Δτ > k √(σ_τ,l² + σ_τ,s²) with σ_τ the single-path bound at each path's integrated SNR
+(:func:`~slam5g.phy.crb.delay_std`), is another source's or a spurious path: it leaves the
+cluster as a one-path cluster.  A diffuse field without a specular path (a very rough wall)
+has no dominant path, and its clusters are left as they are.
+
 The default δ_u = 0.5 is about twice the -3 dB beamwidth 0.886/(M s) of an 8-element
 half-wavelength axis in ν (0.22): the diffuse points of one rough wall, tens of metres apart and
 100-300 m away, spread over more than a beam, and a beamwidth splits them into several clusters
@@ -36,6 +45,8 @@ from numpy.typing import NDArray
 from scipy.sparse import csr_array
 from scipy.sparse.csgraph import connected_components
 
+from slam5g.phy.config import PhyConfig
+from slam5g.phy.crb import delay_std, integrated_snr
 from slam5g.phy.estimator import EstimatedPaths
 
 Array = NDArray[np.float64]
@@ -55,17 +66,26 @@ class ClusterParams:
     delta_tau : δ_τ, the delay scale [m].
     linkage : "single" (chains of links D ≤ 1) or "modes" (trees climbing to the modes of the
         power density, module docstring).
+    fermat : k of the Fermat rule (module docstring), in combined delay bounds; ``None``: off.
+    specular_share : the share of a cluster's power its strongest path must hold for the Fermat
+        rule to treat it as specular.
     """
 
     delta_u: float = 0.5
     delta_tau: float = 60.0
     linkage: str = "single"
+    fermat: float | None = None
+    specular_share: float = 0.5
 
     def __post_init__(self) -> None:
         for name in ("delta_u", "delta_tau"):
             value = getattr(self, name)
             if not (np.isfinite(value) and value > 0):
                 raise ValueError(f"ClusterParams: {name} {value}, expected a number > 0")
+        if self.fermat is not None and not (np.isfinite(self.fermat) and self.fermat >= 0):
+            raise ValueError(f"ClusterParams: fermat {self.fermat}, expected a number of bounds >= 0")
+        if not 0.0 < self.specular_share <= 1.0:
+            raise ValueError(f"ClusterParams: specular_share {self.specular_share}, expected in (0, 1]")
         if self.linkage not in LINKAGES:
             raise ValueError(
                 f"ClusterParams: linkage {self.linkage!r}, expected one of {', '.join(LINKAGES)}"
@@ -130,30 +150,55 @@ def single_labels(distance: Array) -> Index:
     return connected_components(csr_array(distance <= 1.0), directed=False)[1].astype(np.int64)
 
 
-def cluster_paths(paths: EstimatedPaths, params: ClusterParams | None = None) -> Clusters:
+def fermat_split(rows: Index, toa: Array, power: Array, std: Array, k: float, share: float) -> list[Index]:
+    """The Fermat rule (module docstring) on one cluster's ``rows`` (sorted by TOA): the cluster
+    without its early paths, then each early path alone.  ``toa`` [m], ``power`` |g|² and ``std``
+    σ_τ [m] are per path of the step."""
+    strongest = rows[np.argmax(power[rows])]
+    if power[strongest] < share * power[rows].sum():
+        return [rows]
+    early = toa[rows] < toa[strongest] - k * np.hypot(std[rows], std[strongest])
+    return [rows[~early], *(rows[i : i + 1] for i in np.flatnonzero(early))]
+
+
+def cluster_paths(
+    paths: EstimatedPaths, params: ClusterParams | None = None, phy: PhyConfig | None = None
+) -> Clusters:
     """The clusters of estimated paths, by ``params.linkage`` (module docstring).
 
     Parameters
     ----------
     paths : the estimator's output.
     params : the scales and the grouping; ``None`` is the default :class:`ClusterParams`.
+    phy : the radio configuration (σ², the grid), for the delay bounds of the Fermat rule; needed
+        only with ``params.fermat``.
 
     Returns
     -------
     Clusters, each sorted by TOA, ordered by their first TOA.
     """
     params = ClusterParams() if params is None else params
+    if params.fermat is not None and phy is None:
+        raise ValueError("cluster_paths: the Fermat rule needs the radio configuration (phy)")
     if len(paths) == 0:
         return Clusters((), ())
     distance = path_distances(paths, params)
+    power = np.abs(paths.gain) ** 2
     if params.linkage == "single":
         labels = single_labels(distance)
     else:
-        labels = mode_labels(distance, np.abs(paths.gain) ** 2)
+        labels = mode_labels(distance, power)
     z = paths.z
     members = []
     for label in np.unique(labels):
         rows = np.flatnonzero(labels == label)
         members.append(rows[np.argsort(paths.toa[rows], kind="stable")].astype(np.int64))
+    if params.fermat is not None:
+        std = delay_std(phy, integrated_snr(phy, paths.gain))
+        members = [
+            part
+            for rows in members
+            for part in fermat_split(rows, paths.toa, power, std, params.fermat, params.specular_share)
+        ]
     members.sort(key=lambda rows: (paths.toa[rows[0]], rows[0]))
     return Clusters(tuple(z[rows] for rows in members), tuple(members))

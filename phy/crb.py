@@ -50,6 +50,19 @@ def integrated_snr(phy: PhyConfig, gain: ArrayLike) -> Array:
     return np.abs(np.asarray(gain)) ** 2 * cells / phy.noise_variance
 
 
+def delay_std(phy: PhyConfig, snr: ArrayLike) -> Array:
+    """The bound std of τ [m] of one path at integrated SNR ``snr`` (...): (P/2π) √(6/(SNR_int
+    (N² − 1))) (module docstring); infinite at SNR 0."""
+    snr = np.asarray(snr, dtype=float)
+    with np.errstate(divide="ignore"):
+        return phy.unambiguous_delay / (2 * np.pi) * np.sqrt(6.0 / (snr * (phy.subcarriers**2 - 1)))
+
+
+def delay_snr(phy: PhyConfig, std: float) -> float:
+    """The integrated SNR [1] at which :func:`delay_std` is ``std`` [m]."""
+    return (phy.unambiguous_delay / (2 * np.pi * std)) ** 2 * 6.0 / (phy.subcarriers**2 - 1)
+
+
 def _frequency_variance(array: ArrayConfig, snr: Array) -> Array:
     """(..., 2) bound on var ν_1, var ν_2 of one URA at integrated SNR ``snr``."""
     m = np.array([array.rows, array.cols], dtype=float)
@@ -130,8 +143,7 @@ def single_path_crb(
     )
     snr = np.asarray(integrated_snr(phy, gain), dtype=float)
     n = phy.subcarriers
-    with np.errstate(divide="ignore"):
-        toa = (phy.unambiguous_delay / (2 * np.pi)) ** 2 * 6.0 / (snr * (n**2 - 1))
+    toa = delay_std(phy, snr) ** 2
     nu_rx = _frequency_variance(phy.ue_array, snr)
     nu_tx = _frequency_variance(phy.bs_array, snr)
     cells = n * phy.ue_array.elements * phy.bs_array.elements

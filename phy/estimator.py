@@ -41,6 +41,9 @@ paths with their TOA, AOA, AOD and complex gain.  The steps, with H_m = H̃ resh
 8. **Unwrapping** modulo P against a reference τ_ref (the caller's, e.g. the predicted clock
    bias, or else the strongest path's own wrapped delay): τ ← τ_ref - m + mod(τ - τ_ref + m, P),
    and g ← g (-1)^{(N-1)k} for a shift by k periods (the centred delay phase).
+9. **Delay floor** (``delay_crb``, off by default): only the paths whose single-path delay bound
+   (P/2π) √(6/(SNR_int (N² − 1))), SNR_int = |g|² N N_R N_T / σ², is at most ``delay_crb`` c/B
+   are reported.
 
 Shift invariance is unambiguous for element spacings up to half a wavelength.
 """
@@ -57,7 +60,8 @@ import scipy.linalg.blas
 from numpy.typing import NDArray
 
 from slam5g.phy.array import angles, element_coordinates, steering_from_frequencies
-from slam5g.phy.config import ArrayConfig, PhyConfig
+from slam5g.phy.config import SPEED_OF_LIGHT, ArrayConfig, PhyConfig
+from slam5g.phy.crb import delay_snr
 from slam5g.phy.signal import delay_response
 
 Array = NDArray[np.float64]
@@ -93,6 +97,10 @@ class EspritParams:
     kept_columns : calibrate κ for the number r_c of columns the step keeps, κ(r_c), on white
         noise in r_c columns (:func:`kept_column_statistics`), instead of on the noise-only
         observation, whose compression keeps one column in almost every draw.
+    delay_crb : report only the paths whose single-path delay bound
+        (:func:`~slam5g.phy.crb.delay_std` at the path's integrated SNR |g|² N N_R N_T / σ²) is
+        at most ``delay_crb`` c/B: an SNR floor stated as a delay accuracy (docs/calibration.md
+        §Where a wall's paths go); ``None``: all.
     """
 
     false_alarm: float = 0.01
@@ -108,8 +116,11 @@ class EspritParams:
     calibration_trials: int = 4000
     calibration_seed: int = 20201207
     kept_columns: bool = False
+    delay_crb: float | None = None
 
     def __post_init__(self) -> None:
+        if self.delay_crb is not None and not (math.isfinite(self.delay_crb) and self.delay_crb > 0):
+            raise ValueError(f"EspritParams: delay_crb {self.delay_crb}, expected a number > 0 (of c/B)")
         if not 0.0 < self.false_alarm < 1.0:
             raise ValueError(f"EspritParams: false_alarm {self.false_alarm}, expected in (0, 1)")
         if self.threshold is not None and not (math.isfinite(self.threshold) and self.threshold > 0):
@@ -890,6 +901,10 @@ def estimate_paths(
     tau_all, periods = unwrap_delays(tau_all, ref, params.margin, period)
     g_all = g_all * np.where((periods * (n - 1)) % 2 == 0, 1.0, -1.0)
 
+    if params.delay_crb is not None:  # the SNR at which the delay bound is delay_crb c/B
+        floor_snr = delay_snr(phy, params.delay_crb * SPEED_OF_LIGHT / phy.bandwidth)
+        strong = np.abs(g_all) ** 2 * (n * n_r * n_t) / sigma2 >= floor_snr
+        tau_all, nu_r, nu_t, g_all = tau_all[strong], nu_r[strong], nu_t[strong], g_all[strong]
     order = np.argsort(tau_all, kind="stable")
     aoa_az, aoa_el = angles(phy.ue_array, nu_r[order])
     aod_az, aod_el = angles(phy.bs_array, nu_t[order])

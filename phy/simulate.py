@@ -74,7 +74,7 @@ def phy_step(
     paths = paths_of(scenario, phy, k, state, rng)
     observation = observe(channel_tensor(paths, phy), phy, rng)
     estimated = estimate_paths(observation, phy, estimation)
-    clusters = cluster_paths(estimated, clustering)
+    clusters = cluster_paths(estimated, clustering, phy)
     labels, purity = cluster_labels(clusters, estimated, paths, scenario.landmarks(), phy, labelling)
     return PhyStep(k, paths, observation, estimated, clusters, tuple(labels), tuple(purity))
 

@@ -129,3 +129,17 @@ def test_bounds_broadcast_and_a_single_element_axis_is_unidentifiable(rng):
     np.testing.assert_allclose(
         bound.toa * integrated_snr(phy, gain), bound.toa[0, 0] * integrated_snr(phy, gain[0, 0])
     )
+
+
+def test_the_delay_bound_is_the_closed_forms_and_delay_snr_inverts_it(rng):
+    from slam5g.phy.crb import delay_snr, delay_std
+
+    phy = PhyConfig()
+    snr = 10 ** rng.uniform(0.0, 6.0, 50)
+    gain = np.sqrt(snr * phy.noise_variance / (phy.subcarriers * 64 * 64))
+    bound = single_path_crb(phy, gain, 0.1, 0.2, 0.3, -0.4)
+    np.testing.assert_allclose(delay_std(phy, snr), np.sqrt(bound.toa), rtol=1e-12)
+    # (599.6 m / 2π) √(6 / (SNR (200² − 1))) = 1.1688 m / √SNR for the default grid
+    np.testing.assert_allclose(delay_std(phy, snr) * np.sqrt(snr), 1.16875, rtol=1e-5)
+    assert delay_snr(phy, float(delay_std(phy, 15.2))) == pytest.approx(15.2, rel=1e-12)
+    assert np.isinf(delay_std(phy, 0.0))

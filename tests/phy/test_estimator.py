@@ -442,3 +442,70 @@ def test_modes_keep_two_walls_apart_that_a_weak_bridge_chains():
     assert len(cluster_paths(far, ClusterParams(linkage="modes"))) == 3
     with pytest.raises(ValueError, match="linkage 'ward', expected one of single, modes"):
         ClusterParams(linkage="ward")
+
+
+def test_the_delay_floor_drops_the_paths_whose_delay_bound_exceeds_its_share_of_a_cell(rng):
+    """Two paths far apart at integrated SNR 40 dB and 28 dB.  Their delay bounds are
+    (P/2π) √(6/(SNR (N² − 1))) = 0.0039 and 0.0155 c/B for N = 64: ``delay_crb`` 0.1 keeps both,
+    0.008 (a floor of 33.8 dB) only the first, 0.002 (45.8 dB) neither."""
+    phy = REDUCED
+    paths = paths_of(
+        phy,
+        [350.0, 480.0],
+        [[0.2, -0.1], [-0.3, 0.25]],
+        [[-0.2, 0.3], [0.1, -0.4]],
+        np.r_[gain_of(phy, 40.0, 0.3), gain_of(phy, 28.0, 1.1)],
+    )
+    h = observed(phy, paths, rng)
+    bound = phy.unambiguous_delay / (2 * np.pi) * np.sqrt(6 / (10 ** np.r_[4.0, 2.8] * (64**2 - 1)))
+    np.testing.assert_allclose(bound / rayleigh(phy), [0.00389, 0.0155], rtol=0.01)
+    every = estimate_paths(h, phy, reference=300.0)
+    assert len(every) == 2
+    np.testing.assert_allclose(every.toa, [350.0, 480.0], atol=0.3)
+    for share, toa in ((0.1, [350.0, 480.0]), (0.008, [350.0]), (0.002, [])):
+        kept = estimate_paths(h, phy, EspritParams(delay_crb=share), reference=300.0)
+        np.testing.assert_allclose(kept.toa, toa, atol=0.3)
+        np.testing.assert_array_equal(kept.gain, every.gain[np.isin(every.toa, kept.toa)])
+    with pytest.raises(ValueError, match="delay_crb"):
+        EspritParams(delay_crb=0.0)
+
+
+def fermat_case(phy: PhyConfig) -> tuple[EstimatedPaths, float]:
+    """One wall's paths at one angle: a specular path at 300 m (40 dB), two diffuse paths after
+    it (25 dB), and two before it at 25 dB, 2.9 and 3.1 combined delay bounds early; and the
+    combined bound σ = √(σ_25² + σ_40²) [m]."""
+    std = [
+        phy.unambiguous_delay / (2 * np.pi) * math.sqrt(6 / (10 ** (s / 10) * (phy.subcarriers**2 - 1)))
+        for s in (25, 40)
+    ]
+    sigma = math.hypot(*std)
+    toa = [300.0 - 3.1 * sigma, 300.0 - 2.9 * sigma, 300.0, 301.5, 303.0]
+    gain = gain_of(phy, np.r_[25.0, 25.0, 40.0, 25.0, 25.0])
+    return estimated(toa, np.zeros((5, 2)), np.zeros((5, 2)), gain), sigma
+
+
+def test_the_fermat_rule_splits_off_the_paths_well_before_a_specular_path():
+    """Hand-derived (fermat_case): the specular path holds 10⁴ / (10⁴ + 4·10^2.5) = 0.89 of the
+    cluster's power, so with k = 3 the path 3.1 σ early leaves as a one-path cluster and the one
+    2.9 σ early stays.  Without a dominant path (five paths of equal power: a share of 0.2) the
+    rule leaves the cluster alone, and with k = 3.2 it keeps both early paths."""
+    phy = REDUCED
+    paths, sigma = fermat_case(phy)
+    assert sigma == pytest.approx(0.2086, rel=0.01)  # 0.205 m at 25 dB, 0.037 m at 40 dB
+    assert [rows.tolist() for rows in cluster_paths(paths, ClusterParams(), phy).index] == [[0, 1, 2, 3, 4]]
+    for linkage in ("single", "modes"):
+        clusters = cluster_paths(paths, ClusterParams(linkage=linkage, fermat=3.0), phy)
+        assert [rows.tolist() for rows in clusters.index] == [[0], [1, 2, 3, 4]], linkage
+        np.testing.assert_allclose(clusters.z[1], paths.z[1:])
+    loose = cluster_paths(paths, ClusterParams(fermat=3.2), phy)
+    assert [rows.tolist() for rows in loose.index] == [[0, 1, 2, 3, 4]]
+    diffuse = estimated(paths.toa, np.zeros((5, 2)), np.zeros((5, 2)), gain_of(phy, np.full(5, 25.0)))
+    assert len(cluster_paths(diffuse, ClusterParams(fermat=3.0), phy)) == 1
+    # a specular share above the strongest path's 0.89 turns the rule off
+    assert len(cluster_paths(paths, ClusterParams(fermat=3.0, specular_share=0.9), phy)) == 1
+    with pytest.raises(ValueError, match="radio configuration"):
+        cluster_paths(paths, ClusterParams(fermat=3.0))
+    with pytest.raises(ValueError, match="fermat"):
+        ClusterParams(fermat=-1.0)
+    with pytest.raises(ValueError, match="specular_share"):
+        ClusterParams(specular_share=0.0)
