@@ -44,6 +44,36 @@ def test_the_first_step_of_the_paper_scenario_has_a_cluster_per_source(first_ste
         assert np.all(np.diff(z[:, 0]) >= 0)  # sorted by TOA: path 0 is z⁰
 
 
+def test_a_step_with_the_delay_floor_and_the_fermat_rule_meets_both_rules():
+    """The first step with ``delay_crb`` 0.1 and ``fermat`` 3 (docs/phy.md §Estimator,
+    §Clusters): every reported path's delay bound is at most 0.1 c/B, and no cluster whose
+    strongest path holds half its power has a path more than 3 combined bounds before that one."""
+    from slam5g.phy.clusters import ClusterParams
+    from slam5g.phy.crb import delay_std, integrated_snr
+    from slam5g.phy.estimator import EspritParams
+
+    phy = phy_config(PAPER)
+    state = np.asarray(PAPER.vehicle.initial_state)
+    with threadpool_limits(limits=1, user_api="blas"):
+        done = phy_step(
+            PAPER,
+            phy,
+            1,
+            state,
+            seed_stream(0, 0),
+            clustering=ClusterParams(fermat=3.0),
+            estimation=EspritParams(delay_crb=0.1),
+        )
+    est = done.estimated
+    std = delay_std(phy, integrated_snr(phy, est.gain))
+    assert len(est) >= 5 and np.all(std <= 0.1 * SPEED_OF_LIGHT / phy.bandwidth)
+    power = np.abs(est.gain) ** 2
+    for rows in done.clusters.index:
+        s = rows[np.argmax(power[rows])]
+        if power[s] >= 0.5 * power[rows].sum():
+            assert np.all(est.toa[rows] >= est.toa[s] - 3.0 * np.hypot(std[rows], std[s]))
+
+
 def test_first_paths_against_the_model(first_step):
     """The single-path sources (BS, SM) within 3 standard deviations of h in every component,
     the standard deviation being Table I's or, where larger, the path's single-path CRB: under the
