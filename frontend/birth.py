@@ -179,7 +179,10 @@ def _by_type(
     for kind, group in geometry_groups(params.types):
         rows = params.rows.take(np.repeat(group, t_count))
         tiled = None if particle is None else np.tile(particle, len(group))
-        yield kind, group, rows, clusters.pairs(np.tile(cluster, len(group)), tiled, scatter)
+        paths = clusters.pairs(
+            np.tile(cluster, len(group)), tiled, scatter, rows.reads_diffuse(params.variant)
+        )
+        yield kind, group, rows, paths
 
 
 def newborns(

@@ -84,6 +84,11 @@ class RowTable:
             self.exact[i],
         )
 
+    def reads_diffuse(self, variant: str) -> NDArray[np.bool_]:
+        """Whether each row's update reads its cluster's diffuse paths: a type with diffuse
+        paths, in the all-paths variant."""
+        return self.multipath & (variant == "all-paths")
+
     def log_size(self, size: ArrayLike) -> Array:
         """log p(|Z| | m) of each row's cluster size (R,) (-inf where impossible): the value of
         :meth:`slam5g.model.likelihood.TypeLikelihood.log_size` bit for bit."""

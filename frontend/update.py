@@ -190,7 +190,9 @@ def detect(
             prior_mean[i],
             prior_cov[i],
             states[b],
-            clusters.pairs(c, None if particle is None else particle[b], scatter),
+            clusters.pairs(
+                c, None if particle is None else particle[b], scatter, pair_rows.reads_diffuse(params.variant)
+            ),
             params.bs,
             iterations=params.iterations,
             linearisation=params.linearisation,
