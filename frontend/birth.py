@@ -178,11 +178,17 @@ def _by_type(
     t_count = len(cluster)
     for kind, group in geometry_groups(params.types):
         rows = params.rows.take(np.repeat(group, t_count))
-        tiled = None if particle is None else np.tile(particle, len(group))
+        tiled = None if particle is None else _copies(particle, len(group))
         paths = clusters.pairs(
-            np.tile(cluster, len(group)), tiled, scatter, rows.reads_diffuse(params.variant)
+            _copies(cluster, len(group)), tiled, scatter, rows.reads_diffuse(params.variant)
         )
         yield kind, group, rows, paths
+
+
+def _copies(a: NDArray, count: int) -> NDArray:
+    """``count`` copies of ``a`` along its first axis, one after another (``np.tile`` of the
+    first axis, without its fixed cost)."""
+    return a if count == 1 else np.concatenate([a] * count)
 
 
 def newborns(
@@ -193,11 +199,11 @@ def newborns(
     (:meth:`StepClusters.scatter_points`), computed here when absent."""
     n, j, m = len(states), clusters.count, len(params.types)
     pair_state = np.repeat(states, j, axis=0)  # pairs (particle, cluster), particle-major
-    cluster, particle = np.tile(np.arange(j), n), np.repeat(np.arange(n), j)
+    cluster, particle = _copies(np.arange(j), n), np.repeat(np.arange(n), j)
     log_terms = np.full((n * j, m), -math.inf)
     log_prior = params.log_type_prior()
     for kind, group, rows, paths in _by_type(params, clusters, cluster, particle, scatter):
-        state = np.tile(pair_state, (len(group), 1))
+        state = _copies(pair_state, len(group))
         terms = birth_terms(params, kind, rows, paths, state).total(np.repeat(log_prior[group], n * j))
         log_terms[:, group] = terms.reshape(len(group), n * j).T
     log_rho = (
@@ -205,7 +211,7 @@ def newborns(
         + math.log(params.detection_probability)
         + logsumexp(log_terms, axis=-1)
     )
-    log_c = np.tile(params.log_clutter(clusters.size), n)
+    log_c = _copies(params.log_clutter(clusters.size), n)
     log_weight = np.logaddexp(log_c, log_rho)
     with np.errstate(invalid="ignore"):
         existence = np.where(np.isfinite(log_rho), np.exp(log_rho - log_weight), 0.0)
@@ -230,7 +236,7 @@ def newborn_gaussians(
     means = np.empty((t_count, m, 3))
     covs = np.empty((t_count, m, 3, 3))
     for kind, group, rows, paths in _by_type(params, clusters, cluster, particle, scatter):
-        state = np.tile(states, (len(group), 1))
+        state = _copies(states, len(group))
         mean, cov = birth_gaussian(kind, paths.first - rows.bias, rows.std, state, bs)
         if kind != "SP" and t_count:
             post = condition(
