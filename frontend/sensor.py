@@ -366,7 +366,7 @@ def gated_distances(
     out = np.full((len(h), len(first)), np.inf)
     if s.size:
         e = wrap_channel((first[j] if bias is None else first[j] - bias[s]) - h[s])
-        out[s, j] = inner((e[:, None, :] @ spd_inverse(innovation)[s])[:, 0], e)
+        out[s, j] = inner((e[:, None, :] @ spd_inverse(innovation[s]))[:, 0], e)
     return out
 
 
