@@ -174,15 +174,13 @@ def _by_type(
 ):
     """Each geometry group's triples (pair, type) of the pairs of clusters ``cluster`` (T,) and
     particles ``particle`` (T,), type-major: the group's channel type, its type indices (G,),
-    the triples' rows (G T,) and their paths."""
+    the triples' rows (G T,) and their paths (the pairs' paths gathered once, and copied for
+    each type whose rows read them)."""
     t_count = len(cluster)
+    reads = params.rows.reads_diffuse(params.variant)
+    pairs = clusters.pairs(cluster, particle, scatter, np.full(t_count, bool(reads.any())))
     for kind, group in geometry_groups(params.types):
-        rows = params.rows.take(np.repeat(group, t_count))
-        tiled = None if particle is None else _copies(particle, len(group))
-        paths = clusters.pairs(
-            _copies(cluster, len(group)), tiled, scatter, rows.reads_diffuse(params.variant)
-        )
-        yield kind, group, rows, paths
+        yield kind, group, params.rows.take(np.repeat(group, t_count)), pairs.copies(reads[group])
 
 
 def _copies(a: NDArray, count: int) -> NDArray:

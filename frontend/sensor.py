@@ -130,6 +130,21 @@ class PairPaths:
     def __len__(self) -> int:
         return len(self.first)
 
+    def copies(self, diffuse: NDArray[np.bool_]) -> PairPaths:
+        """``len(diffuse)`` copies of these T pairs one after another (pair c T + i of the result
+        is pair i of copy c), copy c with the pairs' diffuse paths where ``diffuse[c]``."""
+        count, t = len(diffuse), len(self)
+        kept = np.flatnonzero(diffuse).tolist()
+        if count == 1 and kept:
+            return self
+        return PairPaths(
+            np.concatenate([self.first] * count),
+            np.concatenate([self.size] * count),
+            np.concatenate([self.diffuse[:0]] + [self.diffuse] * len(kept)),
+            np.concatenate([self.pair[:0]] + [self.pair + c * t for c in kept]),
+            None if self.scatter is None else np.concatenate([self.scatter[:0]] + [self.scatter] * len(kept)),
+        )
+
 
 def _segment_sum(values: Array, pair: Index, n: int) -> Array:
     """Sum ``values`` (Q, ...) over runs of equal, non-decreasing ``pair`` into (n, ...)."""
