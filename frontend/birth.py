@@ -178,7 +178,7 @@ def _by_type(
     each type whose rows read them)."""
     t_count = len(cluster)
     reads = params.rows.reads_diffuse(params.variant)
-    pairs = clusters.pairs(cluster, particle, scatter, np.full(t_count, bool(reads.any())))
+    pairs = clusters.pairs(cluster, particle, scatter, bool(reads.any()))
     for kind, group in geometry_groups(params.types):
         yield kind, group, params.rows.take(np.repeat(group, t_count)), pairs.copies(reads[group])
 

@@ -149,14 +149,11 @@ def _program(recipe: Recipe, n: int) -> tuple[Callable[[list[float]], tuple[floa
     lines: list[str] = []
     a = [[_Traced(f"a{i}_{j}", lines) for j in range(n)] for i in range(n)]
     outputs = recipe(a, lambda x: x._emit(f"sqrt({x.name})"))
-    entries = []
-    for low, symmetric in outputs:
-        for i in range(n):
-            for j in range(n):
-                if j <= i:
-                    entries.append(low[i][j].name)
-                else:
-                    entries.append(low[j][i].name if symmetric else "0.0")
+    entries = [
+        e if isinstance(e, str) else e.name
+        for low, symmetric in outputs
+        for e in _row_major(low, symmetric, "0.0")
+    ]
     inputs = ", ".join(f"a{i}_{j}" for i in range(n) for j in range(n))
     source = "\n".join(
         ["def program(m):", f"    {inputs}, = m", *lines, f"    return ({', '.join(entries)},)"]
@@ -188,12 +185,16 @@ def _matrices(a: Array, recipe: Recipe) -> list[Array]:
         outputs = recipe(flat.transpose(1, 2, 0).copy(), np.sqrt)
     zero = np.zeros(len(flat))
     return [
-        np.stack(
-            [low[i][j] if j <= i else (low[j][i] if symmetric else zero) for i in range(n) for j in range(n)],
-            axis=-1,
-        ).reshape(len(flat), n, n)
+        np.stack(_row_major(low, symmetric, zero), axis=-1).reshape(len(flat), n, n)
         for low, symmetric in outputs
     ]
+
+
+def _row_major(low: list[list], symmetric: bool, zero) -> list:
+    """The n² entries of a matrix given by its lower triangle ``low``, row by row: mirrored
+    above the diagonal if ``symmetric``, ``zero`` there otherwise."""
+    n = len(low)
+    return [low[i][j] if j <= i else (low[j][i] if symmetric else zero) for i in range(n) for j in range(n)]
 
 
 def spd_inverse(a: Array) -> Array:

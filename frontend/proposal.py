@@ -256,20 +256,16 @@ def _first_paths(params: PmbmParams, kind: Index, landmark: Array, state: Array)
     h = np.empty((r, 5))
     dh_lm = np.empty((r, 5, 3))
     dh_s = np.empty((r, 5, 4))
-    std = np.empty((r, 5))
     bs_row = params.likelihood["BS"]
-    groups = [("BS", np.array([-1]), bs_row.bias[None], bs_row.std[None])]
-    groups += [
-        (name, group, params.rows.bias[group], params.rows.std[group])
-        for name, group in geometry_groups(params.types)
-    ]
-    for name, group, bias, noise in groups:
+    # each row's type's bias and std: the BS's (kind -1), then the filter's types
+    bias = np.vstack([bs_row.bias, params.rows.bias])[kind + 1]
+    std = np.vstack([bs_row.std, params.rows.std])[kind + 1]
+    for name, group in [("BS", np.array([-1])), *geometry_groups(params.types)]:
         sel = np.flatnonzero(np.isin(kind, group))
         if sel.size == 0:
             continue
-        row = np.searchsorted(group, kind[sel])  # each row's type within the group
         z, d_lm, d_s = channel(name, landmark[sel], state[sel], params.bs)
-        h[sel], dh_lm[sel], dh_s[sel], std[sel] = z + bias[row], d_lm, d_s, noise[row]
+        h[sel], dh_lm[sel], dh_s[sel] = z + bias[sel], d_lm, d_s
     return h, dh_lm, dh_s, std
 
 

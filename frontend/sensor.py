@@ -98,16 +98,15 @@ class StepClusters:
         cluster: Index,
         particle: Index | None = None,
         scatter: Array | None = None,
-        diffuse: NDArray[np.bool_] | None = None,
+        diffuse: NDArray[np.bool_] | bool = True,
     ) -> PairPaths:
         """The paths of pairs whose clusters are ``cluster`` (T,); with the scatter points of
         the step (:meth:`scatter_points`) and each pair's particle (T,), also those of its
-        diffuse paths.  ``diffuse`` (T,): the pairs whose diffuse paths are listed (default
-        all; the others' rows need none: a type without diffuse paths, the specular variant)."""
+        diffuse paths.  ``diffuse`` (T,) or one for all: the pairs whose diffuse paths are
+        listed (the others' rows need none: a type without diffuse paths, the specular
+        variant)."""
         cluster = np.asarray(cluster, dtype=np.int64)
-        counts = self.size[cluster] - 1
-        if diffuse is not None:
-            counts = np.where(diffuse, counts, 0)
+        counts = np.where(diffuse, self.size[cluster] - 1, 0)
         pair = np.repeat(np.arange(len(cluster)), counts)
         within = np.arange(len(pair)) - np.repeat(np.cumsum(counts) - counts, counts)
         path = self.start[cluster][pair] + within

@@ -51,11 +51,7 @@ def _assemble(
     shape = np.broadcast_shapes(state.shape[:-1], path_length.shape)
     aoa, daoa_dw = az_el(w_arrival)
     aod, daod_dw = az_el(w_departure)
-    z = np.empty(shape + (5,))
-    z[..., 0] = path_length + state[..., CLOCK_BIAS]
-    z[..., 1] = wrap(aoa[..., 0] - state[..., HEADING])
-    z[..., 2] = aoa[..., 1]
-    z[..., 3:5] = aod
+    z = _parameters(state, path_length, aoa, aod, shape)
     dz_dlm = np.empty(shape + (5, 3))
     dz_dlm[..., 0, :] = dlength_dlm
     dz_dlm[..., 1:3, :] = _chain(daoa_dw, dwa_dlm)
@@ -70,6 +66,17 @@ def _assemble(
     dz_dstate[..., 1, 2] = -1.0  # aoa_az = az(w) - heading
     dz_dstate[..., 0, 3] = 1.0  # tau includes the clock bias
     return z, dz_dlm, dz_dstate
+
+
+def _parameters(state: Array, path_length: Array, aoa: Array, aod: Array, shape: tuple[int, ...]) -> Array:
+    """z (shape + (5,)) of a path of ``path_length`` [m] with world-frame arrival and departure
+    angles ``aoa``, ``aod`` (..., 2): the TOA with the clock bias, the AOA relative to the heading."""
+    z = np.empty(shape + (5,))
+    z[..., 0] = path_length + state[..., CLOCK_BIAS]
+    z[..., 1] = wrap(aoa[..., 0] - state[..., HEADING])
+    z[..., 2] = aoa[..., 1]
+    z[..., 3:5] = aod
+    return z
 
 
 def los_channel(state: ArrayLike, bs: ArrayLike, wrt_state: bool = True) -> tuple[Array, Array, Array | None]:
@@ -100,13 +107,9 @@ def los_path(state: ArrayLike, bs: ArrayLike) -> Array:
     (the same operations on the same values)."""
     s = np.asarray(state, dtype=float)
     w = np.asarray(bs, dtype=float) - s[..., 0:3]
-    aoa, aod = azimuth_elevation(w), azimuth_elevation(-w)
-    z = np.empty(aoa.shape[:-1] + (5,))
-    z[..., 0] = norm(w) + s[..., CLOCK_BIAS]
-    z[..., 1] = wrap(aoa[..., 0] - s[..., HEADING])
-    z[..., 2] = aoa[..., 1]
-    z[..., 3:5] = aod
-    return z
+    length = norm(w)
+    shape = np.broadcast_shapes(s.shape[:-1], length.shape)
+    return _parameters(s, length, azimuth_elevation(w), azimuth_elevation(-w), shape)
 
 
 def surface_channel(
