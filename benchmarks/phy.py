@@ -8,8 +8,10 @@ cluster: the estimator's worst case — are synthesised (``channel_tensor``), ob
 estimated (``estimate_paths``) and clustered (``cluster_paths``).  Printed: the median time of
 each stage, their sum per step, the number of estimated paths and clusters, and the peak memory
 of one more step (numpy's allocations, traced with ``tracemalloc``; that step is not timed),
-beside the process's peak resident size.  The detection
-threshold's calibration runs once, before the steps, and is timed on its own.
+beside the process's peak resident size.  The detection threshold is calibrated per kept column
+count r_c (``EspritParams.kept_columns``, the default), once per process: it is timed on its own
+for r_c = 1 before the steps, and each step first estimates its observation once untimed, so
+that the κ(r_c) it needs is cached and the timed estimate measures the estimator alone.
 
 ``--quick`` is a smoke run of a few seconds (L = 5 and 50, one step, a short calibration);
 ``--out DIR`` writes the table to ``DIR/phy.md`` too.
@@ -78,9 +80,11 @@ def step(
     observation = observe(h, phy, rng)
     del h
     t2 = time.perf_counter()
+    estimate_paths(observation, phy, params, reference=CLOCK_BIAS)  # caches κ(r_c): untimed
+    t2b = time.perf_counter()
     estimated = estimate_paths(observation, phy, params, reference=CLOCK_BIAS)
     t3 = time.perf_counter()
-    clusters = cluster_paths(estimated)
+    clusters = cluster_paths(estimated, phy)
     t4 = time.perf_counter()
     peak = 0.0
     if traced:
@@ -89,7 +93,7 @@ def step(
     return {
         "synthesis": t1 - t0,
         "noise": t2 - t1,
-        "estimation": t3 - t2,
+        "estimation": t3 - t2b,
         "clustering": t4 - t3,
         "paths": len(estimated),
         "clusters": len(clusters),
@@ -114,13 +118,13 @@ def main() -> None:
     rng = np.random.default_rng(args.seed)
 
     t0 = time.perf_counter()
-    kappa = detection_threshold(phy, params)
+    kappa = detection_threshold(phy, params, kept=1)
     calibration = time.perf_counter() - t0
     lines = [
         f"phy: N = {phy.subcarriers}, {phy.ue_array.rows}x{phy.ue_array.cols} UE, "
         f"{phy.bs_array.rows}x{phy.bs_array.cols} BS, one thread; medians of {repeats} step(s)",
-        f"calibration of κ (α = {params.false_alarm}, {params.calibration_trials} noise-only draws): "
-        f"{calibration:.2f} s, κ = {kappa:.2f}",
+        f"calibration of κ(r_c = 1) (α = {params.false_alarm}, {params.calibration_trials} draws; "
+        f"once per process and kept column count): {calibration:.2f} s, κ = {kappa:.2f}",
         "",
         "| L | synthesis [s] | noise [s] | estimation [s] | clustering [s] | step [s] | paths | clusters "
         "| peak traced [MB] |",

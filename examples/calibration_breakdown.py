@@ -8,13 +8,15 @@ type: the records, the share of one-path records and their causes (unresolved, s
 under another label), split by the half of the lap (near: the vehicle closer to the wall's
 plane than the BS is; far: farther), and the first path's excess delay τ⁰ − h_τ against the
 first delay cell's power centroid of the true diffuse paths.  ``--diffuse-points`` and
-``--noise-psd`` change the scenario's ``[phy]`` table, ``--kept-columns`` the estimator's order
-rule (κ for the step's kept column count), ``--delay-crb`` its delay floor, ``--linkage`` the
-grouping and ``--fermat`` its Fermat rule: the controlled experiments of the docs.
+``--noise-psd`` change the scenario's ``[phy]`` table; ``--one-column`` the estimator's order
+rule (κ of the noise-only observation instead of κ for the step's kept column count),
+``--delay-crb`` its delay floor, ``--linkage`` the grouping and ``--fermat`` its Fermat rule
+(``none`` turns either rule off; by default all are the library's defaults): the controlled
+experiments of the docs.
 
     python examples/calibration_breakdown.py [SCENARIO] [--seeds 0:5] [--positions 10] [--steps K]
-        [--diffuse-points N] [--noise-psd DBM_HZ] [--kept-columns] [--linkage single|modes]
-        [--delay-crb SHARE] [--fermat K]
+        [--diffuse-points N] [--noise-psd DBM_HZ] [--one-column] [--linkage modes|single]
+        [--delay-crb SHARE|none] [--fermat K|none]
 """
 
 from __future__ import annotations
@@ -69,6 +71,11 @@ def summary(rows: list[tuple[SurfaceBreakdown, str]], cell: float) -> list[str]:
     return lines
 
 
+def optional_number(text: str) -> float | None:
+    """A number, or ``none`` for a rule that is off."""
+    return None if text.lower() == "none" else float(text)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("scenario", nargs="?", default="paper")
@@ -77,10 +84,17 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=None, help="the first K steps of the trajectory only")
     parser.add_argument("--diffuse-points", type=int, default=None)
     parser.add_argument("--noise-psd", type=float, default=None)
-    parser.add_argument("--kept-columns", action="store_true", help="κ for the step's kept column count")
-    parser.add_argument("--linkage", choices=LINKAGES, default="single")
-    parser.add_argument("--delay-crb", type=float, default=None, help="delay bound ≤ SHARE c/B")
-    parser.add_argument("--fermat", type=float, default=None, help="the Fermat rule's k (delay bounds)")
+    parser.add_argument("--one-column", action="store_true", help="κ of the noise-only observation")
+    parser.add_argument("--linkage", choices=LINKAGES, default=ClusterParams().linkage)
+    parser.add_argument(
+        "--delay-crb", type=optional_number, default=EspritParams().delay_crb, help="delay bound ≤ SHARE c/B"
+    )
+    parser.add_argument(
+        "--fermat",
+        type=optional_number,
+        default=ClusterParams().fermat,
+        help="the Fermat rule's k (delay bounds)",
+    )
     args = parser.parse_args()
     doc = scenario_to_dict(load_scenario(args.scenario))
     phy = dict(doc.get("phy", {}))
@@ -107,13 +121,13 @@ def main() -> None:
             seed,
             args.positions,
             on_step=on_step,
-            estimation=EspritParams(kept_columns=args.kept_columns, delay_crb=args.delay_crb),
+            estimation=EspritParams(kept_columns=not args.one_column, delay_crb=args.delay_crb),
             clustering=ClusterParams(linkage=args.linkage, fermat=args.fermat),
         )
         print(f"seed {seed}: {len(rows)} surface-steps", flush=True)
     print(
         f"\n{args.scenario}, seeds {args.seeds}, {args.positions} positions, phy: {phy or 'the defaults'}, "
-        f"kept columns: {args.kept_columns}, delay floor: {args.delay_crb}, linkage: {args.linkage}, "
+        f"kept columns: {not args.one_column}, delay floor: {args.delay_crb}, linkage: {args.linkage}, "
         f"Fermat rule: {args.fermat}\n"
     )
     print("\n".join(summary(rows, SPEED_OF_LIGHT / config.bandwidth)))

@@ -20,7 +20,7 @@ A table may give only some fields of a row; the others keep Table I's values.  A
     channel = "phy"                 # or "table"
     seeds = "0:20"
     positions = 0                   # random vehicle positions per seed beside the trajectory
-    phy = "8f5e5dc8708181bf"        # fingerprint of the radio configuration (phy channel only)
+    phy = "8f5e5dc8708181bf"        # fingerprint of the radio and estimator (phy channel only)
     report = "calibration-report.json"
     version = "0.1.0"
     estimate = "moments"            # or "robust": median and 1.4826 MAD
@@ -135,7 +135,8 @@ class Provenance:
     channel : ``table``, ``phy`` or ``sionna``.
     seeds : the seeds, ``A:B``.
     positions : random vehicle positions per seed beside the trajectory.
-    phy : the fingerprint of the radio configuration (``phy`` and ``sionna`` channels), else None.
+    phy : the fingerprint of the radio configuration and the estimator's options
+        (:func:`~slam5g.phy.config.phy_fingerprint`; ``phy`` and ``sionna`` channels), else None.
     report : the calibration report's file name, beside the table.
     version : the slam5g version that calibrated it.
     estimate : how the Gaussians were fitted: ``moments`` (mean, std) or ``robust`` (median,

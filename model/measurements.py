@@ -202,17 +202,25 @@ CHANNEL_KINDS = ("table", "phy", "sionna")
 
 
 def _parse_channel(value: Any, place: Place) -> dict[str, Any]:
-    """``{"kind": "phy", "phy": {...}}``: the kind checked here, the radio record (a table) by
-    the physical layer when it is used; ``sionna`` (ray-traced paths) also records its
-    ``raytrace`` settings."""
-    record = table(value, place, ("kind", "phy", "raytrace"))
+    """``{"kind": "phy", "phy": {...}, "estimator": {...}}``: the kind checked here, the radio
+    record (a table) by the physical layer when it is used; the estimator's and the grouping's
+    options (``estimator``: ``{"estimation": {...}, "clustering": {...}}``, absent in files made
+    before they were recorded) are fingerprinted with the radio; ``sionna`` (ray-traced paths)
+    also records its ``raytrace`` settings."""
+    record = table(value, place, ("kind", "phy", "raytrace", "estimator"))
     kind = text(entry(record, "kind", place), place.at("kind"), CHANNEL_KINDS)
     if kind != "sionna" and "raytrace" in record:
         place.at("raytrace").fail(record["raytrace"], f"no ray-tracer settings for the {kind} channel")
     if kind != "table":
         table(entry(record, "phy", place), place.at("phy"))
-    elif "phy" in record:
-        place.at("phy").fail(record["phy"], "no radio record for the table channel")
+        if "estimator" in record:
+            options = table(record["estimator"], place.at("estimator"), ("estimation", "clustering"))
+            for key in ("estimation", "clustering"):
+                table(entry(options, key, place.at("estimator")), place.at("estimator").at(key))
+    else:
+        for key in ("phy", "estimator"):
+            if key in record:
+                place.at(key).fail(record[key], f"no {key} record for the table channel")
     return dict(record)
 
 

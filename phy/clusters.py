@@ -7,6 +7,8 @@ Both groupings work on the distance
           \\frac{\\|\\nu_{T,l} - \\nu_{T,l'}\\|}{\\delta_u},
           \\frac{|\\tau_l - \\tau_{l'}|}{\\delta_\\tau}\\Big).
 
+``modes`` (the default) and ``single`` group; the Fermat rule then splits off early paths.
+
 ``single``: single-linkage clustering cut at D = 1: two paths share a cluster when a chain of
 paths links them with every link within δ_u in spatial frequency at both arrays and within δ_τ
 in delay.  Once a rough wall's weak diffuse paths are resolved, a few of them bridge two walls
@@ -19,13 +21,13 @@ wall's diffuse power peaks near its specular point, so its paths climb to one mo
 weak paths between two walls is split at the density's valley instead of merging them, and a
 path can join only one tree.  The estimator's output alone decides (no truth).
 
-``fermat`` (after either grouping, off by default): a cluster whose strongest path holds at
-least ``specular_share`` of its power is a specular reflection, and by Fermat's principle its
-specular path is the earliest path off its plane; its diffuse paths come later.  A path of such
-a cluster earlier than the strongest one by more than k = ``fermat`` combined delay bounds,
-Δτ > k √(σ_τ,l² + σ_τ,s²) with σ_τ the single-path bound at each path's integrated SNR
-(:func:`~slam5g.phy.crb.delay_std`), is another source's or a spurious path: it leaves the
-cluster as a one-path cluster.  A diffuse field without a specular path (a very rough wall)
+``fermat`` (after either grouping; default k = 3, ``None``: off): a cluster whose strongest
+path holds at least ``specular_share`` of its power is a specular reflection, and by Fermat's
+principle its specular path is the earliest path off its plane; its diffuse paths come later.
+A path of such a cluster earlier than the strongest one by more than k = ``fermat`` combined
+delay bounds, Δτ > k √(σ_τ,l² + σ_τ,s²) with σ_τ the single-path bound at each path's
+integrated SNR (:func:`~slam5g.phy.crb.delay_std`), is another source's or a spurious path: it
+leaves the cluster as a one-path cluster.  A diffuse field without a specular path (a very rough wall)
 has no dominant path, and its clusters are left as they are.
 
 The default δ_u = 0.5 is about twice the -3 dB beamwidth 0.886/(M s) of an 8-element
@@ -64,8 +66,8 @@ class ClusterParams:
     ----------
     delta_u : δ_u, the spatial-frequency scale at both arrays [1].
     delta_tau : δ_τ, the delay scale [m].
-    linkage : "single" (chains of links D ≤ 1) or "modes" (trees climbing to the modes of the
-        power density, module docstring).
+    linkage : "modes" (trees climbing to the modes of the power density, module docstring; the
+        default) or "single" (chains of links D ≤ 1).
     fermat : k of the Fermat rule (module docstring), in combined delay bounds; ``None``: off.
     specular_share : the share of a cluster's power its strongest path must hold for the Fermat
         rule to treat it as specular.
@@ -73,8 +75,8 @@ class ClusterParams:
 
     delta_u: float = 0.5
     delta_tau: float = 60.0
-    linkage: str = "single"
-    fermat: float | None = None
+    linkage: str = "modes"
+    fermat: float | None = 3.0
     specular_share: float = 0.5
 
     def __post_init__(self) -> None:
@@ -161,25 +163,22 @@ def fermat_split(rows: Index, toa: Array, power: Array, std: Array, k: float, sh
     return [rows[~early], *(rows[i : i + 1] for i in np.flatnonzero(early))]
 
 
-def cluster_paths(
-    paths: EstimatedPaths, params: ClusterParams | None = None, phy: PhyConfig | None = None
-) -> Clusters:
-    """The clusters of estimated paths, by ``params.linkage`` (module docstring).
+def cluster_paths(paths: EstimatedPaths, phy: PhyConfig, params: ClusterParams | None = None) -> Clusters:
+    """The clusters of estimated paths, by ``params.linkage`` and, with ``params.fermat``, the
+    Fermat rule (module docstring).
 
     Parameters
     ----------
     paths : the estimator's output.
+    phy : the radio configuration the paths were estimated with (σ², the grid): the Fermat
+        rule's delay bounds.
     params : the scales and the grouping; ``None`` is the default :class:`ClusterParams`.
-    phy : the radio configuration (σ², the grid), for the delay bounds of the Fermat rule; needed
-        only with ``params.fermat``.
 
     Returns
     -------
     Clusters, each sorted by TOA, ordered by their first TOA.
     """
     params = ClusterParams() if params is None else params
-    if params.fermat is not None and phy is None:
-        raise ValueError("cluster_paths: the Fermat rule needs the radio configuration (phy)")
     if len(paths) == 0:
         return Clusters((), ())
     distance = path_distances(paths, params)

@@ -32,6 +32,7 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
@@ -278,9 +279,15 @@ def phy_record(phy: PhyConfig) -> dict[str, Any]:
     return record
 
 
-def phy_fingerprint(phy: PhyConfig) -> str:
-    """16 hex digits of the SHA-256 of :func:`phy_record` (sorted keys, JSON): what a measurement
-    file made by the physical layer and a table calibrated on it record, so that a run can tell
-    when the two came from different radios (docs/calibration.md §Provenance)."""
-    text = json.dumps(phy_record(phy), sort_keys=True, allow_nan=False)
+def phy_fingerprint(phy: PhyConfig, estimator: Mapping[str, Any] | None = None) -> str:
+    """16 hex digits of the SHA-256 of :func:`phy_record` (sorted keys, JSON) or, with the
+    estimator's record (:func:`~slam5g.phy.simulate.estimator_record`), of both: what a table
+    calibrated on physical-layer measurements records, and what a run computes from a
+    measurement file's ``channel`` block, so that it can tell when the two came from different
+    radios or estimators (docs/calibration.md §Provenance).  A file without an estimator record
+    (made before it was recorded) gets the radio's fingerprint alone."""
+    record = (
+        phy_record(phy) if estimator is None else {"radio": phy_record(phy), "estimator": dict(estimator)}
+    )
+    text = json.dumps(record, sort_keys=True, allow_nan=False)
     return hashlib.sha256(text.encode()).hexdigest()[:16]

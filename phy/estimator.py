@@ -16,10 +16,12 @@ paths with their TOA, AOA, AOD and complex gain.  The steps, with H_m = H̃ resh
    same spatial signature are decorrelated by the shifts.
 3. **Model order.**  d = #{λ_i(R) > κ λ_noise}, λ_noise the median of the lower half of the
    eigenvalues of R, capped at L_τ/2.  The threshold κ is calibrated on noise-only data
-   (:func:`calibrate_threshold`) to a false-alarm rate α = P(d ≥ 1 | H̃ = W), the probability
-   that a noise-only observation yields at least one path; with ``kept_columns``, to
+   (:func:`calibrate_threshold`) to a false-alarm rate α: with ``kept_columns`` (the default),
    α = P(d ≥ 1 | Y = W_r) for the step's own r_c kept columns, W_r an N × r_c white matrix
-   (:func:`kept_column_statistics`).
+   (:func:`kept_column_statistics`), the noise those columns carry whatever kept them;
+   without, α = P(d ≥ 1 | H̃ = W), the probability that a noise-only observation yields at
+   least one path, whose compression keeps one column (a threshold 10 dB too high for a step
+   that keeps 19, docs/calibration.md §Where a wall's paths go).
 4. **TLS-ESPRIT in delay** on the d principal eigenvectors U_s (L_τ × d): the shift invariance
    U_s[1:] ≈ U_s[:-1] Ψ, solved in total least squares, eig(Ψ) = z_l = exp(-j 2π τ_l / P), so
    τ_l = -P ∠z_l / 2π modulo P.  Delays within ``resolution`` c/B of each other are merged
@@ -41,9 +43,10 @@ paths with their TOA, AOA, AOD and complex gain.  The steps, with H_m = H̃ resh
 8. **Unwrapping** modulo P against a reference τ_ref (the caller's, e.g. the predicted clock
    bias, or else the strongest path's own wrapped delay): τ ← τ_ref - m + mod(τ - τ_ref + m, P),
    and g ← g (-1)^{(N-1)k} for a shift by k periods (the centred delay phase).
-9. **Delay floor** (``delay_crb``, off by default): only the paths whose single-path delay bound
-   (P/2π) √(6/(SNR_int (N² − 1))), SNR_int = |g|² N N_R N_T / σ², is at most ``delay_crb`` c/B
-   are reported.
+9. **Delay floor** (``delay_crb``, default 0.1; ``None``: off): only the paths whose
+   single-path delay bound (P/2π) √(6/(SNR_int (N² − 1))), SNR_int = |g|² N N_R N_T / σ², is at
+   most ``delay_crb`` c/B are reported (0.1: SNR_int ≥ 11.8 dB; weaker paths are the early
+   spurious paths of docs/calibration.md §Where a wall's paths go).
 
 Shift invariance is unambiguous for element spacings up to half a wavelength.
 """
@@ -95,8 +98,8 @@ class EspritParams:
     calibration_trials : noise-only draws of the Monte Carlo calibration of κ.
     calibration_seed : its seed (the calibration is reproducible and cached per configuration).
     kept_columns : calibrate κ for the number r_c of columns the step keeps, κ(r_c), on white
-        noise in r_c columns (:func:`kept_column_statistics`), instead of on the noise-only
-        observation, whose compression keeps one column in almost every draw.
+        noise in r_c columns (:func:`kept_column_statistics`; the default); ``False``: on the
+        noise-only observation, whose compression keeps one column in almost every draw.
     delay_crb : report only the paths whose single-path delay bound
         (:func:`~slam5g.phy.crb.delay_std` at the path's integrated SNR |g|² N N_R N_T / σ²) is
         at most ``delay_crb`` c/B: an SNR floor stated as a delay accuracy (docs/calibration.md
@@ -115,8 +118,8 @@ class EspritParams:
     resolution: float = 0.5
     calibration_trials: int = 4000
     calibration_seed: int = 20201207
-    kept_columns: bool = False
-    delay_crb: float | None = None
+    kept_columns: bool = True
+    delay_crb: float | None = 0.1
 
     def __post_init__(self) -> None:
         if self.delay_crb is not None and not (math.isfinite(self.delay_crb) and self.delay_crb > 0):

@@ -14,7 +14,7 @@ are not used here (they stay the table generator's and the estimators' assumptio
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from typing import Any
 
 import numpy as np
@@ -74,9 +74,22 @@ def phy_step(
     paths = paths_of(scenario, phy, k, state, rng)
     observation = observe(channel_tensor(paths, phy), phy, rng)
     estimated = estimate_paths(observation, phy, estimation)
-    clusters = cluster_paths(estimated, clustering, phy)
+    clusters = cluster_paths(estimated, phy, clustering)
     labels, purity = cluster_labels(clusters, estimated, paths, scenario.landmarks(), phy, labelling)
     return PhyStep(k, paths, observation, estimated, clusters, tuple(labels), tuple(purity))
+
+
+def estimator_record(
+    estimation: EspritParams | None = None, clustering: ClusterParams | None = None
+) -> dict[str, Any]:
+    """The estimator's and the grouping's options as plain data (``None``: the defaults): what a
+    measurement file made by the physical layer records beside its radio, and what the
+    fingerprint of a table calibrated on such measurements covers (docs/calibration.md
+    §Provenance).  A table fitted to one estimator's clusters does not describe another's."""
+    return {
+        "estimation": asdict(estimation or EspritParams()),
+        "clustering": asdict(clustering or ClusterParams()),
+    }
 
 
 def simulate_phy(
@@ -94,7 +107,8 @@ def simulate_phy(
     trajectory is drawn first, as by the table generator, so both channels of a seed share it.
     ``on_step`` is called with each finished step (progress, or keeping one for a picture).
     ``paths_of`` is the path source (default the geometric model); ``channel`` the measurement
-    file's ``channel`` block (default ``{"kind": "phy", "phy": <the radio record>}``).
+    file's ``channel`` block (default ``{"kind": "phy", "phy": <the radio record>}``), to which
+    the estimator's record (:func:`estimator_record`) is added.
     """
     states = true_trajectory(scenario, rng)
     steps = []
@@ -107,5 +121,5 @@ def simulate_phy(
             if on_step is not None:
                 on_step(done)
     truth = Truth(states, tuple((kind, x) for kind, x in scenario.landmarks()))
-    channel = channel if channel is not None else {"kind": "phy", "phy": phy_record(phy)}
+    channel = {**(channel or {"kind": "phy", "phy": phy_record(phy)}), "estimator": estimator_record()}
     return Measurements(scenario.dt, scenario.bs, tuple(steps), truth, channel)

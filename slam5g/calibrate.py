@@ -260,9 +260,11 @@ def calibrate(
 
 
 def report_document(
-    result: Calibration, provenance: Provenance, phy: dict[str, Any] | None, scenario: Scenario
+    result: Calibration, provenance: Provenance, source: dict[str, Any], scenario: Scenario
 ) -> dict[str, Any]:
-    """The calibration report: counts, fits with intervals, Table I beside them, the radio."""
+    """The calibration report: counts, fits with intervals, Table I beside them, and what made
+    the clusters (``source``: the radio record ``phy``, None for the table channel, and for the
+    physical layer the estimator's options ``estimator``)."""
     types = {}
     for kind, fit in result.fits.items():
         types[kind] = {
@@ -287,7 +289,7 @@ def report_document(
             "clutter_rate_interval": result.intervals.get("scene", {}).get("clutter_rate"),
             "split_rate": result.split_rate,
             "types": types,
-            "phy": phy,
+            **source,
             "surfaces": scenario_to_dict(scenario).get("surfaces", []),
         }
     )
@@ -305,7 +307,7 @@ def table_document(result: Calibration, provenance: Provenance) -> dict[str, Any
 def write_calibration(
     result: Calibration,
     provenance: Provenance,
-    phy: dict[str, Any] | None,
+    source: dict[str, Any],
     scenario: Scenario,
     table_path: Path,
     report_path: Path,
@@ -317,7 +319,8 @@ def write_calibration(
     )
     write_atomic(table_path, header + dumps(table_document(result, provenance)))
     write_atomic(
-        report_path, json.dumps(report_document(result, provenance, phy, scenario), indent=1, allow_nan=False)
+        report_path,
+        json.dumps(report_document(result, provenance, source, scenario), indent=1, allow_nan=False),
     )
 
 
@@ -388,13 +391,15 @@ def run_calibrate(
     missing = [r.name for r, rec in zip(runs, records, strict=True) if rec is None]
     if missing:
         raise RuntimeError(f"calibrate: records of {', '.join(missing)} are missing after the runs")
-    phy = None
+    source: dict[str, Any] = {"phy": None}
     fingerprint = None
     if request.channel in ("phy", "sionna"):
         from slam5g.phy.config import phy_config, phy_fingerprint, phy_record
+        from slam5g.phy.simulate import estimator_record
 
-        config = phy_config(request.scenario)
-        phy, fingerprint = phy_record(config), phy_fingerprint(config)
+        config, estimator = phy_config(request.scenario), estimator_record()
+        source = {"phy": phy_record(config), "estimator": estimator}
+        fingerprint = phy_fingerprint(config, estimator)
     provenance = Provenance(
         scenario=request.scenario.name,
         channel=request.channel,
@@ -413,7 +418,7 @@ def run_calibrate(
         types,
         request.estimate,
     )
-    write_calibration(result, provenance, phy, request.scenario, request.table, request.report)
+    write_calibration(result, provenance, source, request.scenario, request.table, request.report)
     return result, summary
 
 

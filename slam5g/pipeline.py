@@ -199,7 +199,9 @@ def measurement_radio(m: Measurements, name: str, simulated: str | None) -> str 
     from slam5g.model.fields import Place
     from slam5g.phy.config import parse_phy, phy_fingerprint
 
-    radio = phy_fingerprint(parse_phy(channel["phy"], Place(name).at("channel").at("phy")))
+    radio = phy_fingerprint(
+        parse_phy(channel["phy"], Place(name).at("channel").at("phy")), channel.get("estimator")
+    )
     return f"{channel['kind']}:{radio}"
 
 

@@ -5,6 +5,7 @@ paper's configuration under ``slow``."""
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -42,6 +43,8 @@ REDUCED = PhyConfig(
     bs_array=ArrayConfig(rows=4, cols=4, boresight=(0.0, 0.0, -1.0)),
 )
 FULL = PhyConfig()
+#: Single linkage alone (no Fermat rule), at a tight angle scale.
+SINGLE = ClusterParams(delta_u=0.22, linkage="single", fermat=None)
 
 
 def rayleigh(phy: PhyConfig) -> float:
@@ -174,9 +177,12 @@ def test_equal_angle_paths_a_quarter_cell_apart_come_out_as_one(rng):
 
 @pytest.mark.parametrize("kept_columns", [False, True])
 def test_the_false_alarm_rate_is_the_design_rate(rng, kept_columns):
-    """P(≥ 1 path | noise only) over fresh noise tensors (not the calibration's shortcut), within
-    three standard errors of the design (binomial, the calibration's own sampling included)."""
-    params = EspritParams(false_alarm=0.05, calibration_trials=4000, kept_columns=kept_columns)
+    """P(≥ 1 path | noise only) of the order rule over fresh noise tensors (not the calibration's
+    shortcut), within three standard errors of the design (binomial, the calibration's own
+    sampling included); the delay floor (off here) only removes paths."""
+    params = EspritParams(
+        false_alarm=0.05, calibration_trials=4000, kept_columns=kept_columns, delay_crb=None
+    )
     detection_threshold(REDUCED, params)
     trials = 600
     zero = np.zeros((REDUCED.subcarriers, REDUCED.ue_array.elements, REDUCED.bs_array.elements), complex)
@@ -219,12 +225,12 @@ def test_the_threshold_for_the_kept_columns_holds_the_design_rate_and_finds_weak
     observation's κ (one kept column's) misses almost always (docs/phy.md §Estimator)."""
     alpha, trials = 0.05, 200
     kept = EspritParams(false_alarm=alpha, calibration_trials=1000, kept_columns=True)
-    shipped = EspritParams(false_alarm=alpha, calibration_trials=1000)
+    one_column = EspritParams(false_alarm=alpha, calibration_trials=1000, kept_columns=False)
     with threadpool_limits(limits=1, user_api="blas"):
         runs = [model_order(REDUCED, kept, four_strong_paths(rng), rng) for _ in range(trials)]
         weak = [
             model_order(REDUCED, p, four_strong_paths(rng, 18.0), rng)[0]
-            for p in (kept, shipped)
+            for p in (kept, one_column)
             for _ in range(40)
         ]
     d, columns = np.array(runs).T
@@ -364,16 +370,17 @@ def test_single_linkage_chains_and_sorts_by_toa():
     paths = estimated(
         [480.0, 430.0, 380.0, 400.0], [[0.1, 0.1]] * 4, [[0.0, 0.0], [0.05, 0.0], [0.1, 0.0], [0.6, 0.0]]
     )
-    clusters = cluster_paths(paths, ClusterParams(delta_u=0.22))  # 3 is 0.5 away: beyond 0.22
+    clusters = cluster_paths(paths, REDUCED, SINGLE)  # 3 is 0.5 away: beyond 0.22
     assert len(clusters) == 2
     np.testing.assert_array_equal(clusters.index[0], [2, 1, 0])
     np.testing.assert_array_equal(clusters.index[1], [3])
     np.testing.assert_allclose(clusters.z[0][:, 0], [380.0, 430.0, 480.0])
     # a tighter delay scale breaks the chain
-    assert len(cluster_paths(paths, ClusterParams(delta_u=0.22, delta_tau=40.0))) == 4
-    assert len(cluster_paths(paths)) == 1  # the default delta_u = 0.5 links 3 (0.5 away) too
-    assert len(cluster_paths(estimated([], np.empty((0, 2)), np.empty((0, 2))))) == 0
-    assert len(cluster_paths(estimated([5.0], [[0.0, 0.0]], [[0.0, 0.0]]))) == 1
+    assert len(cluster_paths(paths, REDUCED, replace(SINGLE, delta_tau=40.0))) == 4
+    # the default delta_u = 0.5 links 3 (0.5 away) too
+    assert len(cluster_paths(paths, REDUCED, replace(SINGLE, delta_u=0.5))) == 1
+    assert len(cluster_paths(estimated([], np.empty((0, 2)), np.empty((0, 2))), REDUCED)) == 0
+    assert len(cluster_paths(estimated([5.0], [[0.0, 0.0]], [[0.0, 0.0]]), REDUCED)) == 1
 
 
 def test_paths_from_two_sources_land_in_two_clusters_sorted_by_toa(rng):
@@ -395,7 +402,7 @@ def test_paths_from_two_sources_land_in_two_clusters_sorted_by_toa(rng):
             paths_of(phy, toa, nu_r, nu_t, np.array([gain_of(phy, s, rng.uniform(0, 6.3)) for s in snr]))
         )
     est = estimate_paths(observed(phy, PathSet.concatenate(sets), rng), phy, reference=300.0)
-    clusters = cluster_paths(est, ClusterParams(delta_u=0.25, delta_tau=60.0))
+    clusters = cluster_paths(est, phy, ClusterParams(delta_u=0.25, delta_tau=60.0))
     assert len(clusters) == 2
     for cluster, rows, (toa, _, _) in zip(clusters.z, clusters.index, groups, strict=True):
         np.testing.assert_allclose(cluster, est.z[rows])
@@ -434,12 +441,12 @@ def test_modes_keep_two_walls_apart_that_a_weak_bridge_chains():
     and 0.75) and 0.476 at both bridge paths; each bridge path's nearest denser neighbour is its
     wall's inner satellite (D = 0.4), which climbs to its strong path (D = 0.2)."""
     paths = two_walls_and_a_bridge()
-    assert len(cluster_paths(paths)) == 1
-    modes = cluster_paths(paths, ClusterParams(linkage="modes"))
+    assert len(cluster_paths(paths, REDUCED, ClusterParams(linkage="single", fermat=None))) == 1
+    modes = cluster_paths(paths, REDUCED, ClusterParams(linkage="modes", fermat=None))
     assert [rows.tolist() for rows in modes.index] == [[0, 1, 2, 3], [4, 5, 6, 7]]
     # isolated paths are modes of their own, as single linkage has them
     far = estimated([100.0, 300.0, 500.0], np.zeros((3, 2)), np.zeros((3, 2)), [1.0, 0.1, 0.5])
-    assert len(cluster_paths(far, ClusterParams(linkage="modes"))) == 3
+    assert len(cluster_paths(far, REDUCED, ClusterParams(linkage="modes", fermat=None))) == 3
     with pytest.raises(ValueError, match="linkage 'ward', expected one of single, modes"):
         ClusterParams(linkage="ward")
 
@@ -492,19 +499,20 @@ def test_the_fermat_rule_splits_off_the_paths_well_before_a_specular_path():
     phy = REDUCED
     paths, sigma = fermat_case(phy)
     assert sigma == pytest.approx(0.2086, rel=0.01)  # 0.205 m at 25 dB, 0.037 m at 40 dB
-    assert [rows.tolist() for rows in cluster_paths(paths, ClusterParams(), phy).index] == [[0, 1, 2, 3, 4]]
+    assert [rows.tolist() for rows in cluster_paths(paths, phy, ClusterParams(fermat=None)).index] == [
+        [0, 1, 2, 3, 4]
+    ]
     for linkage in ("single", "modes"):
-        clusters = cluster_paths(paths, ClusterParams(linkage=linkage, fermat=3.0), phy)
+        clusters = cluster_paths(paths, phy, ClusterParams(linkage=linkage, fermat=3.0))
         assert [rows.tolist() for rows in clusters.index] == [[0], [1, 2, 3, 4]], linkage
         np.testing.assert_allclose(clusters.z[1], paths.z[1:])
-    loose = cluster_paths(paths, ClusterParams(fermat=3.2), phy)
+    loose = cluster_paths(paths, phy, ClusterParams(fermat=3.2))
     assert [rows.tolist() for rows in loose.index] == [[0, 1, 2, 3, 4]]
     diffuse = estimated(paths.toa, np.zeros((5, 2)), np.zeros((5, 2)), gain_of(phy, np.full(5, 25.0)))
-    assert len(cluster_paths(diffuse, ClusterParams(fermat=3.0), phy)) == 1
+    assert len(cluster_paths(diffuse, phy, ClusterParams(fermat=3.0))) == 1
     # a specular share above the strongest path's 0.89 turns the rule off
-    assert len(cluster_paths(paths, ClusterParams(fermat=3.0, specular_share=0.9), phy)) == 1
-    with pytest.raises(ValueError, match="radio configuration"):
-        cluster_paths(paths, ClusterParams(fermat=3.0))
+    assert len(cluster_paths(paths, phy, ClusterParams(fermat=3.0, specular_share=0.9))) == 1
+    assert [rows.tolist() for rows in cluster_paths(paths, phy).index] == [[0], [1, 2, 3, 4]]  # the default
     with pytest.raises(ValueError, match="fermat"):
         ClusterParams(fermat=-1.0)
     with pytest.raises(ValueError, match="specular_share"):

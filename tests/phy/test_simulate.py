@@ -17,10 +17,11 @@ from slam5g.model.fields import Place
 from slam5g.model.geometry import wrap_channel
 from slam5g.model.measurements import parse_source, read_measurements
 from slam5g.model.simulate import seed_stream
+from slam5g.phy.clusters import ClusterParams
 from slam5g.phy.config import SPEED_OF_LIGHT, parse_phy, phy_config, phy_fingerprint
 from slam5g.phy.crb import single_path_crb
 from slam5g.phy.paths import LOS, SPECULAR
-from slam5g.phy.simulate import phy_step
+from slam5g.phy.simulate import estimator_record, phy_step
 
 PAPER = load_scenario("paper")
 
@@ -33,37 +34,31 @@ def first_step():
         )
 
 
-def test_the_first_step_of_the_paper_scenario_has_a_cluster_per_source(first_step):
-    """Seed 0, the table1 noise preset: one cluster for the BS and for each of the four walls,
-    labelled by energy; the BS and the smooth wall give one path each, the rough walls several."""
+def test_the_first_step_of_the_paper_scenario_has_clusters_of_every_source(first_step):
+    """Seed 0, the table1 noise preset: every source is detected (labelled by energy) and no
+    cluster is clutter; the BS and the smooth wall come as one cluster of one path each, and each
+    rough wall's largest cluster has several paths.  The mode grouping splits rough walls at
+    times (here MR:3 in two clusters and VR:2 in three: the calibration's 0.73 split clusters
+    per step, docs/calibration.md §End to end)."""
     labels = Counter(first_step.labels)
-    assert labels == Counter({"BS": 1, "SM:0": 1, "MR:1": 1, "MR:3": 1, "VR:2": 1})
-    size = dict(zip(first_step.labels, (len(z) for z in first_step.clusters.z), strict=True))
-    assert size["BS"] == size["SM:0"] == 1 and min(size["MR:1"], size["MR:3"], size["VR:2"]) >= 2
+    assert set(labels) == {"BS", "SM:0", "MR:1", "MR:3", "VR:2"}
+    assert labels["BS"] == labels["SM:0"] == labels["MR:1"] == 1 and labels["MR:3"] + labels["VR:2"] == 5
+    largest: dict[str, int] = {}
+    for z, label in zip(first_step.clusters.z, first_step.labels, strict=True):
+        largest[label] = max(largest.get(label, 0), len(z))
+    assert largest["BS"] == largest["SM:0"] == 1 and min(largest[k] for k in ("MR:1", "MR:3", "VR:2")) >= 2
     for z in first_step.clusters.z:
         assert np.all(np.diff(z[:, 0]) >= 0)  # sorted by TOA: path 0 is z⁰
 
 
-def test_a_step_with_the_delay_floor_and_the_fermat_rule_meets_both_rules():
-    """The first step with ``delay_crb`` 0.1 and ``fermat`` 3 (docs/phy.md §Estimator,
-    §Clusters): every reported path's delay bound is at most 0.1 c/B, and no cluster whose
-    strongest path holds half its power has a path more than 3 combined bounds before that one."""
-    from slam5g.phy.clusters import ClusterParams
+def test_a_step_meets_the_delay_floor_and_the_fermat_rule(first_step):
+    """The first step with the defaults ``delay_crb`` 0.1 and ``fermat`` 3 (docs/phy.md
+    §Estimator, §Clusters): every reported path's delay bound is at most 0.1 c/B, and no cluster
+    whose strongest path holds half its power has a path more than 3 combined bounds before it."""
     from slam5g.phy.crb import delay_std, integrated_snr
-    from slam5g.phy.estimator import EspritParams
 
     phy = phy_config(PAPER)
-    state = np.asarray(PAPER.vehicle.initial_state)
-    with threadpool_limits(limits=1, user_api="blas"):
-        done = phy_step(
-            PAPER,
-            phy,
-            1,
-            state,
-            seed_stream(0, 0),
-            clustering=ClusterParams(fermat=3.0),
-            estimation=EspritParams(delay_crb=0.1),
-        )
+    done = first_step
     est = done.estimated
     std = delay_std(phy, integrated_snr(phy, est.gain))
     assert len(est) >= 5 and np.all(std <= 0.1 * SPEED_OF_LIGHT / phy.bandwidth)
@@ -108,10 +103,12 @@ def test_a_phy_measurement_file_runs_end_to_end(tmp_path, capsys):
     m = tmp_path / "m.json"
     assert main(["simulate", "paper", "--channel", "phy", "--steps", "3", "--out", str(m)]) == 0
     assert main(["check", str(m)]) == 0
-    assert f"from radio {phy_fingerprint(phy_config(PAPER))} (physical layer)" in capsys.readouterr().out
+    radio = phy_fingerprint(phy_config(PAPER), estimator_record())
+    assert f"from radio {radio} (physical layer)" in capsys.readouterr().out
     data = read_measurements(m)
     assert len(data.steps) == 3 and data.truth is not None
     assert data.channel["kind"] == "phy" and parse_phy(data.channel["phy"], Place("m")) == phy_config(PAPER)
+    assert data.channel["estimator"] == estimator_record()
     assert all(c.source is not None for s in data.steps for c in s.clusters)
     out = tmp_path / "out"
     argv = [
@@ -133,3 +130,32 @@ def test_a_phy_measurement_file_runs_end_to_end(tmp_path, capsys):
     metrics = json.loads((out / "metrics.json").read_text())["results"]
     assert {r["backend"] for r in metrics} == {"filter", "smoother"}
     assert metrics[0]["vehicle"]["position_mae"] < 0.5
+    # the same radio with the estimator of before its options were recorded, or with other options:
+    # the table was calibrated on another estimator's clusters
+    document = json.loads(m.read_text())
+    for estimator in (None, estimator_record(clustering=ClusterParams(linkage="single"))):
+        document["channel"].pop("estimator", None)
+        if estimator is not None:
+            document["channel"]["estimator"] = estimator
+        m.write_text(json.dumps(document))
+        assert main([*argv[:-1], str(tmp_path / "again")]) == 0
+        made = phy_fingerprint(phy_config(PAPER), estimator)
+        assert f"these measurements come from phy:{made}" in capsys.readouterr().err
+
+
+def test_a_phy_measurement_files_estimator_record_is_checked(tmp_path):
+    """The ``channel.estimator`` block holds the two option tables, and a table channel has none."""
+    from slam5g.model.measurements import parse_measurements
+
+    document = {
+        "format": "slam5g-measurements/1",
+        "dt": 0.5,
+        "base_station": [0.0, 0.0, 40.0],
+        "steps": [{"k": 1, "clusters": []}],
+        "channel": {"kind": "phy", "phy": {}, "estimator": {"estimation": {}}},
+    }
+    with pytest.raises(ValueError, match="m: channel, estimator, clustering: found nothing"):
+        parse_measurements(document, "m")
+    document["channel"] = {"kind": "table", "estimator": estimator_record()}
+    with pytest.raises(ValueError, match=r"m: channel, estimator: .*no estimator record for the table"):
+        parse_measurements(document, "m")
