@@ -279,15 +279,21 @@ def phy_calibration():
 
 
 @pytest.mark.slow
-def test_the_physical_layer_table_has_the_paper_qualitative_shape(phy_calibration):
+@pytest.mark.parametrize("estimate", ["moments", "robust"])
+def test_the_physical_layer_table_has_the_paper_qualitative_shape(phy_calibration, estimate):
     """The qualitative checks of PHY.md §3.3 that the layer meets (docs/calibration.md §The
-    paper scenario's table), on the robust table: the Gaussian core, as Table I is one."""
-    robust = phy_calibration["robust"]
-    assert min(f.size.count for f in robust.fits.values()) >= 400
-    _check_qualitative(robust)
-    rows = robust.model
+    paper scenario's table), for both estimates: one path for BS and SM, the size, bias and
+    angle-std orders, d̂ > 0, MR's floor in {2, 3}, VR's first path 0.3-2 m behind the specular
+    delay, the paper's "at least 4 paths are always present" for VR, and the BS stds near
+    Table I."""
+    result = phy_calibration[estimate]
+    assert min(f.size.count for f in result.fits.values()) >= 400
+    _check_qualitative(result)
+    rows = result.model
     angles = {k: np.mean(rows[k].first_path_std[1:]) for k in ("BS", "SM", "MR", "VR")}
     assert angles["BS"] < angles["SM"] < angles["MR"] < angles["VR"]
+    assert rows["MR"].min_paths in (2, 3) and rows["VR"].min_paths >= 4
+    assert 0.3 <= rows["VR"].first_path_bias[0] <= 2.0
     # within 2x of Table I, or of the LOS path's CRB where that is larger (docs/phy.md §Against
     # Table I: no estimator meets Table I's elevation stds under the table1 preset)
     assert np.all(np.asarray(rows["BS"].first_path_std) <= 2 * np.maximum(TABLE_I["BS"].std, _los_crb()))
@@ -296,17 +302,14 @@ def test_the_physical_layer_table_has_the_paper_qualitative_shape(phy_calibratio
 @pytest.mark.slow
 @pytest.mark.xfail(
     strict=True,
-    reason="finding (docs/calibration.md §Where a wall's paths go): on the far half of the lap the "
-    "order rule, whose threshold is that of one kept column, resolves none of an MR wall's diffuse "
-    "paths (19 % one-path MR records), so min_paths is 1; VR's first path lies 1.3 m behind when its "
-    "first delay cell is resolved, but that cell is missed in 35 % of the records (bias 2-3 m); a "
-    "lower threshold or more SNR resolves the walls and the single-linkage clusters then chain them",
+    reason="finding (docs/calibration.md §The paper scenario's table): VR clusters hold 15 paths "
+    "(median) and sizes up to 5 make under 1 % of them, so VR's floor is 6, not PHY.md's 3-5: "
+    "the 200 m x 80 m ER walls spread a very rough wall's diffuse power over more resolution "
+    "cells than the paper's (whose VR clusters hold at most 13 paths)",
 )
-def test_the_physical_layer_table_has_the_paper_size_floors_and_vr_bias(phy_calibration):
+def test_the_physical_layer_table_has_phy_md_s_vr_size_floor(phy_calibration):
     for estimate, result in phy_calibration.items():
-        rows = result.model
-        assert rows["MR"].min_paths in (2, 3) and rows["VR"].min_paths in (3, 4, 5), estimate
-        assert 0.3 <= rows["VR"].first_path_bias[0] <= 2.0, estimate
+        assert result.model["VR"].min_paths in (3, 4, 5), estimate
 
 
 def _check_qualitative(result, diffuse_sign: bool = True) -> None:
@@ -336,17 +339,18 @@ def _los_crb() -> np.ndarray:
 
 def test_the_shipped_tables_are_the_paper_scenarios_radio():
     """The calibrated tables shipped beside the paper scenario (docs/calibration.md §The paper
-    scenario's table) read back valid, came from its radio, and `run` takes them by name with
-    no warning on measurements from that radio."""
+    scenario's table) read back valid, came from its radio and the estimator's defaults, and
+    `run` takes them by name with no warning on measurements from that radio."""
     from slam5g.catalog import load_likelihood_table, shipped_tables
     from slam5g.phy.config import phy_config, phy_fingerprint
+    from slam5g.phy.simulate import estimator_record
 
     assert {"paper", "paper-robust"} <= set(shipped_tables())
     for name, estimate in (("paper", "moments"), ("paper-robust", "robust")):
         table = load_likelihood_table(name)
         made = table.provenance
         assert (made.scenario, made.channel, made.estimate) == ("paper", "phy", estimate)
-        assert made.phy == phy_fingerprint(phy_config(PAPER))
+        assert made.phy == phy_fingerprint(phy_config(PAPER), estimator_record())
         assert set(table.model.rows) >= {"BS", "SM", "MR", "VR"} and table.model["VR"] != TABLE_I["VR"]
     with pytest.raises(
         FormatError, match="--likelihood-table: found 'kim2020', expected a TOML file or one of"
