@@ -259,13 +259,16 @@ def test_run_warns_when_the_table_was_calibrated_on_another_radio(tmp_path, caps
 @pytest.mark.slow
 @pytest.mark.ci
 def test_the_physical_layer_table_has_the_paper_qualitative_shape_ci():
-    """A CI-sized subset of the physical-layer calibration (3 seeds of 8 steps): the single-path
-    sources have one path, the cluster sizes and first-path delay biases order as the paper's
-    types (the sign of d̂ needs the full sample: on these 24 steps VR's median is -0.04 m)."""
+    """A CI-sized subset of the physical-layer calibration (3 seeds of 8 steps), robust
+    estimate: the single-path sources have one path, the cluster sizes and first-path delay
+    biases order as the paper's types, d̂ > 0 (medians 0.09 m MR, 0.12 m VR), MR's floor is 2
+    or 3 and VR's first path 0.3-2 m behind (1.35 m).  The moments estimate needs the full
+    sample: on these 24 steps VR's d̂ mean is -0.03 m and its bias 3.6 m."""
     scenario = PAPER.truncated(8)
     runs = [run_records(scenario, labelled_steps(scenario, "phy", seed, 0)) for seed in range(3)]
     result = calibrate(runs, 20, np.random.default_rng(0), scenario_types(scenario), "robust")
-    _check_qualitative(result, diffuse_sign=False)
+    _check_qualitative(result)
+    assert result.model["MR"].min_paths in (2, 3) and 0.3 <= result.model["VR"].first_path_bias[0] <= 2.0
 
 
 @pytest.fixture(scope="module")
@@ -312,15 +315,14 @@ def test_the_physical_layer_table_has_phy_md_s_vr_size_floor(phy_calibration):
         assert result.model["VR"].min_paths in (3, 4, 5), estimate
 
 
-def _check_qualitative(result, diffuse_sign: bool = True) -> None:
+def _check_qualitative(result) -> None:
     fits, rows = result.fits, result.model
     assert fits["BS"].size.multipath <= 0.1 and fits["SM"].size.multipath <= 0.1
     size = {k: fits[k].size.mean for k in ("SM", "MR", "VR")}
     assert size["VR"] > size["MR"] > size["SM"]
     bias = {k: rows[k].first_path_bias[0] for k in ("SM", "MR", "VR")}
     assert bias["SM"] < bias["MR"] < bias["VR"]
-    if diffuse_sign:
-        assert rows["MR"].diffuse_mean > 0 and rows["VR"].diffuse_mean > 0
+    assert rows["MR"].diffuse_mean > 0 and rows["VR"].diffuse_mean > 0
 
 
 def _los_crb() -> np.ndarray:
