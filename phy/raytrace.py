@@ -414,7 +414,12 @@ class RayTracer:
         wavelength = SPEED_OF_LIGHT / self.scene.frequency.numpy().item()
         gain = factor * np.sqrt(power) * np.exp(1j * (phase - 2.0 * math.pi * z[:, 0] / wavelength))
         point = np.where((bounces > 0)[:, None], vertices[0], self.bs[None, :])
-        return PathSet.from_z(gain[keep], z[keep], source[keep], kind[keep], point[keep])
+        # Sionna lists the paths in an order that changes from one solve to the next (its
+        # parallel traversal).  The channel tensor sums over paths, so a canonical order (TOA,
+        # then the angles and the gain) makes it the same to the bit for the same scene and seed.
+        order = np.lexsort((gain.imag, gain.real, *z.T[::-1]))
+        rows = order[keep[order]]
+        return PathSet.from_z(gain[rows], z[rows], source[rows], kind[rows], point[rows])
 
 
 def triangle_planes(vertices: Array, faces: NDArray[np.uint32]) -> tuple[Array, Array]:

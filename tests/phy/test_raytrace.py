@@ -89,6 +89,17 @@ def test_los_and_specular_reproduce_the_model(paper, tracer):
 
 
 @needs_sionna
+def test_the_same_solve_gives_the_same_paths_in_the_same_order(paper, tracer):
+    """Sionna lists its paths in an order that changes between solves; the path set is put in a
+    canonical order (TOA first), so two solves of one state and seed are equal to the bit."""
+    state = _states(paper)[1]
+    first, again = tracer.paths(state, 7), tracer.paths(state, 7)
+    assert len(first) > 10 and np.all(np.diff(first.toa) >= 0)
+    for name in ("gain", "toa", "aoa_az", "aoa_el", "aod_az", "aod_el", "source", "kind"):
+        np.testing.assert_array_equal(getattr(first, name), getattr(again, name), err_msg=name)
+
+
+@needs_sionna
 def test_double_reflections_are_multi_with_the_image_geometry(paper, tracer):
     state = _states(paper)[0]
     paths = tracer.paths(state, seed=2)

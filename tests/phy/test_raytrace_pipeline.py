@@ -41,8 +41,8 @@ def test_known_vehicle_mapping_of_the_traced_paper_scenario_finds_every_wall_and
 
 def test_calibration_steps_on_the_sionna_channel_are_those_simulate_makes():
     """``calibrate --channel sionna`` labels the same traced steps ``simulate --channel sionna``
-    makes of the seed (docs/calibration.md §Runs): same clusters, paths (to BLAS rounding: the
-    calibration pins BLAS to one thread) and labels."""
+    makes of the seed (docs/calibration.md §Runs): same clusters, paths and labels, to the bit
+    (both pin BLAS to one thread, and the traced paths come in a canonical order)."""
     from slam5g.calibrate import labelled_steps
 
     scenario = replace(load_scenario("paper").truncated(2), raytrace_table={"samples": 20_000})
@@ -52,4 +52,4 @@ def test_calibration_steps_on_the_sionna_channel_are_those_simulate_makes():
     for (step, _, _), want in zip(steps, m.steps, strict=True):
         assert [c.source for c in step.clusters] == [c.source for c in want.clusters]
         for got, expected in zip(step.clusters, want.clusters, strict=True):
-            np.testing.assert_allclose(got.paths, expected.paths, rtol=1e-12, atol=1e-12)
+            np.testing.assert_array_equal(got.paths, expected.paths)
