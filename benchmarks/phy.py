@@ -9,9 +9,10 @@ estimated (``estimate_paths``) and clustered (``cluster_paths``).  Printed: the 
 each stage, their sum per step, the number of estimated paths and clusters, and the peak memory
 of one more step (numpy's allocations, traced with ``tracemalloc``; that step is not timed),
 beside the process's peak resident size.  The detection threshold is calibrated per kept column
-count r_c (``EspritParams.kept_columns``, the default), once per process: it is timed on its own
-for r_c = 1 before the steps, and each step first estimates its observation once untimed, so
-that the κ(r_c) it needs is cached and the timed estimate measures the estimator alone.
+count r_c (``EspritParams.kept_columns``, the default), once per process unless
+``phy/thresholds.json`` ships it: its calibration is timed on its own for r_c = 1 before the
+steps, and each step first estimates its observation once untimed, so that the κ(r_c) it needs
+is cached and the timed estimate measures the estimator alone.
 
 ``--quick`` is a smoke run of a few seconds (L = 5 and 50, one step, a short calibration);
 ``--out DIR`` writes the table to ``DIR/phy.md`` too.
@@ -39,9 +40,10 @@ from slam5g.model.geometry import az_el
 from slam5g.phy.array import direction
 from slam5g.phy.clusters import cluster_paths
 from slam5g.phy.config import PhyConfig
-from slam5g.phy.estimator import EspritParams, detection_threshold, estimate_paths
+from slam5g.phy.estimator import EspritParams, estimate_paths, threshold_key, untabulated_threshold
 from slam5g.phy.paths import PathSet
 from slam5g.phy.signal import channel_tensor, observe
+from slam5g.phy.thresholds import tabulated_threshold
 
 CLOCK_BIAS = 300.0  # [m], the paper scenario's
 
@@ -118,13 +120,19 @@ def main() -> None:
     rng = np.random.default_rng(args.seed)
 
     t0 = time.perf_counter()
-    kappa = detection_threshold(phy, params, kept=1)
+    kappa = untabulated_threshold(threshold_key(phy, params, 1), params)  # what the table saves
     calibration = time.perf_counter() - t0
+    shipped = (
+        "shipped in phy/thresholds.json"
+        if tabulated_threshold(threshold_key(phy, params, 1))
+        else "not shipped"
+    )
     lines = [
         f"phy: N = {phy.subcarriers}, {phy.ue_array.rows}x{phy.ue_array.cols} UE, "
         f"{phy.bs_array.rows}x{phy.bs_array.cols} BS, one thread; medians of {repeats} step(s)",
         f"calibration of κ(r_c = 1) (α = {params.false_alarm}, {params.calibration_trials} draws; "
-        f"once per process and kept column count): {calibration:.2f} s, κ = {kappa:.2f}",
+        f"once per process and kept column count unless shipped): {calibration:.2f} s, κ = {kappa:.2f} "
+        f"({shipped})",
         "",
         "| L | synthesis [s] | noise [s] | estimation [s] | clustering [s] | step [s] | paths | clusters "
         "| peak traced [MB] |",

@@ -66,6 +66,7 @@ from slam5g.phy.array import angles, element_coordinates, steering_from_frequenc
 from slam5g.phy.config import SPEED_OF_LIGHT, ArrayConfig, PhyConfig
 from slam5g.phy.crb import delay_snr
 from slam5g.phy.signal import delay_response
+from slam5g.phy.thresholds import Key, tabulated_threshold
 
 Array = NDArray[np.float64]
 CArray = NDArray[np.complex128]
@@ -398,31 +399,42 @@ def calibrate_threshold(
     return float(np.quantile(t, 1.0 - params.false_alarm))
 
 
-_THRESHOLDS: dict[tuple[int, int, int, float, float, int, int, int | None], float] = {}
+_THRESHOLDS: dict[Key, float] = {}
 
 
-def detection_threshold(phy: PhyConfig, params: EspritParams, kept: int | None = None) -> float:
-    """κ for a configuration: ``params.threshold`` if given, else calibrated once per process
-    (cached on N, N_R N_T, L_τ, η, α, the trial count, the seed and, with
-    ``params.kept_columns``, the kept column count r_c = ``kept``; ``None`` there is the
-    noise-only observation's κ)."""
-    if params.threshold is not None:
-        return params.threshold
-    kept = kept if params.kept_columns else None
-    n, columns = phy.subcarriers, phy.ue_array.elements * phy.bs_array.elements
-    key = (
+def threshold_key(phy: PhyConfig, params: EspritParams, kept: int | None = None) -> Key:
+    """What κ depends on: N, N_R N_T, L_τ, η, α, the trial count, the seed and, with
+    ``params.kept_columns``, the kept column count r_c = ``kept`` (``None``: the noise-only
+    observation's κ)."""
+    n = phy.subcarriers
+    return (
         n,
-        columns,
+        phy.ue_array.elements * phy.bs_array.elements,
         params.window_for(n),
         params.compression,
         params.false_alarm,
         params.calibration_trials,
         params.calibration_seed,
-        kept,
+        kept if params.kept_columns else None,
     )
+
+
+def untabulated_threshold(key: Key, params: EspritParams) -> float:
+    """κ of ``key`` (:func:`threshold_key`) by its Monte Carlo calibration, seeded from the key."""
+    n, columns, *_, seed, kept = key
+    return calibrate_threshold(n, columns, params, np.random.default_rng(seed), kept=kept)
+
+
+def detection_threshold(phy: PhyConfig, params: EspritParams, kept: int | None = None) -> float:
+    """κ for a configuration: ``params.threshold`` if given, else once per process and
+    :func:`threshold_key` the shipped table's value (:mod:`~slam5g.phy.thresholds`, the default
+    configuration) or its calibration (:func:`untabulated_threshold`), the same number either way."""
+    if params.threshold is not None:
+        return params.threshold
+    key = threshold_key(phy, params, kept)
     if key not in _THRESHOLDS:
-        rng = np.random.default_rng(params.calibration_seed)
-        _THRESHOLDS[key] = calibrate_threshold(n, columns, params, rng, kept=kept)
+        shipped = tabulated_threshold(key)
+        _THRESHOLDS[key] = shipped if shipped is not None else untabulated_threshold(key, params)
     return _THRESHOLDS[key]
 
 

@@ -257,6 +257,41 @@ def test_the_kept_column_threshold_is_the_noise_only_one_for_one_column_and_fall
         kept_column_statistics(64, 0, params, 10, rng)
 
 
+def test_the_shipped_thresholds_are_the_calibrations_of_the_default_configuration():
+    """``phy/thresholds.json`` holds κ of the default radio and estimator: two entries (the
+    noise-only κ and r_c = 13, inside the paper scenario's 12-25) recomputed on one BLAS thread
+    are equal to the bit, the table covers r_c = 1..64, and ``detection_threshold`` takes it."""
+    from slam5g.phy.estimator import threshold_key, untabulated_threshold
+    from slam5g.phy.thresholds import shipped_thresholds
+
+    phy, params = PhyConfig(), EspritParams()
+    table = shipped_thresholds()
+    assert {threshold_key(phy, params, r) for r in range(1, 65)} <= set(table)
+    noise_only = EspritParams(kept_columns=False)
+    with threadpool_limits(limits=1, user_api="blas"):
+        for p, kept in ((noise_only, None), (params, 13)):
+            key = threshold_key(phy, p, kept)
+            assert untabulated_threshold(key, p) == table[key] == detection_threshold(phy, p, kept)
+    kappa = [table[threshold_key(phy, params, r)] for r in range(1, 65)]
+    # 24.8 for one column, falling with r_c (beyond r_c = 16 by less than the Monte Carlo noise)
+    assert 24 < kappa[0] < 26 and np.all(np.diff(kappa[:16]) < 0) and kappa[63] < kappa[15]
+
+
+def test_a_thresholds_file_is_checked():
+    from slam5g.phy.thresholds import KEY_FIELDS, parse_thresholds
+
+    entry = dict.fromkeys(KEY_FIELDS, 1) | {"threshold": 2.5}
+    assert parse_thresholds({"format": "slam5g-thresholds/1", "entries": [entry]}, "t") == {
+        (1,) * len(KEY_FIELDS): 2.5
+    }
+    with pytest.raises(ValueError, match="t: format 'x', expected 'slam5g-thresholds/1'"):
+        parse_thresholds({"format": "x"}, "t")
+    with pytest.raises(ValueError, match=r"t: entries\[0\].threshold: found -1.0"):
+        parse_thresholds({"format": "slam5g-thresholds/1", "entries": [entry | {"threshold": -1.0}]}, "t")
+    with pytest.raises(ValueError, match=r"t: entries\[0\]: expected the fields"):
+        parse_thresholds({"format": "slam5g-thresholds/1", "entries": [{"threshold": 2.5}]}, "t")
+
+
 def test_the_calibration_is_scale_free_reproducible_and_cached(rng):
     params = EspritParams(false_alarm=0.1, calibration_trials=300, calibration_seed=7)
     a = calibrate_threshold(64, 256, params, np.random.default_rng(7))
