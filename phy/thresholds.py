@@ -29,6 +29,8 @@ from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
+from slam5g.model.documents import load_json, write_atomic
+
 #: The shipped table.
 TABLE = Path(__file__).with_name("thresholds.json")
 FORMAT = "slam5g-thresholds/1"
@@ -41,7 +43,7 @@ Key = tuple[int, int, int, float, float, int, int, int | None]
 @lru_cache(maxsize=1)
 def shipped_thresholds() -> dict[Key, float]:
     """The shipped table's κ by key (read once per process)."""
-    return parse_thresholds(json.loads(TABLE.read_text()), str(TABLE))
+    return parse_thresholds(load_json(TABLE), str(TABLE))
 
 
 def parse_thresholds(document: Any, name: str) -> dict[Key, float]:
@@ -92,7 +94,7 @@ def main(argv: list[str] | None = None) -> None:
 
     with ProcessPoolExecutor(args.workers) as pool:
         entries = list(pool.map(_entry, kept))
-    args.out.write_text(json.dumps({"format": FORMAT, "entries": entries}, indent=1) + "\n")
+    write_atomic(args.out, json.dumps({"format": FORMAT, "entries": entries}, indent=1) + "\n")
     print(f"{args.out}: {len(entries)} thresholds")
 
 
