@@ -166,3 +166,102 @@ def scatterer_visible(scatterer: ArrayLike, position: ArrayLike, radius: float) 
     """Whether a point scatterer is visible: within ``radius`` of the vehicle (3-D distance) [m]."""
     d = np.asarray(scatterer, dtype=float) - np.asarray(position, dtype=float)
     return inner(d, d) <= radius**2
+
+
+def second_order_anchor(va_first: ArrayLike, va_second: ArrayLike, bs: ArrayLike) -> Array:
+    """The second-order virtual anchor v_ij of the path BS -> surface i -> surface j -> vehicle.
+
+    The image method: v_ij is the mirror image of the first surface's VA v_i in the plane of the
+    second, (x_j, n_j) = :func:`surface_plane` (v_j, b),
+
+    .. math:: v_{ij} = v_i - 2\\,\\big(n_j^T (v_i - x_j)\\big)\\,n_j,
+
+    so that the unfolded path has length ||v_ij - p|| and the path's TOA is ||v_ij - p|| + B, a
+    point fixed by the map (the VA of a VA).  Not symmetric: v_ji is the image of v_j in plane i
+    (equal to v_ij only for perpendicular planes).
+
+    Parameters
+    ----------
+    va_first : (..., 3) v_i, the VA of the surface of the first bounce [m].
+    va_second : (..., 3) v_j, the VA of the surface of the second bounce [m].
+    bs : (3,) or (..., 3) base station b [m].
+
+    Returns
+    -------
+    v_ij : (..., 3) [m]
+    """
+    x_e, n = surface_plane(va_second, bs)
+    return virtual_anchor_from_plane(x_e, n, va_first)
+
+
+def second_order_points(
+    va_first: ArrayLike, va_second: ArrayLike, position: ArrayLike, bs: ArrayLike
+) -> tuple[Array, Array]:
+    """The reflection points x_1 (on surface i) and x_2 (on surface j) of the double-specular path.
+
+    Unfolding backwards from the vehicle p: x_2 is where the line from p to v_ij crosses plane j,
+    and x_1 where the line from x_2 to v_i crosses plane i.  Plane j is also the perpendicular
+    bisector of v_i and v_ij, so both are :func:`incidence_point` crossings:
+
+    .. math:: x_2 = x_0(v_{ij}, p; v_i), \\quad x_1 = x_0(v_i, x_2; b).
+
+    The channel parameters of the path b -> x_1 -> x_2 -> p follow: TOA ||v_ij - p|| + B (the
+    unfolded length), AOD az/el(x_1 - b), AOA az/el(x_2 - p) less the heading.  Meaningful where
+    :func:`second_order_visible` holds (elsewhere the crossings lie off the segments, or are
+    degenerate).
+
+    Parameters
+    ----------
+    va_first : (..., 3) v_i [m].
+    va_second : (..., 3) v_j [m].
+    position : (..., 3) vehicle position p [m].
+    bs : (3,) or (..., 3) base station b [m].
+
+    Returns
+    -------
+    x_1 : (..., 3) [m]
+    x_2 : (..., 3) [m]
+    """
+    va_first = np.asarray(va_first, dtype=float)
+    v_ij = second_order_anchor(va_first, va_second, bs)
+    x_2, _, _ = incidence_point(v_ij, position, va_first, wrt_position=False)
+    x_1, _, _ = incidence_point(va_first, x_2, bs, wrt_position=False)
+    return x_1, x_2
+
+
+def second_order_visible(
+    va_first: ArrayLike, va_second: ArrayLike, position: ArrayLike, bs: ArrayLike
+) -> NDArray[np.bool_]:
+    """Whether the double-specular path b -> surface i -> surface j -> p exists for infinite planes.
+
+    With d_k(x) = :func:`signed_distance` (x, v_k, b) (negative on the BS side of plane k), the
+    path exists, every leg on the reflecting side of both planes, if and only if
+
+    1. d_j(v_i) < 0: v_i lies on the BS side of plane j, so v_ij lies behind it;
+    2. d_j(p) < 0 and d_i(p) < 0: the vehicle is on the BS side of both planes, so the segment
+       p -> v_ij crosses plane j at x_2 (:func:`second_order_points`), and the last leg crosses
+       neither plane;
+    3. d_i(x_2) < 0: x_2 is on the BS side of plane i, so the segment x_2 -> v_i (v_i is behind
+       plane i) crosses plane i at x_1.
+
+    The rest follows: x_1 lies between x_2 (on plane j) and v_i, hence d_j(x_1) < 0 by 1, and
+    the legs b -> x_1 and x_1 -> x_2 join points on the BS side of both planes.  For i = j
+    (v_ii = b) condition 1 fails.  For perpendicular planes v_ij = v_ji, and at most one order
+    holds: the plane that the segment p -> v_ij crosses first is that of the last bounce.
+
+    Parameters
+    ----------
+    va_first, va_second, position, bs : as for :func:`second_order_points`.
+
+    Returns
+    -------
+    (...,) bool
+    """
+    p = np.asarray(position, dtype=float)
+    order = signed_distance(va_first, va_second, bs) < 0.0
+    front = (signed_distance(p, va_second, bs) < 0.0) & (signed_distance(p, va_first, bs) < 0.0)
+    ok = order & front
+    # the crossings of an impossible path may be degenerate (v_i on plane j: 0/0); ok is False there
+    with np.errstate(divide="ignore", invalid="ignore"):
+        _, x_2 = second_order_points(va_first, va_second, p, bs)
+        return ok & (signed_distance(x_2, va_first, bs) < 0.0)
