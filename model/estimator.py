@@ -50,13 +50,13 @@ from slam5g.model.limits import (
     MAX_DT,
     MAX_HEADING,
     MAX_SPEED,
-    MAX_TOA,
     MAX_TURN_RATE,
     MIN_DETECTION_PROBABILITY,
     MIN_PRIOR_STD,
     bounded,
     position,
     state_std,
+    toa_range,
 )
 from slam5g.model.toml_writer import dumps
 from slam5g.model.vehicle import ESTIMATED, ESTIMATED_FIELDS, SPEED, TURN_RATE, Z
@@ -190,16 +190,6 @@ def step_ranges(value: Any, place: Place, last: int | None = None) -> tuple[tupl
         b = integer(pair[1], where.at(1), low=a, high=last)
         out.append((a, b))
     return tuple(out)
-
-
-def toa_range(value: Any, place: Place) -> tuple[float, float]:
-    """A clutter box's TOA range [min, max] with max > min [m], validated."""
-    low, high = vector(value, place, 2)
-    if high <= low:
-        place.fail(value, "[min, max] with max > min")
-    if max(abs(low), abs(high)) > MAX_TOA:
-        place.fail(value, f"[min, max] within ±{MAX_TOA:g} m")
-    return (float(low), float(high))
 
 
 def parse_fields(data: Any, place: Place, base: EstimatorConfig, allowed: tuple[str, ...]) -> EstimatorConfig:

@@ -6,7 +6,10 @@
         \\prod_{l \\ge 1} \\mathcal N(\\hat d^l(z^l, s, x_{LM});\\, \\mu_{d,m},\\, \\sigma_{d,m}^2)
 
 with |Z| - min_paths ~ Geo(p) (failures before the first success).  The specular variant keeps
-only the first-path term.  Clutter produces one-path clusters with intensity c(z) = λ_c / V.
+only the first-path term.  Clutter produces one-path clusters with intensity c(z) = λ_c / V, and
+the receiver's *fragments* (false clusters of several paths: pieces its clustering split off a
+source, or clutter paths it grouped) have an intensity of their own, c_f(Z) (:class:`FragmentModel`,
+docs/likelihood.md §Fragments).
 """
 
 from __future__ import annotations
@@ -130,11 +133,131 @@ def _single(std: tuple[float, ...], bias: tuple[float, ...] = (0.0,) * 5) -> Typ
     return TypeLikelihood(min_paths=1, geometric_p=1.0, first_path_bias=bias, first_path_std=std)
 
 
+def _clutter_box(toa_range: tuple[float, float] | None) -> float:
+    """The volume (τ_max − τ_min) (2π)² π² [m rad⁴] of a clutter box: the TOA range times every
+    azimuth and elevation at both ends; NaN without a range."""
+    if toa_range is None:
+        return math.nan
+    return (toa_range[1] - toa_range[0]) * (2 * math.pi) ** 2 * math.pi**2
+
+
+def _uniform_paths(toa_range: tuple[float, float], rng: np.random.Generator, n: int) -> Array:
+    """(n, 5) paths uniform in the clutter box of ``toa_range``."""
+    low = [toa_range[0], -math.pi, -math.pi / 2, -math.pi, -math.pi / 2]
+    high = [toa_range[1], math.pi, math.pi / 2, math.pi, math.pi / 2]
+    return rng.uniform(low, high, size=(n, 5))
+
+
+#: The fewest paths of a fragment: a one-path false cluster is clutter (:class:`ClutterModel`).
+FRAGMENT_MIN_PATHS = 2
+
+
+@dataclass(frozen=True)
+class FragmentModel:
+    """False clusters of several paths ("fragments", docs/likelihood.md §Fragments).
+
+    A receiver's clustering splits one source's paths over several clusters, or groups clutter
+    paths: to the filter every such cluster but the source's own is false.  Fragments are a
+    Poisson(``rate``) number of clusters per step, independent of the map (the arbitrary-clutter
+    PMBM of García-Fernández, Xia & Svensson, IEEE TSP 2023, with one more Poisson component):
+
+    .. math::
+        c_f(\\mathcal Z) = \\frac{\\lambda_f}{V_f}\\; p_f(|\\mathcal Z|)
+            \\prod_{l \\ge 1} \\frac{1}{\\mu_e} e^{-(\\tau^l - \\tau^0)/\\mu_e},
+        \\qquad |\\mathcal Z| - 2 \\sim \\mathrm{Geo}(p_f),
+
+    with the first path uniform in the box of ``toa_range`` (volume V_f [m rad⁴], as
+    :class:`ClutterModel`'s) and each later path's excess delay τ^l − τ^0 ≥ 0 exponential with
+    mean μ_e = ``excess_delay_mean`` [m].  Each later path thus contributes one density in a
+    delay [1/m], as it contributes N(d̂^l) [1/m] to a landmark's likelihood: the two explanations
+    of a cluster are densities of the same dimension.  The later paths' angles are not modelled
+    (nor are they in the landmark likelihood).  The specular variant scores first paths only:
+    c_f(Z) = λ_f / V_f for every cluster of two paths or more.
+
+    Attributes
+    ----------
+    rate : λ_f, fragments per step (0: none, the paper's model).
+    geometric_p : p_f of |Z| − 2 ~ Geo(p_f), P(n) = p_f (1 − p_f)^n.
+    excess_delay_mean : μ_e [m].
+    toa_range : the TOA range of the first path's box [m]; needed when ``rate`` > 0.
+    """
+
+    rate: float = 0.0
+    geometric_p: float = 1.0
+    excess_delay_mean: float = 1.0
+    toa_range: tuple[float, float] | None = None
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.rate) and self.rate >= 0):
+            raise ValueError(f"FragmentModel: rate {self.rate} must be >= 0")
+        if not 0.0 < self.geometric_p <= 1.0:
+            raise ValueError(f"FragmentModel: geometric_p {self.geometric_p}, expected in (0, 1]")
+        if not (math.isfinite(self.excess_delay_mean) and self.excess_delay_mean > 0):
+            raise ValueError(f"FragmentModel: excess_delay_mean {self.excess_delay_mean} must be > 0")
+        if self.rate > 0 and (self.toa_range is None or self.toa_range[1] <= self.toa_range[0]):
+            raise ValueError(f"FragmentModel: rate {self.rate} needs a TOA range, got {self.toa_range}")
+
+    @property
+    def volume(self) -> float:
+        return _clutter_box(self.toa_range)
+
+    def log_intensity(
+        self, size: ArrayLike, excess_delay: ArrayLike, variant: Variant = "all-paths"
+    ) -> Array:
+        """log c_f(Z) of clusters of sizes ``size`` whose later paths' excess delays sum to
+        ``excess_delay`` [m] (class docstring); -inf for one-path clusters and without fragments."""
+        n = np.asarray(size)
+        if self.rate == 0:
+            return np.full(n.shape, -math.inf)
+        log_c = np.full(n.shape, math.log(self.rate / self.volume))
+        if variant == "all-paths":
+            extra = n - FRAGMENT_MIN_PATHS
+            if self.geometric_p < 1.0:
+                log_size = math.log(self.geometric_p) + extra * math.log1p(-self.geometric_p)
+            else:
+                log_size = np.where(extra == 0, 0.0, -math.inf)
+            later = n - 1
+            log_c = (
+                log_c
+                + log_size
+                - np.asarray(excess_delay, dtype=float) / self.excess_delay_mean
+                - later * math.log(self.excess_delay_mean)
+            )
+        return np.where(n >= FRAGMENT_MIN_PATHS, log_c, -math.inf)
+
+    def sample(self, rng: np.random.Generator) -> list[Array]:
+        """One step's fragments, each (L, 5) sorted by TOA: the first path uniform in the box,
+        L − 2 ~ Geo(p_f), the later paths τ^0 + Exp(μ_e) in delay and uniform in angle (the
+        model leaves their angles free).  No draw at all without fragments."""
+        if self.rate == 0 or self.toa_range is None:
+            return []
+        out = []
+        for _ in range(int(rng.poisson(self.rate))):
+            size = FRAGMENT_MIN_PATHS + int(rng.geometric(self.geometric_p)) - 1
+            paths = _uniform_paths(self.toa_range, rng, size)
+            paths[1:, 0] = paths[0, 0] + rng.exponential(self.excess_delay_mean, size - 1)
+            out.append(paths[np.argsort(paths[:, 0], kind="stable")])
+        return out
+
+    def to_table(self) -> dict[str, object]:
+        """The model as the fields of a ``[likelihood.fragments]`` TOML table."""
+        out: dict[str, object] = {
+            "rate": self.rate,
+            "geometric_p": self.geometric_p,
+            "excess_delay_mean": self.excess_delay_mean,
+        }
+        if self.toa_range is not None:
+            out["toa_range"] = list(self.toa_range)
+        return out
+
+
 @dataclass(frozen=True)
 class LikelihoodModel:
-    """The likelihood table: one :class:`TypeLikelihood` per landmark type."""
+    """The likelihood table: one :class:`TypeLikelihood` per landmark type, and the receiver's
+    fragments (:class:`FragmentModel`; none by default, as in the paper)."""
 
     rows: Mapping[str, TypeLikelihood] = field(default_factory=dict)
+    fragments: FragmentModel = field(default_factory=FragmentModel)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "rows", MappingProxyType(dict(self.rows)))
@@ -147,7 +270,11 @@ class LikelihoodModel:
 
     def with_rows(self, rows: Mapping[str, TypeLikelihood]) -> LikelihoodModel:
         """A copy with some rows replaced."""
-        return LikelihoodModel({**self.rows, **rows})
+        return LikelihoodModel({**self.rows, **rows}, self.fragments)
+
+    def with_fragments(self, fragments: FragmentModel) -> LikelihoodModel:
+        """A copy with another fragment model."""
+        return LikelihoodModel(self.rows, fragments)
 
     def with_fields(self, landmark_type: str, **fields: object) -> LikelihoodModel:
         """A copy with some fields of one row replaced."""
@@ -159,10 +286,14 @@ class LikelihoodModel:
         return tuple(t for t in ("SM", "MR", "VR") if t in self.rows)
 
     def __eq__(self, other: object) -> bool:
-        return isinstance(other, LikelihoodModel) and dict(self.rows) == dict(other.rows)
+        return (
+            isinstance(other, LikelihoodModel)
+            and dict(self.rows) == dict(other.rows)
+            and self.fragments == other.fragments
+        )
 
     def __hash__(self) -> int:
-        return hash(tuple(sorted(self.rows.items())))
+        return hash((tuple(sorted(self.rows.items())), self.fragments))
 
 
 #: Table I of the paper, plus the SP row of docs/likelihood.md §Default rows (the authors' kim2020
@@ -197,9 +328,7 @@ class ClutterModel:
 
     @property
     def volume(self) -> float:
-        if self.toa_range is None:
-            return math.nan
-        return (self.toa_range[1] - self.toa_range[0]) * (2 * math.pi) ** 2 * math.pi**2
+        return _clutter_box(self.toa_range)
 
     @property
     def log_intensity(self) -> float:
@@ -211,9 +340,7 @@ class ClutterModel:
         n = int(rng.poisson(self.rate))
         if n == 0 or self.toa_range is None:
             return np.empty((0, 5))
-        low = [self.toa_range[0], -math.pi, -math.pi / 2, -math.pi, -math.pi / 2]
-        high = [self.toa_range[1], math.pi, math.pi / 2, math.pi, math.pi / 2]
-        return rng.uniform(low, high, size=(n, 5))
+        return _uniform_paths(self.toa_range, rng, n)
 
 
 def landmark_log_likelihood(
@@ -257,10 +384,21 @@ def landmark_log_likelihood(
     return log_l
 
 
-def clutter_log_likelihood(paths: ArrayLike, clutter: ClutterModel, variant: Variant = "all-paths") -> float:
-    """log c(Z): log c(z0) for a one-path cluster, -inf for a larger one (all-paths);
-    log c(z0) for every cluster in the specular variant."""
-    size = len(np.asarray(paths))
-    if variant == "all-paths" and size != 1:
-        return -math.inf
-    return clutter.log_intensity
+def excess_delay(paths: ArrayLike) -> float:
+    """Σ_{l≥1} (τ^l − τ^0) of a cluster sorted by TOA [m]."""
+    z = np.asarray(paths, dtype=float).reshape(-1, 5)
+    return float(np.sum(z[1:, 0] - z[0, 0]))
+
+
+def clutter_log_likelihood(
+    paths: ArrayLike, clutter: ClutterModel, fragments: FragmentModel, variant: Variant = "all-paths"
+) -> float:
+    """log c(Z), the intensity of false clusters at Z: clutter's c(z0) for a one-path cluster
+    (for every cluster in the specular variant), plus the fragments' c_f(Z) for a cluster of two
+    paths or more (:class:`FragmentModel`)."""
+    z = np.asarray(paths, dtype=float).reshape(-1, 5)
+    size = len(z)
+    log_c = clutter.log_intensity if variant == "specular" or size == 1 else -math.inf
+    if size < FRAGMENT_MIN_PATHS:
+        return log_c
+    return float(np.logaddexp(log_c, fragments.log_intensity(size, excess_delay(z), variant)))

@@ -12,7 +12,15 @@ The same tables appear in a scenario and in a standalone ``slam5g-likelihood/1``
     diffuse_mean = 0.435
     diffuse_std = 0.3
 
-A table may give only some fields of a row; the others keep Table I's values.  A table that
+A table may give only some fields of a row; the others keep Table I's values.  The receiver's
+fragments, false clusters of several paths (docs/likelihood.md §Fragments), have a row of their
+own; without it there are none, as in the paper::
+
+    [likelihood.fragments]
+    rate = 0.73                     # per step
+    geometric_p = 0.12              # |Z| - 2 ~ Geo(p)
+    excess_delay_mean = 14.0        # [m], each later path's τ - τ⁰ ~ Exp(mean)
+    toa_range = [150.0, 420.0]      # the first path's box [m]  A table that
 ``slam5g calibrate`` wrote also says where it came from (docs/calibration.md §Provenance)::
 
     [calibration]
@@ -37,19 +45,24 @@ from slam5g.model.channel import CHANNEL_FIELDS
 from slam5g.model.documents import load_toml
 from slam5g.model.environment import LANDMARK_TYPES
 from slam5g.model.fields import Place, entry, format_field, integer, number, table, text, vector
-from slam5g.model.likelihood import TABLE_I, LikelihoodModel, TypeLikelihood
+from slam5g.model.likelihood import TABLE_I, FragmentModel, LikelihoodModel, TypeLikelihood
 from slam5g.model.limits import (
+    MAX_CLUTTER_RATE,
     MAX_DELAY_SPREAD,
     MAX_MIN_PATHS,
     MIN_CHANNEL_STD,
     MIN_DIFFUSE_STD,
     MIN_GEOMETRIC_P,
     bounded,
+    toa_range,
 )
 
 LIKELIHOOD_FORMAT = "slam5g-likelihood/1"
 ROW_FIELDS = ("min_paths", "geometric_p", "first_path_bias", "first_path_std", "diffuse_mean", "diffuse_std")
 _DIFFUSE_FIELDS = ("diffuse_mean", "diffuse_std")
+#: The ``[likelihood.fragments]`` row (:class:`~slam5g.model.likelihood.FragmentModel`).
+FRAGMENTS = "fragments"
+FRAGMENT_FIELDS = ("rate", "geometric_p", "excess_delay_mean", "toa_range")
 
 
 def _bounded_channel(values: Any, place: Place) -> None:
@@ -110,16 +123,42 @@ def parse_row(value: Any, place: Place, landmark_type: str, base: TypeLikelihood
     return TypeLikelihood(**merged)
 
 
+def parse_fragments(value: Any, place: Place, base: FragmentModel) -> FragmentModel:
+    """The ``[likelihood.fragments]`` table merged over ``base``, validated."""
+    data = table(value, place, FRAGMENT_FIELDS)
+    rate = base.rate
+    if "rate" in data:
+        rate = number(data["rate"], place.at("rate"), low=0, high=MAX_CLUTTER_RATE)
+    p = base.geometric_p
+    if "geometric_p" in data:
+        p = number(data["geometric_p"], place.at("geometric_p"), low=MIN_GEOMETRIC_P, high=1)
+    mean = base.excess_delay_mean
+    if "excess_delay_mean" in data:
+        where = place.at("excess_delay_mean")
+        mean = number(data["excess_delay_mean"], where, low=MIN_DIFFUSE_STD, high=MAX_DELAY_SPREAD)
+    box = toa_range(data["toa_range"], place.at("toa_range")) if "toa_range" in data else base.toa_range
+    if rate > 0 and box is None:
+        place.at("toa_range").fail(None, "a TOA range [min, max] when rate > 0")
+    return FragmentModel(rate, p, mean, box)
+
+
 def parse_likelihood_tables(value: Any, place: Place, base: LikelihoodModel = TABLE_I) -> LikelihoodModel:
-    """The ``likelihood`` table (type -> row) merged over ``base``."""
-    data = table(value, place, LANDMARK_TYPES)
-    rows = {t: parse_row(row, place.at(t), t, base[t]) for t, row in data.items()}
-    return base.with_rows(rows)
+    """The ``likelihood`` table (type -> row, and the fragments' row) merged over ``base``."""
+    data = table(value, place, (*LANDMARK_TYPES, FRAGMENTS))
+    rows = {t: parse_row(row, place.at(t), t, base[t]) for t, row in data.items() if t != FRAGMENTS}
+    model = base.with_rows(rows)
+    if FRAGMENTS in data:
+        model = model.with_fragments(parse_fragments(data[FRAGMENTS], place.at(FRAGMENTS), base.fragments))
+    return model
 
 
 def overrides_to_tables(model: LikelihoodModel, base: LikelihoodModel = TABLE_I) -> dict[str, dict[str, Any]]:
-    """The rows of ``model`` that differ from ``base``, as TOML tables."""
-    return {t: row.to_table() for t, row in model.rows.items() if base.rows.get(t) != row}
+    """The rows of ``model`` that differ from ``base`` (and its fragments, where they differ), as
+    TOML tables."""
+    out = {t: row.to_table() for t, row in model.rows.items() if base.rows.get(t) != row}
+    if model.fragments != base.fragments:
+        out[FRAGMENTS] = model.fragments.to_table()
+    return out
 
 
 PROVENANCE_FIELDS = ("scenario", "channel", "seeds", "positions", "phy", "report", "version", "estimate")

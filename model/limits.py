@@ -112,3 +112,13 @@ def distinct(points: list[Array], place: Place, field: str, what: str) -> None:
         a, b = sorted((int(i), int(j)))
         expected = f"a {what} at least {MIN_LANDMARK_SEPARATION:g} m from {what} {a} (the same one twice)"
         place.at(b).at(field).fail(p[b].tolist(), expected)
+
+
+def toa_range(value: Any, place: Place) -> tuple[float, float]:
+    """A clutter box's TOA range [min, max] with max > min [m], validated."""
+    low, high = vector(value, place, 2)
+    if high <= low:
+        place.fail(value, "[min, max] with max > min")
+    if max(abs(low), abs(high)) > MAX_TOA:
+        place.fail(value, f"[min, max] within ±{MAX_TOA:g} m")
+    return (float(low), float(high))

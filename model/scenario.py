@@ -69,7 +69,6 @@ from slam5g.model.estimator import (
     in_step_ranges,
     parse_fields,
     step_ranges,
-    toa_range,
 )
 from slam5g.model.fields import (
     Place,
@@ -100,6 +99,7 @@ from slam5g.model.limits import (
     position,
     state,
     state_std,
+    toa_range,
 )
 from slam5g.model.toml_writer import dumps
 from slam5g.model.vehicle import ESTIMATED, ESTIMATED_FIELDS, SPEED, TURN_RATE, Z

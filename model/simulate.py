@@ -13,9 +13,11 @@ Per step and per visible source detected with probability p_D:
    sigma_s doubles after every 20 failed redraws of that path;
 4. paths sorted by TOA.
 
-Clutter adds Poisson(rate) one-path clusters uniform in the clutter box; the clusters of a step are
-shuffled.  Because x̂(h_SP(q)) = q exactly and y lies on the surface, d̂ of every diffuse path is
-exactly the drawn d.
+Clutter adds Poisson(rate) one-path clusters uniform in the clutter box, and the likelihood
+table's fragments (none unless it has a ``fragments`` row) their Poisson(λ_f) clusters of several
+paths (:meth:`~slam5g.model.likelihood.FragmentModel.sample`), both labelled ``clutter``; the
+clusters of a step are shuffled.  Because x̂(h_SP(q)) = q exactly and y lies on the surface, d̂
+of every diffuse path is exactly the drawn d.
 """
 
 from __future__ import annotations
@@ -226,6 +228,7 @@ def simulate_step(
             paths = _landmark_cluster(kind, landmark, state, scenario, params, rng)
             clusters.append(Cluster(paths, f"{kind}:{j}"))
     clusters += [Cluster(z[None, :], "clutter") for z in sensor.clutter.sample(rng)]
+    clusters += [Cluster(z, "clutter") for z in scenario.likelihood.fragments.sample(rng)]
     order = rng.permutation(len(clusters))
     return Step(k, tuple(clusters[i] for i in order))
 

@@ -358,7 +358,8 @@ def describe_file(path: str) -> str:
         if made is not None:
             radio = f", radio {made.phy}" if made.phy else ""
             origin = f", calibrated on {made.scenario!r} ({made.channel} channel{radio}, seeds {made.seeds})"
-        return f"{path}: valid {kind}: rows {', '.join(model.rows)}{origin}"
+        fragments = f", fragments {model.fragments.rate:g} a step" if model.fragments.rate > 0 else ""
+        return f"{path}: valid {kind}: rows {', '.join(model.rows)}{fragments}{origin}"
     if kind == RESULT_FORMAT:
         r = parse_result(data, path)
         return f"{path}: valid {kind}: {r.backend}, {r.likelihood}, {len(r.steps)} steps"

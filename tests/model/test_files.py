@@ -8,9 +8,15 @@ import numpy as np
 import pytest
 
 from slam5g.model.environment import Scatterer
-from slam5g.model.fields import FormatError
-from slam5g.model.likelihood import TABLE_I
-from slam5g.model.likelihood_file import parse_likelihood, parse_likelihood_file, read_likelihood
+from slam5g.model.fields import FormatError, Place
+from slam5g.model.likelihood import TABLE_I, FragmentModel
+from slam5g.model.likelihood_file import (
+    overrides_to_tables,
+    parse_likelihood,
+    parse_likelihood_file,
+    parse_likelihood_tables,
+    read_likelihood,
+)
 from slam5g.model.measurements import (
     measurements_to_dict,
     parse_measurements,
@@ -287,6 +293,53 @@ def test_likelihood_document_errors():
     assert "likelihood, SM, diffuse_mean: found None, expected a value" in _error(
         parse_likelihood, doc, "l.toml"
     )
+
+
+def test_fragments_row_round_trip(tmp_path):
+    """A ``[likelihood.fragments]`` row is read over the default (none), written back by
+    overrides_to_tables only when it differs, and carried by a scenario's likelihood into its
+    estimator configuration."""
+    fragments = {"rate": 0.7, "geometric_p": 0.2, "excess_delay_mean": 12.0, "toa_range": [150.0, 450.0]}
+    doc = {"format": "slam5g-likelihood/1", "likelihood": {"fragments": fragments}}
+    model = parse_likelihood(doc, "l.toml")
+    assert model.fragments == FragmentModel(0.7, 0.2, 12.0, (150.0, 450.0))
+    assert dict(model.rows) == dict(TABLE_I.rows) and model != TABLE_I
+    assert overrides_to_tables(model) == {"fragments": fragments}
+    assert overrides_to_tables(TABLE_I) == {}
+    assert parse_likelihood({**doc, "likelihood": overrides_to_tables(model)}, "l.toml") == model
+    partial = parse_likelihood_tables({"fragments": {"geometric_p": 0.5}}, Place("s"), model)
+    assert partial.fragments == FragmentModel(0.7, 0.5, 12.0, (150.0, 450.0))
+    scenario = _scenario_doc()
+    scenario["likelihood"] = {"fragments": fragments}
+    assert parse_scenario(scenario, "s.toml").estimator.likelihood.fragments == model.fragments
+
+
+@pytest.mark.parametrize(
+    ("fragments", "message"),
+    [
+        (
+            {"rate": 0.5},
+            "toa_range: found None, expected a TOA range [min, max] when rate > 0",
+        ),
+        ({"rate": -1.0}, "rate: found -1.0, expected a finite number in [0, 100]"),
+        (
+            {"geometric_p": 2.0},
+            "geometric_p: found 2.0, expected a finite number in [0.001, 1]",
+        ),
+        (
+            {"excess_delay_mean": 0.0},
+            "excess_delay_mean: found 0.0, expected a finite number in",
+        ),
+        (
+            {"toa_range": [5.0, 1.0]},
+            "toa_range: found [5.0, 1.0], expected [min, max] with max > min",
+        ),
+        ({"size": 3}, "size: found 'size', expected no unknown field"),
+    ],
+)
+def test_fragments_row_errors(fragments, message):
+    doc = {"format": "slam5g-likelihood/1", "likelihood": {"fragments": fragments}}
+    assert f"l.toml: likelihood, fragments, {message}" in _error(parse_likelihood, doc, "l.toml")
 
 
 def test_documents_are_not_mutated_by_parsing():

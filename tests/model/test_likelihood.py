@@ -10,6 +10,7 @@ from slam5g.model.environment import incidence_point
 from slam5g.model.likelihood import (
     TABLE_I,
     ClutterModel,
+    FragmentModel,
     TypeLikelihood,
     clutter_log_likelihood,
     landmark_log_likelihood,
@@ -94,9 +95,9 @@ def test_clutter_intensity():
     assert clutter.volume == pytest.approx(600 * 4 * np.pi**4)
     assert clutter.log_intensity == pytest.approx(-math.log(600 * 4 * np.pi**4))
     one, two = np.zeros((1, 5)), np.zeros((2, 5))
-    assert clutter_log_likelihood(one, clutter, "all-paths") == clutter.log_intensity
-    assert clutter_log_likelihood(two, clutter, "all-paths") == -np.inf
-    assert clutter_log_likelihood(two, clutter, "specular") == clutter.log_intensity
+    assert clutter_log_likelihood(one, clutter, FragmentModel(), "all-paths") == clutter.log_intensity
+    assert clutter_log_likelihood(two, clutter, FragmentModel(), "all-paths") == -np.inf
+    assert clutter_log_likelihood(two, clutter, FragmentModel(), "specular") == clutter.log_intensity
     assert ClutterModel().log_intensity == -np.inf
 
 
@@ -116,3 +117,76 @@ def test_invalid_rows_are_rejected():
         TypeLikelihood(1, 1.0, (0.0,) * 5, (0.1, 0, 0.1, 0.1, 0.1))
     with pytest.raises(ValueError, match="TOA range"):
         ClutterModel(1.0)
+
+
+FRAGMENTS = FragmentModel(rate=0.7, geometric_p=0.2, excess_delay_mean=12.0, toa_range=(150.0, 450.0))
+
+
+def test_fragment_intensity_by_hand():
+    """c_f(Z) = λ_f / V_f · p_f (1 - p_f)^(|Z| - 2) · Π (1/μ_e) exp(-(τ^l - τ^0)/μ_e), written out
+    for a 4-path cluster, beside clutter's c(z0) in both variants."""
+    paths = np.zeros((4, 5))
+    paths[:, 0] = [200.0, 203.0, 210.5, 231.0]
+    volume = 300.0 * 4 * math.pi**4
+    expected = (
+        math.log(0.7 / volume)
+        + math.log(0.2)
+        + 2 * math.log(0.8)
+        + sum(-(t - 200.0) / 12.0 - math.log(12.0) for t in (203.0, 210.5, 231.0))
+    )
+    assert FRAGMENTS.volume == pytest.approx(volume)
+    assert clutter_log_likelihood(paths, ClutterModel(), FRAGMENTS) == pytest.approx(expected, rel=1e-12)
+    clutter = ClutterModel(2.0, (0.0, 600.0))
+    both = np.logaddexp(clutter.log_intensity, math.log(0.7 / volume))
+    assert clutter_log_likelihood(paths, clutter, FRAGMENTS, "specular") == pytest.approx(both, rel=1e-12)
+    # one-path clusters are clutter's alone; no fragments, no intensity
+    assert clutter_log_likelihood(paths[:1], clutter, FRAGMENTS) == clutter.log_intensity
+    assert clutter_log_likelihood(paths, clutter, FragmentModel()) == -np.inf
+    sizes, excess = np.array([1, 2, 3]), np.array([0.0, 1.0, 5.0])
+    log_c = FRAGMENTS.log_intensity(sizes, excess)
+    assert log_c[0] == -np.inf and np.all(np.isfinite(log_c[1:]))
+
+
+def test_fragment_intensity_is_a_density_over_sizes_and_delays():
+    """Σ_|Z| ∫ c_f = λ_f over the first path's box and the L - 1 excess delays: c_f depends on the
+    delays through their sum E only, and the orthant's slices of constant E have measure
+    E^(L-2) / (L-2)!, so ∫ c_f = V_f Σ_L ∫_0^∞ c_f(L, E) E^(L-2) / (L-2)! dE (midpoint rule)."""
+    de = 0.01
+    e = np.arange(0.0, 3000.0, de) + de / 2
+    total = 0.0
+    for size in range(2, 80):
+        log_measure = (size - 2) * np.log(e) - math.lgamma(size - 1)
+        log_c = FRAGMENTS.log_intensity(np.full(e.shape, size), e)
+        total += float(np.sum(np.exp(log_c + log_measure)) * de) * FRAGMENTS.volume
+    assert total == pytest.approx(FRAGMENTS.rate * (1 - 0.8**78), rel=1e-4)
+
+
+def test_fragment_sampler_matches_its_laws():
+    """Sizes, excess delays and first-path TOAs of many sampled fragments against the laws the
+    intensity claims (fixed seed; KS and χ² tests, and the Poisson count)."""
+    rng = np.random.default_rng(7)
+    steps = [FRAGMENTS.sample(rng) for _ in range(4000)]
+    counts = np.array([len(s) for s in steps])
+    assert counts.mean() == pytest.approx(0.7, abs=3 * math.sqrt(0.7 / 4000))
+    fragments = [f for s in steps for f in s]
+    sizes = np.array([len(f) for f in fragments])
+    assert sizes.min() == 2
+    observed = np.bincount(np.minimum(sizes - 2, 10), minlength=11)
+    law = 0.2 * 0.8 ** np.arange(10)
+    expected = len(sizes) * np.append(law, 1 - law.sum())
+    assert stats.chisquare(observed, expected).pvalue > 0.01
+    assert np.all([np.all(np.diff(f[:, 0]) >= 0) for f in fragments])
+    excess = np.concatenate([f[1:, 0] - f[0, 0] for f in fragments])
+    assert stats.kstest(excess, stats.expon(scale=12.0).cdf).pvalue > 0.01
+    first = np.array([f[0, 0] for f in fragments])
+    assert stats.kstest(first, stats.uniform(150.0, 300.0).cdf).pvalue > 0.01
+    assert FragmentModel().sample(rng) == []
+
+
+def test_fragment_model_refuses_nonsense():
+    with pytest.raises(ValueError, match="needs a TOA range"):
+        FragmentModel(rate=1.0)
+    with pytest.raises(ValueError, match="geometric_p"):
+        FragmentModel(geometric_p=0.0)
+    with pytest.raises(ValueError, match="excess_delay_mean"):
+        FragmentModel(excess_delay_mean=0.0)
