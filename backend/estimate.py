@@ -41,6 +41,9 @@ class StepEstimate:
     vehicle_cov : (4, 4) covariance of [x, y, heading, clock_bias].
     map : the map estimate.
     time_s : wall time of the estimator's work for the step [s].
+    clutter_only : the step's clusters that only a false cluster (clutter or a fragment) could
+        explain (:class:`~slam5g.frontend.pmbm.UpdateStats`); recorded by the known-vehicle map
+        filter, None elsewhere and in result files.
     """
 
     k: int
@@ -48,6 +51,7 @@ class StepEstimate:
     vehicle_cov: Array
     map: tuple[MapEntry, ...]
     time_s: float
+    clutter_only: float | None = None
 
 
 @dataclass(frozen=True, eq=False)

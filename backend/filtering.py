@@ -101,7 +101,10 @@ def filter_known_vehicle(
     for step in measurements.steps:
         t0 = time.perf_counter()
         entries = map_entries(pmbm.step(step.k, step_clusters(measurements, step.k), trajectory[step.k - 1]))
-        steps.append(StepEstimate(step.k, trajectory[step.k - 1], zero, entries, time.perf_counter() - t0))
+        elapsed = time.perf_counter() - t0
+        steps.append(
+            StepEstimate(step.k, trajectory[step.k - 1], zero, entries, elapsed, pmbm.last.clutter_only)
+        )
     total = time.perf_counter() - start
     final = FinalEstimate(trajectory, np.zeros((len(trajectory), 4, 4)), steps[-1].map)
     return Estimate(

@@ -17,13 +17,14 @@ modes are then relinearised at their own optima, so that the mode probabilities 
 evidences per type.  The continuous answer is the fixed-type smoother's on the hypothesis with
 the MAP types: where they are the filter's, the two are identical.
 
-Outlier mode (``outliers``): a cluster that could be clutter (one path, or any cluster in the
-specular variant) is an inlier with prior p_D and clutter with prior 1 - p_D (the PMBM's
-detection/misdetection weights: a clutter cluster means the landmark was missed), of likelihood
-c(Z).  One binary variable per cluster would make the joint discrete space 2^(clusters); they are
-set instead by their conditional mode given the continuous estimate and the MAP types (iterated
-conditional modes, docs/hybrid.md §Outliers), and the graph is re-solved without the flagged
-clusters until the flags stop changing.
+Outlier mode (``outliers``): a cluster that could be clutter (one path, any cluster in the
+specular variant, or a cluster of several paths where the likelihood table has fragments) is an
+inlier with prior p_D and clutter with prior 1 - p_D (the PMBM's detection/misdetection weights: a
+clutter cluster means the landmark was missed), of likelihood c(Z).  One binary variable per
+cluster would make the joint discrete space 2^(clusters); they are set instead by their
+conditional mode given the continuous estimate and the MAP types (iterated conditional modes,
+docs/hybrid.md §Outliers), and the graph is re-solved without the flagged clusters until the
+flags stop changing.
 """
 
 from __future__ import annotations
@@ -346,7 +347,8 @@ def flag_outliers(
         lm = values.atVector(landmark_key(landmarks[t.label]))
         for k, j in t.history:
             paths = m.steps[k - 1].clusters[j].paths
-            outlier = log_miss + clutter_log_likelihood(paths, model.clutter, g.variant)
+            false = clutter_log_likelihood(paths, model.clutter, g.likelihood.fragments, g.variant)
+            outlier = log_miss + false
             if not math.isfinite(outlier):
                 continue
             state = np.asarray(g.known_inputs, dtype=float).copy()
@@ -432,7 +434,9 @@ def impossible_sizes(model: HybridModel, hyp: Hypothesis, m: Measurements) -> se
         row = model.graph.likelihood[t.type]
         for k, j in t.history:
             paths = m.steps[k - 1].clusters[j].paths
-            clutter = clutter_log_likelihood(paths, model.clutter, model.graph.variant)
+            clutter = clutter_log_likelihood(
+                paths, model.clutter, model.graph.likelihood.fragments, model.graph.variant
+            )
             if (
                 model.graph.variant == "all-paths"
                 and math.isfinite(clutter)

@@ -209,7 +209,7 @@ def newborns(
         + math.log(params.detection_probability)
         + logsumexp(log_terms, axis=-1)
     )
-    log_c = _copies(params.log_clutter(clusters.size), n)
+    log_c = _copies(params.log_clutter(clusters), n)
     log_weight = np.logaddexp(log_c, log_rho)
     with np.errstate(invalid="ignore"):
         existence = np.where(np.isfinite(log_rho), np.exp(log_rho - log_weight), 0.0)

@@ -12,6 +12,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from slam5g.frontend.rows import RowTable
+from slam5g.frontend.sensor import StepClusters
 from slam5g.model.estimator import EstimatorConfig, in_step_ranges
 from slam5g.model.likelihood import ClutterModel, LikelihoodModel, Variant
 
@@ -152,11 +153,15 @@ class PmbmParams:
         """log π_m, uniform over ``types``."""
         return np.full(len(self.types), -math.log(len(self.types)))
 
-    def log_clutter(self, size: NDArray[np.int64]) -> NDArray[np.float64]:
-        """log c(Z) per cluster: c(z0) for one-path clusters, 0 for larger ones in the all-paths
-        variant; c(z0) for every cluster in the specular variant (docs/likelihood.md §Clutter, §Specular
-        variant)."""
+    def log_clutter(self, clusters: StepClusters) -> NDArray[np.float64]:
+        """log c(Z) per cluster of a step: clutter's c(z0) for one-path clusters (every cluster in
+        the specular variant), plus the fragments' c_f(Z) for clusters of several paths
+        (docs/likelihood.md §Clutter, §Fragments, §Specular variant)."""
+        size = clusters.size
         log_c = np.full(size.shape, self.clutter.log_intensity)
         if self.variant == "all-paths":
             log_c[size > 1] = -math.inf
-        return log_c
+        fragments = self.likelihood.fragments
+        if fragments.rate == 0:
+            return log_c
+        return np.logaddexp(log_c, fragments.log_intensity(size, clusters.excess_delay, self.variant))

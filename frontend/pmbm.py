@@ -97,11 +97,15 @@ class Landmark:
 
 @dataclass(frozen=True)
 class UpdateStats:
-    """What one update did, for diagnostics: hypotheses and Bernoullis after it."""
+    """What one update did, for diagnostics: hypotheses and Bernoullis after it, the
+    assignments it kept, and the clusters whose only explanation is a false cluster (clutter or
+    a fragment: neither the BS, nor a landmark's detection, nor a newborn can have made them),
+    per particle on average."""
 
     hypotheses: int
     bernoullis: int
     assignments: int
+    clutter_only: float = 0.0
 
 
 class PmbmFilter:
@@ -238,6 +242,7 @@ class PmbmFilter:
             sum(len(h.log_weight) for h in self.hypotheses),
             len(self.bernoullis),
             len(single.particle) + sum(len(g.log_weight) for g in general.values()),
+            _clutter_only(bs_log, det.log_weight, store.particle, born),
         )
         return log_likelihood
 
@@ -617,6 +622,16 @@ def _rows_of(keys: Index, table: Index, existence: Array, min_existence: float) 
     return np.where(alive, rows, -1)
 
 
+def _clutter_only(bs_log: Array, det_log: Array, particle: Index, born: Newborns) -> float:
+    """The mean number per particle of clusters that only a false cluster explains (UpdateStats):
+    BS weight 0, no landmark's detection weight above 0, newborn existence 0, and a finite weight
+    of the new-or-false option (bs_log, born (N, J); det_log (T, J) of rows of ``particle``)."""
+    detected = np.zeros(bs_log.shape, bool)
+    np.logical_or.at(detected, particle, np.isfinite(det_log))
+    only = ~np.isfinite(bs_log) & ~detected & (born.existence == 0) & np.isfinite(born.log_weight)
+    return float(only.sum() / len(bs_log))
+
+
 def _unexplained(params: PmbmParams, k: int, clusters: StepClusters, state: Array, j: int, rows: int) -> str:
     """What cannot explain cluster j of step k at ``state`` (every option's weight is 0): the
     BS, the landmarks, clutter and a newborn, with the factor that is 0 for each type."""
@@ -643,8 +658,9 @@ def _unexplained(params: PmbmParams, k: int, clusters: StepClusters, state: Arra
         ]
         why.append(f"{kind}: {', '.join(zero) or 'underflows'}")
     clutter = ""
-    if params.log_clutter(clusters.size[j : j + 1])[0] == -math.inf:
-        clutter = f"not clutter ({'it has several paths' if size > 1 else 'the clutter rate is 0'})"
+    if params.log_clutter(clusters)[j] == -math.inf:
+        no_fragments = "it has several paths and the likelihood table has no fragments"
+        clutter = f"not clutter ({no_fragments if size > 1 else 'the clutter rate is 0'})"
     parts = [f"not the BS ({bs})", f"none of the {rows} landmarks' detections" if rows else "", clutter]
     return (
         f"cluster {j} ({size} paths, first TOA {clusters.first[j, 0]:.2f} m) is "

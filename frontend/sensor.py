@@ -75,6 +75,13 @@ class StepClusters:
     def count(self) -> int:
         return len(self.first)
 
+    @property
+    def excess_delay(self) -> Array:
+        """(J,) Σ_{l≥1} (τ^l − τ^0) per cluster [m], the later paths' delays after the first."""
+        owner = np.repeat(np.arange(self.count), self.size - 1)
+        excess = self.diffuse[:, 0] - self.first[owner, 0]
+        return np.bincount(owner, weights=excess, minlength=self.count)
+
     def scatter_points(self, states: Array, bs: Array, threads: int = 1) -> Array:
         """The scatter point x̂(z^l, s) of every diffuse path of the step at every state (N, 7)
         -> (N, P, 3) (:func:`slam5g.model.inverse.scatter_position`), in blocks of

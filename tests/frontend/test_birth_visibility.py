@@ -13,7 +13,7 @@ from slam5g.frontend.params import PmbmParams
 from slam5g.frontend.pmbm import FilterError, PmbmFilter
 from slam5g.frontend.sensor import StepClusters
 from slam5g.model.channel import los_channel, surface_channel
-from slam5g.model.likelihood import TABLE_I, ClutterModel
+from slam5g.model.likelihood import TABLE_I, ClutterModel, FragmentModel
 
 CLUTTER = ClutterModel(1.0, (0.0, 600.0))
 C = 1.0 / (600 * 4 * np.pi**4)  # clutter intensity
@@ -22,8 +22,8 @@ SM_VA = np.array([200.0, 0, 40])  # wall x = 100
 LOS = float(np.linalg.norm(STATE[0:3] - BS))
 
 
-def run_one(clusters, variant="all-paths"):
-    f = PmbmFilter(PmbmParams(tuple(BS), TABLE_I, CLUTTER, 0.9, variant=variant))
+def run_one(clusters, variant="all-paths", likelihood=TABLE_I):
+    f = PmbmFilter(PmbmParams(tuple(BS), likelihood, CLUTTER, 0.9, variant=variant))
     f.predict()
     return f, f.update(1, StepClusters.from_paths(clusters), STATE[None])
 
@@ -90,6 +90,22 @@ def test_the_error_names_the_cluster_and_what_cannot_explain_it():
     message = str(e.value)
     assert message.startswith("step 1: no association of its 1 clusters is possible (sizes [2]): cluster 0 ")
     assert "(2 paths, first TOA" in message and "not the BS (the BS row has 1 path)" in message
-    assert "not clutter (it has several paths)" in message
+    assert "not clutter (it has several paths and the likelihood table has no fragments)" in message
     assert "(SM: its VA is at the BS, |Z| = 2 impossible; MR: its VA is at the BS; VR:" in message
     assert len(message.splitlines()) == 1
+
+
+def test_fragments_explain_the_cluster_nothing_else_can():
+    """The same LOS cluster with a fragment row: the run goes on, the cluster is a fragment (no
+    landmark), and the step's likelihood is (1 - p_D) c_f(Z), BS missed, computed by hand."""
+    z, _, _ = los_channel(STATE, BS)
+    cluster = np.vstack([z, z + [2.0, 0, 0.05, 0, -0.05]])
+    fragments = FragmentModel(rate=0.5, geometric_p=0.3, excess_delay_mean=8.0, toa_range=(0.0, 600.0))
+    f, log_l = run_one([cluster], likelihood=TABLE_I.with_fragments(fragments))
+    log_cf = math.log(0.5 / (600 * 4 * math.pi**4)) + math.log(0.3) - 2.0 / 8.0 - math.log(8.0)
+    assert log_l[0] == pytest.approx(math.log(0.1) + log_cf, rel=1e-12)
+    assert f.landmarks() == [] and f.last.clutter_only == 1.0
+    g, _ = run_one(
+        [cluster, shortened(surface_channel(SM_VA, STATE, BS)[0], 50.0)], likelihood=f.params.likelihood
+    )
+    assert g.last.clutter_only == 1.0  # the SM path has a newborn

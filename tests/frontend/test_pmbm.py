@@ -14,7 +14,7 @@ from slam5g.frontend.sensor import StepClusters
 from slam5g.frontend.update import detect, detection_probabilities
 from slam5g.model.channel import los_channel, surface_channel
 from slam5g.model.inverse import virtual_anchor_from_path
-from slam5g.model.likelihood import TABLE_I, ClutterModel
+from slam5g.model.likelihood import TABLE_I, ClutterModel, FragmentModel
 from slam5g.model.simulate import diffuse_paths
 
 CLUTTER = ClutterModel(1.0, (0.0, 600.0))
@@ -24,8 +24,8 @@ SM_VA = np.array([200.0, 0, 40])  # wall x = 100
 MR_VA = np.array([0.0, 200, 40])  # wall y = 100
 
 
-def params(variant="all-paths", **kw):
-    return PmbmParams(tuple(BS), TABLE_I, CLUTTER, 0.9, variant=variant, **kw)
+def params(variant="all-paths", likelihood=TABLE_I, **kw):
+    return PmbmParams(tuple(BS), likelihood, CLUTTER, 0.9, variant=variant, **kw)
 
 
 def first_path(kind, va, state=STATE):
@@ -99,6 +99,45 @@ def test_all_paths_multipath_newborn_is_mapped_at_once(rng):
     np.testing.assert_allclose(f.bernoullis.type_weights[row], [0, 1, 0])  # 3 paths: only MR
     (lm,) = f.landmarks()
     assert lm.type == "MR" and np.linalg.norm(np.array(lm.position) - MR_VA) < 1.0
+
+
+FRAGMENTS = FragmentModel(rate=0.7, geometric_p=0.2, excess_delay_mean=12.0, toa_range=(100.0, 400.0))
+
+
+def test_a_multipath_newborn_needs_confirmation_where_fragments_exist(rng):
+    """With fragments a 5-path cluster's newborn has r = ρ_U / (c_f(Z) + ρ_U) < 1: ρ_U read off
+    the run without fragments (its likelihood is (1 - p_D) ρ_U, r = 1), c_f(Z) by hand; the
+    newborn's types and Gaussian are those without fragments."""
+    paths = mr_cluster(5, rng, "VR")
+    plain, with_fragments = (
+        PmbmFilter(params()),
+        PmbmFilter(params(likelihood=TABLE_I.with_fragments(FRAGMENTS))),
+    )
+    log_rho = float(run_one(plain, [paths])[0]) - math.log(0.1)
+    log_l = float(run_one(with_fragments, [paths])[0])
+    excess = float(np.sum(paths[1:, 0] - paths[0, 0]))
+    log_cf = math.log(0.7 / (300 * 4 * math.pi**4)) + math.log(0.2) + 3 * math.log(0.8)
+    log_cf += -excess / 12.0 - 4 * math.log(12.0)
+    assert log_l == pytest.approx(math.log(0.1) + np.logaddexp(log_cf, log_rho), rel=1e-12)
+    (row,) = only_bernoullis(with_fragments)
+    (plain_row,) = only_bernoullis(plain)
+    r = 1.0 / (1.0 + math.exp(log_cf - log_rho))
+    assert with_fragments.bernoullis.existence[row] == pytest.approx(r, rel=1e-9)
+    assert 0.0 < r < 1.0 and plain.bernoullis.existence[plain_row] == 1.0
+    np.testing.assert_array_equal(
+        with_fragments.bernoullis.type_weights[row], plain.bernoullis.type_weights[plain_row]
+    )
+    np.testing.assert_array_equal(with_fragments.bernoullis.mean[row], plain.bernoullis.mean[plain_row])
+
+
+def test_fragments_of_rate_zero_change_nothing(rng):
+    """A fragment row of rate 0 (whatever its other fields) is the paper's model, bit for bit."""
+    paths = [mr_cluster(5, rng, "VR"), first_path("SM", SM_VA), mr_cluster(3, rng)]
+    idle = TABLE_I.with_fragments(FragmentModel(0.0, 0.3, 5.0, (0.0, 10.0)))
+    a, b = PmbmFilter(params()), PmbmFilter(params(likelihood=idle))
+    assert run_one(a, paths)[0] == run_one(b, paths)[0]
+    np.testing.assert_array_equal(a.bernoullis.existence, b.bernoullis.existence)
+    np.testing.assert_array_equal(a.bernoullis.mean, b.bernoullis.mean)
 
 
 def test_all_paths_type_weights_by_hand(rng):
