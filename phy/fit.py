@@ -17,6 +17,13 @@ Per type m, from the records of :mod:`slam5g.phy.statistics`:
   level);
 - **detection**: p_D = detected / visible source-steps.
 
+The fragments (false clusters of two paths or more, docs/likelihood.md §Fragments), from F of
+them over K steps: the rate λ̂_f = F / K (standard error √F / K); |Z| − 2 ~ Geo(p) with the
+maximum-likelihood p̂ = 1 / (1 + x̄) and the χ² above; the excess delays' exponential mean
+μ̂_e = their mean (the maximum-likelihood estimate) with the Kolmogorov–Smirnov distance to it;
+the first path's TOA box [min − w/(F − 1), max + w/(F − 1)], w = max − min, the unbiased
+estimate of a uniform law's ends (± μ̂_e around the one TOA when F = 1 or w = 0).
+
 Consecutive steps of a run are correlated, so intervals come from a bootstrap that resamples
 whole runs (seeds) with replacement: the percentile interval of each quantity over the
 resamples.
@@ -33,8 +40,9 @@ import numpy as np
 import scipy.stats
 from numpy.typing import NDArray
 
-from slam5g.model.likelihood import TypeLikelihood
-from slam5g.phy.statistics import RunRecords, TypeRecords
+from slam5g.model.likelihood import FRAGMENT_MIN_PATHS, FragmentModel, TypeLikelihood
+from slam5g.model.limits import MIN_DIFFUSE_STD
+from slam5g.phy.statistics import FragmentRecords, RunRecords, TypeRecords
 
 Array = NDArray[np.float64]
 
@@ -266,6 +274,84 @@ def type_quantities(fit: TypeFit, estimate: str = "moments") -> dict[str, float]
     if fit.diffuse is not None:
         out["diffuse_mean"] = fit.diffuse.median if robust else fit.diffuse.mean
         out["diffuse_std"] = fit.diffuse.robust_std if robust else fit.diffuse.std
+    return out
+
+
+@dataclass(frozen=True)
+class FragmentFit:
+    """The fragments' fit (module docstring).
+
+    Attributes
+    ----------
+    count : fragments F; steps : K.
+    rate, rate_se : λ̂_f = F / K and √F / K.
+    geometric_p, chi2, dof, p_value : p̂ of |Z| − 2 ~ Geo(p) and its goodness of fit.
+    mean_size, maximum : the mean and the largest fragment size.
+    excess_delay_mean, ks : μ̂_e [m] and the KS distance of the excess delays to Exp(μ̂_e).
+    toa_range : the first path's box [m] (None without fragments).
+    """
+
+    count: int
+    steps: int
+    rate: float
+    rate_se: float
+    geometric_p: float
+    chi2: float
+    dof: int
+    p_value: float
+    mean_size: float
+    maximum: int
+    excess_delay_mean: float
+    ks: float
+    toa_range: tuple[float, float] | None
+
+    @property
+    def model(self) -> FragmentModel:
+        """The ``[likelihood.fragments]`` row of the fit (none without fragments)."""
+        if self.count == 0:
+            return FragmentModel()
+        return FragmentModel(self.rate, self.geometric_p, self.excess_delay_mean, self.toa_range)
+
+
+def fit_fragments(records: FragmentRecords, steps: int) -> FragmentFit:
+    """The fragments' fit of ``records`` over ``steps`` steps (module docstring)."""
+    if steps < 1:
+        raise ValueError(f"fit_fragments: {steps} steps, expected at least 1")
+    count = len(records.size)
+    if count == 0:
+        nan = math.nan
+        return FragmentFit(0, steps, 0.0, 0.0, 1.0, 0.0, 0, nan, nan, 0, nan, nan, None)
+    x = records.size - FRAGMENT_MIN_PATHS
+    p = 1.0 / (1.0 + float(x.mean()))
+    chi2, dof, p_value = _geometric_chi2(x, p)
+    mean = max(float(records.excess.mean()), MIN_DIFFUSE_STD)
+    ks = float(scipy.stats.kstest(records.excess, scipy.stats.expon(scale=mean).cdf).statistic)
+    low, high = float(records.first_toa.min()), float(records.first_toa.max())
+    margin = (high - low) / (count - 1) if count > 1 and high > low else mean
+    return FragmentFit(
+        count=count,
+        steps=steps,
+        rate=count / steps,
+        rate_se=math.sqrt(count) / steps,
+        geometric_p=p,
+        chi2=chi2,
+        dof=dof,
+        p_value=p_value,
+        mean_size=float(records.size.mean()),
+        maximum=int(records.size.max()),
+        excess_delay_mean=mean,
+        ks=ks,
+        toa_range=(low - margin, high + margin),
+    )
+
+
+def fragment_quantities(fit: FragmentFit) -> dict[str, float]:
+    """The fragment fit's quantities that get intervals (the rate always; the laws where there
+    are fragments)."""
+    out = {"rate": fit.rate}
+    if fit.count:
+        out["geometric_p"] = fit.geometric_p
+        out["excess_delay_mean"] = fit.excess_delay_mean
     return out
 
 

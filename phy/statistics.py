@@ -13,7 +13,10 @@ For each step of a run, at the true state s and with the true landmarks:
   further unmerged clusters with the same label are *splits* (to an estimator they are clutter);
 - of that cluster: the size n = |Z|, the first-path residual r = wrap_channel(z⁰ − h(x, s)) and,
   for a surface, the diffuse distance d̂ = diffuse_distance(z^l, s, v, b) of every later path;
-- clusters labelled ``clutter`` are counted.
+- clusters labelled ``clutter`` are counted;
+- every false cluster of two paths or more, a split or a clutter cluster, is a *fragment*
+  (docs/likelihood.md §Fragments): its size, its first path's TOA and its later paths' excess
+  delays τ^l − τ^0 are recorded.
 
 The records are plain arrays, so a run's records travel as JSON from a worker and many runs
 concatenate into one sample.
@@ -97,13 +100,65 @@ class TypeRecords:
 
 
 @dataclass(frozen=True, eq=False)
+class FragmentRecords:
+    """The false clusters of two paths or more (module docstring) over one or more runs.
+
+    Attributes
+    ----------
+    size : (F,) their sizes |Z|.
+    first_toa : (F,) their first paths' TOA τ^0 [m].
+    excess : (E,) the excess delays τ^l − τ^0 of every later path [m], E = Σ (|Z| − 1).
+    """
+
+    size: NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    first_toa: Array = field(default_factory=lambda: np.zeros(0))
+    excess: Array = field(default_factory=lambda: np.zeros(0))
+
+    @classmethod
+    def of(cls, clusters: Sequence[np.ndarray]) -> FragmentRecords:
+        """The records of clusters (L_i, 5), each sorted by TOA with L_i ≥ 2."""
+        return cls(
+            np.array([len(z) for z in clusters], dtype=np.int64),
+            np.array([z[0, 0] for z in clusters], dtype=float),
+            np.concatenate([z[1:, 0] - z[0, 0] for z in clusters]) if clusters else np.zeros(0),
+        )
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "size": self.size.tolist(),
+            "first_toa": self.first_toa.tolist(),
+            "excess": self.excess.tolist(),
+        }
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> FragmentRecords:
+        return cls(
+            np.asarray(data["size"], dtype=np.int64),
+            np.asarray(data["first_toa"], dtype=float),
+            np.asarray(data["excess"], dtype=float),
+        )
+
+    @classmethod
+    def concatenate(cls, parts: Sequence[FragmentRecords]) -> FragmentRecords:
+        if not parts:
+            return cls()
+        return cls(
+            np.concatenate([p.size for p in parts]),
+            np.concatenate([p.first_toa for p in parts]),
+            np.concatenate([p.excess for p in parts]),
+        )
+
+
+@dataclass(frozen=True, eq=False)
 class RunRecords:
-    """One run's records: per type, and the counts of steps, clutter clusters and splits."""
+    """One run's records: per type, the counts of steps, clutter clusters and splits, and the
+    fragments."""
 
     types: Mapping[str, TypeRecords]
     steps: int
     clutter: int
     splits: int
+    fragments: FragmentRecords = field(default_factory=FragmentRecords)
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -111,12 +166,14 @@ class RunRecords:
             "steps": self.steps,
             "clutter": self.clutter,
             "splits": self.splits,
+            "fragments": self.fragments.to_dict(),
         }
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> RunRecords:
         types = {t: TypeRecords.from_dict(data["types"][t]) for t in TYPES if t in data["types"]}
-        return cls(types, int(data["steps"]), int(data["clutter"]), int(data["splits"]))
+        fragments = FragmentRecords.from_dict(data["fragments"])
+        return cls(types, int(data["steps"]), int(data["clutter"]), int(data["splits"]), fragments)
 
     @classmethod
     def concatenate(cls, runs: Sequence[RunRecords]) -> RunRecords:
@@ -127,6 +184,7 @@ class RunRecords:
             sum(r.steps for r in runs),
             sum(r.clutter for r in runs),
             sum(r.splits for r in runs),
+            FragmentRecords.concatenate([r.fragments for r in runs]),
         )
 
 
@@ -150,7 +208,7 @@ def record_cluster(clusters: Sequence[np.ndarray]) -> int:
 
 def step_records(
     scenario: Scenario, step: Step, state: Array, pure: Sequence[bool] | None = None
-) -> tuple[dict[str, list[Any]], int, int]:
+) -> tuple[dict[str, list[Any]], int, int, list[np.ndarray]]:
     """The records of one labelled step at the true state (7,) (module docstring); ``pure`` says
     per cluster whether it is one source's (default: all are).
 
@@ -158,18 +216,20 @@ def step_records(
     -------
     per type: lists of (size, r, d̂ array) of its detected sources' clusters, and the keys
     ``"visible:TYPE"``, ``"detected:TYPE"`` and ``"merged:TYPE"`` counted; the number of
-    clutter clusters; of splits.
+    clutter clusters; of splits; the fragments' paths.
     """
     pure = [True] * len(step.clusters) if pure is None else list(pure)
     if len(pure) != len(step.clusters):
         raise ValueError(f"step {step.k}: {len(pure)} purity flags for {len(step.clusters)} clusters")
     by_label: dict[str, list[tuple[np.ndarray, bool]]] = {}
     clutter = 0
+    false: list[np.ndarray] = []
     for cluster, one_source in zip(step.clusters, pure, strict=True):
         if cluster.source is None:
             raise ValueError(f"step {step.k}: a cluster without a source label cannot be calibrated on")
         if cluster.source == "clutter":
             clutter += 1
+            false.append(cluster.paths)
         else:
             by_label.setdefault(cluster.source, []).append((cluster.paths, one_source))
     out: dict[str, list[Any]] = {}
@@ -186,7 +246,9 @@ def step_records(
         if not clusters:
             continue
         splits += len(clusters) - 1
-        z = clusters[record_cluster(clusters)]
+        chosen = record_cluster(clusters)
+        false.extend(c for i, c in enumerate(clusters) if i != chosen)
+        z = clusters[chosen]
         h, _, _ = channel(kind, x, state, scenario.bs)
         d = np.zeros(0)
         if kind in _SURFACES and len(z) > 1:
@@ -195,7 +257,7 @@ def step_records(
     if by_label:
         label = next(iter(by_label))
         raise ValueError(f"step {step.k}: a cluster labelled {label!r}, a source that is not visible then")
-    return out, clutter, splits
+    return out, clutter, splits, [z for z in false if len(z) >= 2]
 
 
 def run_records(
@@ -205,15 +267,17 @@ def run_records(
     its clusters' purity flags (:func:`step_records`)."""
     parts: dict[str, list[Any]] = {}
     n_steps = clutter = splits = 0
+    fragments: list[np.ndarray] = []
     for item in steps:
         step, state = item[0], item[1]
         pure = item[2] if len(item) > 2 else None
-        records, c, s = step_records(scenario, step, np.asarray(state, dtype=float), pure)
+        records, c, s, f = step_records(scenario, step, np.asarray(state, dtype=float), pure)
         for key, items in records.items():
             parts.setdefault(key, []).extend(items)
         n_steps += 1
         clutter += c
         splits += s
+        fragments.extend(f)
     types = {}
     for kind in TYPES:
         items = parts.get(kind, [])
@@ -225,4 +289,4 @@ def run_records(
             len(parts.get(f"detected:{kind}", [])),
             len(parts.get(f"merged:{kind}", [])),
         )
-    return RunRecords(types, n_steps, clutter, splits)
+    return RunRecords(types, n_steps, clutter, splits, FragmentRecords.of(fragments))

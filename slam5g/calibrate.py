@@ -43,7 +43,16 @@ from slam5g.model.simulate import (
     true_trajectory,
 )
 from slam5g.model.toml_writer import dumps
-from slam5g.phy.fit import TypeFit, as_plain, bootstrap_intervals, fit_type, type_quantities
+from slam5g.phy.fit import (
+    FragmentFit,
+    TypeFit,
+    as_plain,
+    bootstrap_intervals,
+    fit_fragments,
+    fit_type,
+    fragment_quantities,
+    type_quantities,
+)
 from slam5g.phy.labels import LabelParams
 from slam5g.phy.statistics import TYPES, RunRecords, run_records
 from slam5g.sweep import ERROR_FILE, TRIALS, content_identity, run_sweep
@@ -209,6 +218,7 @@ class Calibration:
     steps: int
     clutter_rate: float
     split_rate: float
+    fragments: FragmentFit
 
 
 def calibrate(
@@ -241,6 +251,8 @@ def calibrate(
             for name, v in type_quantities(fit_type(sample.types[k]), estimate).items():
                 out[f"{k}.{name}"] = v
         out["clutter_rate"] = sample.clutter / sample.steps
+        for name, v in fragment_quantities(fit_fragments(sample.fragments, sample.steps)).items():
+            out[f"fragments.{name}"] = v
         return out
 
     flat = bootstrap_intervals(runs, quantities, resamples, rng)
@@ -248,14 +260,16 @@ def calibrate(
     for key, interval in flat.items():
         kind, _, name = key.partition(".")
         intervals.setdefault(kind if name else "scene", {})[name or kind] = interval
+    fragments = fit_fragments(pooled.fragments, pooled.steps)
     return Calibration(
-        model=TABLE_I.with_rows(rows),
+        model=TABLE_I.with_rows(rows).with_fragments(fragments.model),
         fits=fits,
         intervals=intervals,
         runs=len(runs),
         steps=pooled.steps,
         clutter_rate=pooled.clutter / pooled.steps,
         split_rate=pooled.splits / pooled.steps,
+        fragments=fragments,
     )
 
 
@@ -288,6 +302,11 @@ def report_document(
             "clutter_rate": result.clutter_rate,
             "clutter_rate_interval": result.intervals.get("scene", {}).get("clutter_rate"),
             "split_rate": result.split_rate,
+            "fragments": {
+                **as_plain(result.fragments),
+                "intervals": as_plain(result.intervals.get("fragments", {})),
+                "row": result.model.fragments.to_table(),
+            },
             "types": types,
             **source,
             "surfaces": scenario_to_dict(scenario).get("surfaces", []),
@@ -299,7 +318,10 @@ def table_document(result: Calibration, provenance: Provenance) -> dict[str, Any
     """The ``slam5g-likelihood/1`` document of the fitted rows and their provenance."""
     return {
         "format": LIKELIHOOD_FORMAT,
-        "likelihood": {k: result.model[k].to_table() for k in result.fits},
+        "likelihood": {
+            **{k: result.model[k].to_table() for k in result.fits},
+            **({"fragments": result.model.fragments.to_table()} if result.fragments.count else {}),
+        },
         "calibration": provenance.to_table(),
     }
 
@@ -457,4 +479,13 @@ def summary_table(result: Calibration) -> str:
         f"clutter clusters per step {result.clutter_rate:.3g}, splits per step {result.split_rate:.3g}, "
         f"merged clusters (not fitted): {merged}"
     )
+    f, (lo, hi) = result.fragments, result.intervals.get("fragments", {}).get("rate", (math.nan, math.nan))
+    if f.toa_range is None:
+        lines.append("fragments (false clusters of >= 2 paths): none")
+    else:
+        lines.append(
+            f"fragments (false clusters of >= 2 paths) per step {f.rate:.3g} [{lo:.3g}, {hi:.3g}]: "
+            f"|Z| - 2 ~ Geo({f.geometric_p:.3g}), excess delay mean {f.excess_delay_mean:.3g} m, "
+            f"first TOA in [{f.toa_range[0]:.4g}, {f.toa_range[1]:.4g}] m"
+        )
     return "\n".join(lines)

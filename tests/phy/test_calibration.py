@@ -11,17 +11,18 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from slam5g.calibrate import CalibrationRun, calibrate, labelled_steps, scenario_types
+from slam5g.calibrate import CalibrationRun, calibrate, labelled_steps, scenario_types, table_document
 from slam5g.catalog import load_scenario
 from slam5g.cli import main
 from slam5g.model.fields import FormatError
-from slam5g.model.likelihood import TABLE_I
-from slam5g.model.likelihood_file import read_likelihood
-from slam5g.phy.fit import bootstrap_intervals, fit_diffuse, fit_first_path, fit_size
-from slam5g.phy.statistics import RunRecords, TypeRecords, run_records
+from slam5g.model.likelihood import TABLE_I, FragmentModel
+from slam5g.model.likelihood_file import Provenance, read_likelihood
+from slam5g.phy.fit import bootstrap_intervals, fit_diffuse, fit_first_path, fit_fragments, fit_size
+from slam5g.phy.statistics import FragmentRecords, RunRecords, TypeRecords, run_records
 from slam5g.sweep import TRIALS
 
 PAPER = load_scenario("paper")
+PROVENANCE = Provenance("paper", "table", "0:10", 0, None, "r.json", "0.1.0")
 
 
 def test_the_size_fit_recovers_a_geometric_and_rejects_what_is_not_one():
@@ -174,6 +175,82 @@ def test_records_count_splits_and_refuse_unlabelled_or_invisible_clusters():
     far = np.array([0.0, 150.0, 0.0, 0.0, 22.22, 0.3, 300.0])  # beyond the MR wall at y = 100
     with pytest.raises(ValueError, match="not visible then"):
         run_records(PAPER, [(replace(step, clusters=(Cluster(mr.paths, "MR:1"),)), far)])
+
+
+def test_records_keep_multipath_splits_and_clutter_as_fragments():
+    """An MR source's record (a cluster of ≥ 4 paths), a 3-path split of it, a one-path split, a
+    4-path clutter cluster and a one-path clutter cluster: the 3- and 4-path false clusters are
+    the fragments, with their sizes, first TOAs and excess delays."""
+    (step, state, _), *_ = labelled_steps(PAPER, "table", 0, 0)
+
+    from slam5g.model.measurements import Cluster
+
+    mr = next(c for c in step.clusters if c.source and c.source.startswith("MR"))
+    z0 = mr.paths[0]
+    record = z0 + np.outer(np.arange(max(len(mr.paths), 4)), [1.0, 0, 0, 0, 0])
+    piece = z0 + np.outer([0.5, 1.0, 4.0], [1.0, 0, 0, 0, 0])
+    clutter = np.zeros((4, 5))
+    clutter[:, 0] = [100.0, 102.0, 107.0, 111.0]
+    clusters = (
+        *[c for c in step.clusters if c is not mr],
+        Cluster(record, mr.source),
+        Cluster(piece, mr.source),
+        Cluster(z0[None] + [0.2, 0, 0, 0, 0], mr.source),
+        Cluster(clutter, "clutter"),
+        Cluster(clutter[:1], "clutter"),
+    )
+    records = run_records(PAPER, [(replace(step, clusters=clusters), state)])
+    f = records.fragments
+    assert records.splits == 2 and records.clutter == sum(c.source == "clutter" for c in clusters)
+    assert sorted(f.size.tolist()) == [3, 4]
+    np.testing.assert_allclose(sorted(f.first_toa), sorted([100.0, piece[0, 0]]))
+    np.testing.assert_allclose(sorted(f.excess), [0.5, 2.0, 3.5, 7.0, 11.0])
+    assert len(records.types["MR"].size) == sum(c.source.startswith("MR") for c in step.clusters)
+    back = RunRecords.from_dict(json.loads(json.dumps(records.to_dict())))
+    np.testing.assert_array_equal(back.fragments.excess, f.excess)
+
+
+def test_the_fragment_fit_recovers_its_laws():
+    """λ̂_f within 3 standard errors of the simulated rate, p̂ and μ̂_e within 3 % (4000 steps),
+    the TOA box around the simulated one, and no row without fragments."""
+    model = FragmentModel(rate=0.6, geometric_p=0.25, excess_delay_mean=9.0, toa_range=(120.0, 480.0))
+    rng = np.random.default_rng(5)
+    clusters = [z for _ in range(4000) for z in model.sample(rng)]
+    fit = fit_fragments(FragmentRecords.of(clusters), 4000)
+    assert abs(fit.rate - 0.6) <= 3 * fit.rate_se and fit.rate_se == pytest.approx(
+        math.sqrt(0.6 / 4000), rel=0.05
+    )
+    assert fit.geometric_p == pytest.approx(0.25, rel=0.03)
+    assert fit.excess_delay_mean == pytest.approx(9.0, rel=0.03) and fit.ks < 0.02
+    assert fit.p_value > 0.001
+    low, high = fit.toa_range
+    assert 120.0 - 1.0 < low < 120.0 and 480.0 < high < 480.0 + 1.0
+    assert fit.model == FragmentModel(fit.rate, fit.geometric_p, fit.excess_delay_mean, fit.toa_range)
+    none = fit_fragments(FragmentRecords(), 10)
+    assert none.count == 0 and none.model == FragmentModel() and none.rate == 0.0
+
+
+def test_fragments_come_back_through_the_table_channel():
+    """The Table I generator with a fragment row: calibrate returns it (rate within 3 standard
+    errors, p̂ and μ̂_e within 3 of theirs) and writes it in the table."""
+    fragments = FragmentModel(rate=0.8, geometric_p=0.3, excess_delay_mean=6.0, toa_range=(0.0, 600.0))
+    scenario = replace(PAPER, likelihood=PAPER.likelihood.with_fragments(fragments))
+    runs = [run_records(scenario, labelled_steps(scenario, "table", seed, 0)) for seed in range(10)]
+    result = calibrate(runs, 20, np.random.default_rng(0), scenario_types(scenario))
+    f = result.fragments
+    assert f.count > 200 and abs(f.rate - 0.8) <= 3 * f.rate_se
+    assert abs(f.geometric_p - 0.3) <= 3 * f.geometric_p * math.sqrt((1 - f.geometric_p) / f.count)
+    assert abs(f.excess_delay_mean - 6.0) <= 3 * 6.0 / math.sqrt(
+        len(np.concatenate([r.fragments.excess for r in runs]))
+    )
+    assert result.model.fragments == f.model
+    lo, hi = result.intervals["fragments"]["rate"]
+    assert lo <= f.rate <= hi
+    assert table_document(result, PROVENANCE)["likelihood"]["fragments"] == f.model.to_table()
+    plain = [run_records(PAPER, labelled_steps(PAPER, "table", seed, 0)) for seed in range(2)]
+    without = calibrate(plain, 5, np.random.default_rng(0), scenario_types(PAPER))
+    assert without.fragments.count == 0 and without.model.fragments == FragmentModel()
+    assert "fragments" not in table_document(without, PROVENANCE)["likelihood"]
 
 
 def test_the_command_writes_a_table_that_run_uses_and_resumes(tmp_path, capsys):
