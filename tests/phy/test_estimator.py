@@ -12,8 +12,8 @@ import pytest
 from threadpoolctl import threadpool_limits
 
 from slam5g.model.geometry import az_el
-from slam5g.phy.array import direction, steering_from_frequencies
-from slam5g.phy.clusters import ClusterParams, cluster_paths
+from slam5g.phy.array import direction, spatial_frequencies, steering_from_frequencies
+from slam5g.phy.clusters import LINKAGES, ClusterParams, cluster_paths
 from slam5g.phy.config import ArrayConfig, PhyConfig
 from slam5g.phy.crb import single_path_crb
 from slam5g.phy.estimator import (
@@ -420,7 +420,8 @@ def test_single_linkage_chains_and_sorts_by_toa():
 
 def test_paths_from_two_sources_land_in_two_clusters_sorted_by_toa(rng):
     """Two walls' worth of paths: a strong specular and weaker diffuse ones around it, far apart
-    in angle; estimated, then clustered."""
+    in angle; estimated, then clustered (without the LOS rule: with no LOS, the first wall's
+    specular path would keep only its resolution cell)."""
     phy = REDUCED
     groups = [
         (
@@ -437,7 +438,7 @@ def test_paths_from_two_sources_land_in_two_clusters_sorted_by_toa(rng):
             paths_of(phy, toa, nu_r, nu_t, np.array([gain_of(phy, s, rng.uniform(0, 6.3)) for s in snr]))
         )
     est = estimate_paths(observed(phy, PathSet.concatenate(sets), rng), phy, reference=300.0)
-    clusters = cluster_paths(est, phy, ClusterParams(delta_u=0.25, delta_tau=60.0))
+    clusters = cluster_paths(est, phy, ClusterParams(delta_u=0.25, delta_tau=60.0, los_cell=None))
     assert len(clusters) == 2
     for cluster, rows, (toa, _, _) in zip(clusters.z, clusters.index, groups, strict=True):
         np.testing.assert_allclose(cluster, est.z[rows])
@@ -477,7 +478,7 @@ def test_modes_keep_two_walls_apart_that_a_weak_bridge_chains():
     wall's inner satellite (D = 0.4), which climbs to its strong path (D = 0.2)."""
     paths = two_walls_and_a_bridge()
     assert len(cluster_paths(paths, REDUCED, ClusterParams(linkage="single", fermat=None))) == 1
-    modes = cluster_paths(paths, REDUCED, ClusterParams(linkage="modes", fermat=None))
+    modes = cluster_paths(paths, REDUCED, ClusterParams(linkage="modes", fermat=None, los_cell=None))
     assert [rows.tolist() for rows in modes.index] == [[0, 1, 2, 3], [4, 5, 6, 7]]
     # isolated paths are modes of their own, as single linkage has them
     far = estimated([100.0, 300.0, 500.0], np.zeros((3, 2)), np.zeros((3, 2)), [1.0, 0.1, 0.5])
@@ -552,3 +553,151 @@ def test_the_fermat_rule_splits_off_the_paths_well_before_a_specular_path():
         ClusterParams(fermat=-1.0)
     with pytest.raises(ValueError, match="specular_share"):
         ClusterParams(specular_share=0.0)
+
+
+#: A vehicle array with a vertical axis (facing the BS), which resolves elevation, and the paper's.
+VERTICAL = PhyConfig(
+    ue_array=ArrayConfig(axes=((0.0, 1.0, 0.0), (0.0, 0.0, 1.0)), boresight=(-1.0, 0.0, 0.0))
+)
+
+
+def ground_case(phy: PhyConfig) -> EstimatedPaths:
+    """The canyon's LOS at 40 m (BS at 20 m, vehicle at 1.5 m, heading 0): the LOS (|g| = 1,
+    AOA elevation +24.8°), the ground's specular path (|g| = 0.8, 1.34 m later, -28.3°) and six
+    ground-diffuse paths off points around the specular point (|g| = 0.15, 1.46-1.59 m later,
+    -17° to -56°), with the ν of ``phy``'s arrays."""
+    bs, ue = np.array([0.0, 0.0, 20.0]), np.array([40.0, 0.0, 1.5])
+    ground = [
+        (40.0 * 20.0 / 21.5, 0.0),
+        (36.0, 0.8),
+        (36.0, -0.8),
+        (38.5, 0.8),
+        (38.5, -0.8),
+        (35.0, 0.0),
+        (39.0, 0.0),
+    ]
+    points = np.array([[x, y, 0.0] for x, y in ground])
+    toa = np.r_[
+        np.linalg.norm(ue - bs), np.linalg.norm(points - bs, axis=1) + np.linalg.norm(points - ue, axis=1)
+    ]
+    at_ue = np.vstack([bs, points]) - ue
+    at_bs = np.vstack([ue, points]) - bs
+    nu_rx = spatial_frequencies(phy.ue_array, at_ue / np.linalg.norm(at_ue, axis=1, keepdims=True))
+    nu_tx = spatial_frequencies(phy.bs_array, at_bs / np.linalg.norm(at_bs, axis=1, keepdims=True))
+    return estimated(toa, nu_rx, nu_tx, np.r_[1.0, 0.8, np.full(6, 0.15)])
+
+
+def test_the_los_rule_regroups_the_ground_paths_of_a_los_cluster():
+    """ground_case with a vertical axis at the vehicle: the ground paths are 2.8-5.0 beams
+    (1/(M s) = 0.25) from the LOS in ν_R,2 = sin el, so a grouping coarse enough to take them in
+    (δ_u = 1) makes one cluster of eight, and the rule leaves the LOS alone and regroups the
+    seven into the ground's cluster; every path is in exactly one cluster.  With the paper's
+    horizontal vehicle array ±el have nearly the same ν (0.908 against 0.881): the ground's
+    specular path is 0.45 c/B and 0.11 beams from the LOS, inside its cell, and stays, with the
+    three diffuse paths within a cell; the three 1.41 beams off in ν_R leave."""
+    coarse = ClusterParams(delta_u=1.0)
+    paths = ground_case(VERTICAL)
+    assert [
+        rows.tolist() for rows in cluster_paths(paths, VERTICAL, replace(coarse, los_cell=None)).index
+    ] == [[0, 1, 6, 2, 3, 7, 4, 5]]
+    clusters = cluster_paths(paths, VERTICAL, coarse)
+    assert [rows.tolist() for rows in clusters.index] == [[0], [1, 6, 2, 3, 7, 4, 5]]
+    np.testing.assert_array_equal(np.sort(np.concatenate(clusters.index)), np.arange(8))
+    for z, rows in zip(clusters.z, clusters.index, strict=True):
+        np.testing.assert_array_equal(z, paths.z[rows])
+    # the default δ_u = 0.5 keeps the ground apart already
+    assert [rows.tolist() for rows in cluster_paths(paths, VERTICAL).index] == [[0], [1, 6, 2, 3, 7, 4, 5]]
+    horizontal = ground_case(FULL)
+    assert [rows.tolist() for rows in cluster_paths(horizontal, FULL).index] == [[0, 1, 6, 2, 3], [7, 4, 5]]
+
+
+def test_the_los_rule_leaves_a_cluster_whose_first_path_is_not_dominant():
+    """fermat_case without its path 3.1 σ early, and two diffuse paths 1.6 and 2.7 delay cells
+    (c/B = 9.37 m) after the specular path: the first path (25 dB, 2.9 σ early) is neither the
+    strongest nor holds half the power, so the cluster of six stays whole.  Without that path
+    the specular path is first and dominant, and the two beyond its cell leave."""
+    phy = REDUCED
+    fermat, _ = fermat_case(phy)
+    toa = np.r_[fermat.toa[1:], 315.0, 325.0]
+    paths = estimated(toa, np.zeros((6, 2)), np.zeros((6, 2)), np.r_[fermat.gain[1:], fermat.gain[3:5]])
+    assert rayleigh(phy) == pytest.approx(9.37, rel=1e-3)
+    for linkage in ("single", "modes"):
+        params = ClusterParams(linkage=linkage)
+        assert [rows.tolist() for rows in cluster_paths(paths, phy, params).index] == [[0, 1, 2, 3, 4, 5]]
+        specular_first = estimated(toa[1:], np.zeros((5, 2)), np.zeros((5, 2)), paths.gain[1:])
+        assert [rows.tolist() for rows in cluster_paths(specular_first, phy, params).index] == [
+            [0, 1, 2],
+            [3, 4],
+        ]
+
+
+@pytest.mark.parametrize(
+    ("cells", "kept"),
+    [
+        ((0.5, 0.0, 0.0), True),
+        ((1.5, 0.0, 0.0), False),
+        ((0.0, 0.9, 0.0), True),
+        ((0.0, 1.1, 0.0), False),
+        ((0.0, 0.0, 0.9), True),
+        ((0.0, 0.0, 1.1), False),
+    ],
+)
+def test_the_los_rule_keeps_the_paths_within_one_resolution_cell(cells, kept):
+    """The LOS (|g| = 1) and a weaker path (|g| = 0.3) offset by ``cells`` resolution cells in
+    delay (c/B = 3.0 m), in ν_R,1 and in ν_T,2 (1/(M s) = 0.25 at 8 half-wavelength elements):
+    it stays in the LOS's cluster within one cell, leaves beyond, and stays at ``los_cell`` 2."""
+    phy = FULL
+    delay, rx, tx = cells
+    paths = estimated(
+        [100.0, 100.0 + delay * rayleigh(phy)],
+        [[0.2, 0.1], [0.2 + rx * 0.25, 0.1]],
+        [[-0.3, 0.2], [-0.3, 0.2 + tx * 0.25]],
+        [1.0, 0.3],
+    )
+    assert len(cluster_paths(paths, phy, ClusterParams(los_cell=None))) == 1
+    assert [rows.tolist() for rows in cluster_paths(paths, phy).index] == ([[0, 1]] if kept else [[0], [1]])
+    assert len(cluster_paths(paths, phy, ClusterParams(los_cell=2.0))) == 1
+    with pytest.raises(ValueError, match="los_cell"):
+        ClusterParams(los_cell=0.0)
+
+
+def test_without_the_los_rule_the_clusters_are_the_grouping_and_the_fermat_rule(rng):
+    """``los_cell = None``: the clusters are those of the grouping and the Fermat rule alone, to the
+    bit, on random steps (written out from their parts) and on ground_case, where the rule acts."""
+    from slam5g.phy.clusters import fermat_split, mode_labels, path_distances, single_labels
+    from slam5g.phy.crb import delay_std, integrated_snr
+
+    phy = FULL
+    for _ in range(30):
+        k = int(rng.integers(1, 40))
+        paths = estimated(
+            rng.uniform(100.0, 200.0, k),
+            rng.uniform(-0.7, 0.7, (k, 2)),
+            rng.uniform(-0.7, 0.7, (k, 2)),
+            rng.normal(size=k) + 1j * rng.normal(size=k),
+        )
+        power, std = np.abs(paths.gain) ** 2, delay_std(phy, integrated_snr(phy, paths.gain))
+        for linkage in LINKAGES:
+            params = ClusterParams(linkage=linkage, los_cell=None)
+            d = path_distances(paths, params)
+            labels = single_labels(d) if linkage == "single" else mode_labels(d, power)
+            parts = [
+                part
+                for label in np.unique(labels)
+                for part in fermat_split(
+                    np.flatnonzero(labels == label)[np.argsort(paths.toa[labels == label], kind="stable")],
+                    paths.toa,
+                    power,
+                    std,
+                    params.fermat,
+                    params.specular_share,
+                )
+            ]
+            parts.sort(key=lambda rows: (paths.toa[rows[0]], rows[0]))
+            clusters = cluster_paths(paths, phy, params)
+            assert len(clusters) == len(parts)
+            for z, rows, theirs in zip(clusters.z, clusters.index, parts, strict=True):
+                np.testing.assert_array_equal(rows, theirs)
+                np.testing.assert_array_equal(z, paths.z[theirs])
+    coarse = ClusterParams(delta_u=1.0, los_cell=None)
+    assert len(cluster_paths(ground_case(VERTICAL), VERTICAL, coarse)) == 1
