@@ -10,13 +10,13 @@ plane than the BS is; far: farther), and the first path's excess delay τ⁰ −
 first delay cell's power centroid of the true diffuse paths.  ``--diffuse-points`` and
 ``--noise-psd`` change the scenario's ``[phy]`` table; ``--one-column`` the estimator's order
 rule (κ of the noise-only observation instead of κ for the step's kept column count),
-``--delay-crb`` its delay floor, ``--linkage`` the grouping and ``--fermat`` its Fermat rule
-(``none`` turns either rule off; by default all are the library's defaults): the controlled
-experiments of the docs.
+``--delay-crb`` its delay floor, ``--linkage`` the grouping, ``--fermat`` its Fermat rule and
+``--los-cell`` its LOS rule (``none`` turns any of the rules off; by default all are the
+library's defaults): the controlled experiments of the docs.
 
     python examples/calibration_breakdown.py [SCENARIO] [--seeds 0:5] [--positions 10] [--steps K]
         [--diffuse-points N] [--noise-psd DBM_HZ] [--one-column] [--linkage modes|single]
-        [--delay-crb SHARE|none] [--fermat K|none]
+        [--delay-crb SHARE|none] [--fermat K|none] [--los-cell C|none]
 """
 
 from __future__ import annotations
@@ -95,6 +95,12 @@ def main() -> None:
         default=ClusterParams().fermat,
         help="the Fermat rule's k (delay bounds)",
     )
+    parser.add_argument(
+        "--los-cell",
+        type=optional_number,
+        default=ClusterParams().los_cell,
+        help="the LOS rule's cell (resolution cells)",
+    )
     args = parser.parse_args()
     doc = scenario_to_dict(load_scenario(args.scenario))
     phy = dict(doc.get("phy", {}))
@@ -122,13 +128,13 @@ def main() -> None:
             args.positions,
             on_step=on_step,
             estimation=EspritParams(kept_columns=not args.one_column, delay_crb=args.delay_crb),
-            clustering=ClusterParams(linkage=args.linkage, fermat=args.fermat),
+            clustering=ClusterParams(linkage=args.linkage, fermat=args.fermat, los_cell=args.los_cell),
         )
         print(f"seed {seed}: {len(rows)} surface-steps", flush=True)
     print(
         f"\n{args.scenario}, seeds {args.seeds}, {args.positions} positions, phy: {phy or 'the defaults'}, "
         f"kept columns: {not args.one_column}, delay floor: {args.delay_crb}, linkage: {args.linkage}, "
-        f"Fermat rule: {args.fermat}\n"
+        f"Fermat rule: {args.fermat}, LOS rule: {args.los_cell}\n"
     )
     print("\n".join(summary(rows, SPEED_OF_LIGHT / config.bandwidth)))
 
