@@ -31,8 +31,8 @@ integrated SNR (:func:`~slam5g.phy.crb.delay_std`), is another source's or a spu
 leaves the cluster as a one-path cluster.  A diffuse field without a specular path (a very rough wall)
 has no dominant path, and its clusters are left as they are.
 
-``los_cell`` (after the Fermat rule; default c = 1, ``None``: off): the LOS is a point source.  Take
-the cluster holding the step's earliest path l₀.  If l₀ is its dominant path (stronger than each
+``los_cell`` (after the Fermat rule; default ``None``: off; c = 1 turns it on): the LOS is a point
+source.  Take the cluster holding the step's earliest path l₀.  If l₀ is its dominant path (stronger than each
 of the others, or holding at least ``specular_share`` of its power), the cluster keeps only the
 paths within c resolution cells of l₀,
 
@@ -102,7 +102,7 @@ class ClusterParams:
     linkage: str = "modes"
     fermat: float | None = 3.0
     specular_share: float = 0.5
-    los_cell: float | None = 1.0
+    los_cell: float | None = None
 
     def __post_init__(self) -> None:
         for name in ("delta_u", "delta_tau"):

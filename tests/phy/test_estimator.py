@@ -260,7 +260,9 @@ def test_the_kept_column_threshold_is_the_noise_only_one_for_one_column_and_fall
 def test_the_shipped_thresholds_are_the_calibrations_of_the_default_configuration():
     """``phy/thresholds.json`` holds κ of the default radio and estimator: two entries (the
     noise-only κ and r_c = 13, inside the paper scenario's 12-25) recomputed on one BLAS thread
-    are equal to the bit, the table covers r_c = 1..64, and ``detection_threshold`` takes it."""
+    are equal to rounding (the Monte Carlo draws are seeded; another BLAS or CPU sums them in
+    another order, 3e-14 apart on two machines), the table covers r_c = 1..64, and
+    ``detection_threshold`` takes it."""
     from slam5g.phy.estimator import threshold_key, untabulated_threshold
     from slam5g.phy.thresholds import shipped_thresholds
 
@@ -271,7 +273,8 @@ def test_the_shipped_thresholds_are_the_calibrations_of_the_default_configuratio
     with threadpool_limits(limits=1, user_api="blas"):
         for p, kept in ((noise_only, None), (params, 13)):
             key = threshold_key(phy, p, kept)
-            assert untabulated_threshold(key, p) == table[key] == detection_threshold(phy, p, kept)
+            assert detection_threshold(phy, p, kept) == table[key]
+            assert untabulated_threshold(key, p) == pytest.approx(table[key], rel=1e-12, abs=0)
     kappa = [table[threshold_key(phy, params, r)] for r in range(1, 65)]
     # 24.8 for one column, falling with r_c (beyond r_c = 16 by less than the Monte Carlo noise)
     assert 24 < kappa[0] < 26 and np.all(np.diff(kappa[:16]) < 0) and kappa[63] < kappa[15]
@@ -555,6 +558,9 @@ def test_the_fermat_rule_splits_off_the_paths_well_before_a_specular_path():
         ClusterParams(specular_share=0.0)
 
 
+#: The LOS rule on at one resolution cell (it is off by default).
+ON = ClusterParams(los_cell=1.0)
+
 #: A vehicle array with a vertical axis (facing the BS), which resolves elevation, and the paper's.
 VERTICAL = PhyConfig(
     ue_array=ArrayConfig(axes=((0.0, 1.0, 0.0), (0.0, 0.0, 1.0)), boresight=(-1.0, 0.0, 0.0))
@@ -595,7 +601,7 @@ def test_the_los_rule_regroups_the_ground_paths_of_a_los_cluster():
     horizontal vehicle array ±el have nearly the same ν (0.908 against 0.881): the ground's
     specular path is 0.45 c/B and 0.11 beams from the LOS, inside its cell, and stays, with the
     three diffuse paths within a cell; the three 1.41 beams off in ν_R leave."""
-    coarse = ClusterParams(delta_u=1.0)
+    coarse = ClusterParams(delta_u=1.0, los_cell=1.0)
     paths = ground_case(VERTICAL)
     assert [
         rows.tolist() for rows in cluster_paths(paths, VERTICAL, replace(coarse, los_cell=None)).index
@@ -606,9 +612,11 @@ def test_the_los_rule_regroups_the_ground_paths_of_a_los_cluster():
     for z, rows in zip(clusters.z, clusters.index, strict=True):
         np.testing.assert_array_equal(z, paths.z[rows])
     # the default δ_u = 0.5 keeps the ground apart already
-    assert [rows.tolist() for rows in cluster_paths(paths, VERTICAL).index] == [[0], [1, 6, 2, 3, 7, 4, 5]]
+    vertical = cluster_paths(paths, VERTICAL, ON)
+    assert [rows.tolist() for rows in vertical.index] == [[0], [1, 6, 2, 3, 7, 4, 5]]
     horizontal = ground_case(FULL)
-    assert [rows.tolist() for rows in cluster_paths(horizontal, FULL).index] == [[0, 1, 6, 2, 3], [7, 4, 5]]
+    flat = cluster_paths(horizontal, FULL, ON)
+    assert [rows.tolist() for rows in flat.index] == [[0, 1, 6, 2, 3], [7, 4, 5]]
 
 
 def test_the_los_rule_leaves_a_cluster_whose_first_path_is_not_dominant():
@@ -622,7 +630,7 @@ def test_the_los_rule_leaves_a_cluster_whose_first_path_is_not_dominant():
     paths = estimated(toa, np.zeros((6, 2)), np.zeros((6, 2)), np.r_[fermat.gain[1:], fermat.gain[3:5]])
     assert rayleigh(phy) == pytest.approx(9.37, rel=1e-3)
     for linkage in ("single", "modes"):
-        params = ClusterParams(linkage=linkage)
+        params = ClusterParams(linkage=linkage, los_cell=1.0)
         assert [rows.tolist() for rows in cluster_paths(paths, phy, params).index] == [[0, 1, 2, 3, 4, 5]]
         specular_first = estimated(toa[1:], np.zeros((5, 2)), np.zeros((5, 2)), paths.gain[1:])
         assert [rows.tolist() for rows in cluster_paths(specular_first, phy, params).index] == [
@@ -655,7 +663,8 @@ def test_the_los_rule_keeps_the_paths_within_one_resolution_cell(cells, kept):
         [1.0, 0.3],
     )
     assert len(cluster_paths(paths, phy, ClusterParams(los_cell=None))) == 1
-    assert [rows.tolist() for rows in cluster_paths(paths, phy).index] == ([[0, 1]] if kept else [[0], [1]])
+    trimmed = cluster_paths(paths, phy, ON)
+    assert [rows.tolist() for rows in trimmed.index] == ([[0, 1]] if kept else [[0], [1]])
     assert len(cluster_paths(paths, phy, ClusterParams(los_cell=2.0))) == 1
     with pytest.raises(ValueError, match="los_cell"):
         ClusterParams(los_cell=0.0)
