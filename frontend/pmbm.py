@@ -31,6 +31,7 @@ from numpy.typing import NDArray
 from slam5g.frontend.assignment import kbest_iter
 from slam5g.frontend.bernoulli import AssociationLog, Bernoullis, HistoryCache
 from slam5g.frontend.birth import Newborns, birth_terms, newborn_gaussians, newborns
+from slam5g.frontend.fragments import fragment_log_weights, fragments_modelled, void_log_weights
 from slam5g.frontend.parallel import map_slices
 from slam5g.frontend.params import PmbmParams
 from slam5g.frontend.sensor import StepClusters
@@ -198,11 +199,29 @@ class PmbmFilter:
         )
         bs_log, bs_miss = bs_detections(p, k, clusters, states)
         bs_miss = max(bs_miss, LOG_MISS_FLOOR)
+        frag = (
+            _Fragments(
+                fragment_log_weights(
+                    p,
+                    store.existence,
+                    store.type_weights,
+                    store.mean,
+                    p_d,
+                    states,
+                    clusters,
+                    store.particle,
+                    scatter,
+                ),
+                void_log_weights(p, store.existence, store.type_weights, p_d),
+            )
+            if fragments_modelled(p) and len(store)
+            else None
+        )
 
         n_rows, n_clusters = len(store), clusters.count
         single = (
             _single_assignments(
-                self.hypotheses, det.log_weight, log_miss, bs_log, bs_miss, born.log_weight, p, n_rows
+                self.hypotheses, det.log_weight, log_miss, bs_log, bs_miss, born.log_weight, p, n_rows, frag
             )
             if p.batched
             else _Single.none(n_clusters)
@@ -215,14 +234,14 @@ class PmbmFilter:
         for n in np.flatnonzero(through_murty).tolist():
             prior = self.hypotheses[n]
             costs, bases = _cost_matrices(
-                prior, det.log_weight, log_miss, bs_log[n], bs_miss, born.log_weight[n]
+                prior, det.log_weight, log_miss, bs_log[n], bs_miss, born.log_weight[n], frag
             )
             chosen, log_likelihood[n] = _enumerate(
                 costs, bases, p.kbest, p.max_hypotheses, math.log(p.prune_weight)
             )
             if chosen:
                 general[n] = _Posterior(
-                    _child_keys(prior, chosen, n, n_rows, n_clusters),
+                    _child_keys(prior, chosen, n, n_rows, n_clusters, frag is not None),
                     np.array([w for w, _, _ in chosen]),
                     *_bs_links(prior, chosen),
                 )
@@ -242,7 +261,7 @@ class PmbmFilter:
             sum(len(h.log_weight) for h in self.hypotheses),
             len(self.bernoullis),
             len(single.particle) + sum(len(g.log_weight) for g in general.values()),
-            _clutter_only(bs_log, det.log_weight, store.particle, born),
+            _clutter_only(bs_log, det.log_weight, store.particle, born, frag),
         )
         return log_likelihood
 
@@ -502,6 +521,15 @@ class _Posterior:
 
 
 @dataclass(frozen=True, eq=False)
+class _Fragments:
+    """The fragment columns of a step (:mod:`slam5g.frontend.fragments`): log l_F of every
+    Bernoulli and cluster (S, J), and log of each Bernoulli's no-fragment probability (S,)."""
+
+    log_weight: Array
+    void: Array
+
+
+@dataclass(frozen=True, eq=False)
 class _Single:
     """Particles whose update has exactly one posterior hypothesis (:func:`_single_assignments`):
     their indices (P,), its child keys (P, W) padded with -1, its log weight (the particle's
@@ -528,6 +556,7 @@ def _single_assignments(
     birth_log: Array,
     params: PmbmParams,
     n_rows: int,
+    fragments: _Fragments | None = None,
 ) -> _Single:
     """The particles whose update certainly keeps one posterior hypothesis, solved as one batch.
 
@@ -538,6 +567,7 @@ def _single_assignments(
     A* (no assignment costs less than the sum of the row minima), and any other assignment
     changes some row, so it costs at least min_j gap_j more: its weight is below
     ``prune_weight`` times A*'s and Murty's enumeration (:func:`_enumerate`) would stop after A*.
+    With ``fragments`` every track has a fragment column too (a fragment leaves its key as it is).
     The result is what :func:`_enumerate` and :func:`_child_keys` give (the same sums in the
     same order, so bit for bit while the matrix has at most
     :data:`~slam5g.frontend.assignment.DIRECT_SIZE` entries; above, Murty adds up the totals of
@@ -560,25 +590,34 @@ def _single_assignments(
     safe = np.maximum(rows, 0)
     track_cost = -(det_log[safe] - log_miss[safe][..., None])  # (P, T, J)
     track_cost = np.where(valid[..., None], track_cost, np.inf).transpose(0, 2, 1)
-    options = np.concatenate(
-        [-(bs_log[candidates] - bs_miss)[..., None], track_cost, -birth_log[candidates][..., None]], axis=-1
-    )
-    options = np.where(np.isnan(options), np.inf, options)  # (P, J, 1 + T + 1): BS, tracks, own new
+    blocks = [-(bs_log[candidates] - bs_miss)[..., None], track_cost]
+    if fragments is not None:
+        fragment_cost = np.where(valid[..., None], -fragments.log_weight[safe], np.inf)
+        blocks.append(fragment_cost.transpose(0, 2, 1))
+    blocks.append(-birth_log[candidates][..., None])
+    options = np.concatenate(blocks, axis=-1)
+    options = np.where(
+        np.isnan(options), np.inf, options
+    )  # (P, J, 1 + T (+ T) + 1): BS, tracks, fragments, new
     choice = np.argmin(options, axis=-1)
     best = np.ascontiguousarray(np.take_along_axis(options, choice[..., None], axis=-1)[..., 0])
     with np.errstate(invalid="ignore"):  # inf - inf where a cluster has no finite column
         gap = np.partition(options, 1, axis=-1)[..., 1] - best
-    new = choice == n_cols + 1
+    new = choice == options.shape[-1] - 1
     code = np.where(new, -1 - np.arange(n_clusters), choice)  # new columns are distinct by construction
     code = np.sort(code, axis=1)
     distinct = np.all(code[:, 1:] != code[:, :-1], axis=1)
     total = best.sum(axis=1)  # row order, as Murty sums cost[rows, cols]
-    miss_sum = np.zeros(len(candidates))
+    miss_sum, void_sum = np.zeros(len(candidates)), np.zeros(len(candidates))
     for count in np.unique(n_present).tolist():  # equal lengths: the same pairwise sums as one row alone
         of = np.flatnonzero(n_present == count)
         miss_sum[of] = log_miss[rows[of, :count]].sum(axis=1)
+        if fragments is not None:
+            void_sum[of] = fragments.void[rows[of, :count]].sum(axis=1)
     log_weight0 = np.array([hypotheses[n].log_weight[0] for n in candidates.tolist()])
     base = log_weight0 + miss_sum + bs_miss
+    if fragments is not None:
+        base = base + void_sum
     weight = base - total
     ok = np.all(np.isfinite(best), axis=1) & distinct & np.isfinite(weight)
     if params.kbest > 1:
@@ -594,7 +633,7 @@ def _single_assignments(
         new[keep],
     )
     keys = np.concatenate([table, np.full((len(keep), n_clusters), -1, np.int64)], axis=1)
-    p_idx, j_idx = np.nonzero((choice >= 1) & ~new)
+    p_idx, j_idx = np.nonzero((choice >= 1) & (choice <= n_cols))
     track = choice[p_idx, j_idx] - 1
     keys[p_idx, column[p_idx, track]] = n_rows + rows[p_idx, track] * n_clusters + j_idx
     p_idx, j_idx = np.nonzero(new)
@@ -622,12 +661,17 @@ def _rows_of(keys: Index, table: Index, existence: Array, min_existence: float) 
     return np.where(alive, rows, -1)
 
 
-def _clutter_only(bs_log: Array, det_log: Array, particle: Index, born: Newborns) -> float:
+def _clutter_only(
+    bs_log: Array, det_log: Array, particle: Index, born: Newborns, fragments: _Fragments | None = None
+) -> float:
     """The mean number per particle of clusters that only a false cluster explains (UpdateStats):
-    BS weight 0, no landmark's detection weight above 0, newborn existence 0, and a finite weight
-    of the new-or-false option (bs_log, born (N, J); det_log (T, J) of rows of ``particle``)."""
+    BS weight 0, no landmark's detection or fragment weight above 0, newborn existence 0, and a
+    finite weight of the new-or-false option (bs_log, born (N, J); det_log (T, J) of rows of
+    ``particle``)."""
     detected = np.zeros(bs_log.shape, bool)
     np.logical_or.at(detected, particle, np.isfinite(det_log))
+    if fragments is not None:
+        np.logical_or.at(detected, particle, np.isfinite(fragments.log_weight))
     only = ~np.isfinite(bs_log) & ~detected & (born.existence == 0) & np.isfinite(born.log_weight)
     return float(only.sum() / len(bs_log))
 
@@ -670,20 +714,34 @@ def _unexplained(params: PmbmParams, k: int, clusters: StepClusters, state: Arra
 
 
 def _cost_matrices(
-    prior: GlobalHypotheses, det_log: Array, log_miss: Array, bs_log: Array, bs_miss: float, birth_log: Array
+    prior: GlobalHypotheses,
+    det_log: Array,
+    log_miss: Array,
+    bs_log: Array,
+    bs_miss: float,
+    birth_log: Array,
+    fragments: _Fragments | None = None,
 ) -> tuple[list[Array], Array]:
-    """Per prior hypothesis: the assignment cost matrix (J, 1 + T_h + J) and the base log weight."""
+    """Per prior hypothesis: the assignment cost matrix (J, 1 + T_h + J), with ``fragments``
+    (J, 1 + 2 T_h + J) (the BS, the tracks' detections, their fragments, the newborns), and the
+    base log weight."""
     n_clusters = len(birth_log)
     costs, bases = [], np.empty(len(prior.log_weight))
     eye = np.arange(n_clusters)
     for h, rows in enumerate(prior.table):
         rows = rows[rows >= 0]
-        cost = np.full((n_clusters, 1 + len(rows) + n_clusters), np.inf)
+        t = len(rows)
+        columns = t if fragments is None else 2 * t
+        cost = np.full((n_clusters, 1 + columns + n_clusters), np.inf)
         cost[:, 0] = -(bs_log - bs_miss)
-        cost[:, 1 : 1 + len(rows)] = -(det_log[rows].T - log_miss[rows])
-        cost[eye, 1 + len(rows) + eye] = -birth_log
+        cost[:, 1 : 1 + t] = -(det_log[rows].T - log_miss[rows])
+        if fragments is not None:
+            cost[:, 1 + t : 1 + columns] = -fragments.log_weight[rows].T
+        cost[eye, 1 + columns + eye] = -birth_log
         costs.append(np.where(np.isnan(cost), np.inf, cost))
         bases[h] = prior.log_weight[h] + log_miss[rows].sum() + bs_miss
+        if fragments is not None:
+            bases[h] += fragments.void[rows].sum()
     return costs, bases
 
 
@@ -719,10 +777,14 @@ def _enumerate(
     return kept, log_total
 
 
-def _child_keys(prior: GlobalHypotheses, chosen, particle: int, n_rows: int, n_clusters: int) -> Index:
+def _child_keys(
+    prior: GlobalHypotheses, chosen, particle: int, n_rows: int, n_clusters: int, fragments: bool = False
+) -> Index:
     """The rows of the posterior hypotheses as keys: a missed row s is s; row s detected by
     cluster j is n_rows + s J + j; the newborn of (particle, j) is n_rows (1 + J) + particle J + j;
-    -1 is no landmark.  Columns: the prior's tracks, then one new track per cluster."""
+    -1 is no landmark.  Columns: the prior's tracks, then one new track per cluster.  With
+    ``fragments`` the cost matrices have a fragment column per track after the tracks' (a
+    fragment leaves its track's key as it is)."""
     n_tracks = prior.table.shape[1]
     out = np.full((len(chosen), n_tracks + n_clusters), -1, np.int64)
     birth_base = n_rows + n_rows * n_clusters + particle * n_clusters
@@ -730,12 +792,13 @@ def _child_keys(prior: GlobalHypotheses, chosen, particle: int, n_rows: int, n_c
         rows = prior.table[h]
         present = np.flatnonzero(rows >= 0)
         out[i, present] = rows[present]
-        col = assignment - 1  # 0..T_h-1: a track of h; T_h..T_h+J-1: new; -1: the BS
+        # 0..T_h-1: a track of h; then T_h fragments (with ``fragments``); then J new; -1: the BS
+        col = assignment - 1
         to_track = (col >= 0) & (col < len(present))
         j = np.flatnonzero(to_track)
         tracks = present[col[to_track]]
         out[i, tracks] = n_rows + rows[tracks] * n_clusters + j
-        new = np.flatnonzero(col >= len(present))
+        new = np.flatnonzero(col >= len(present) * (2 if fragments else 1))
         out[i, n_tracks + new] = birth_base + new
     return out
 

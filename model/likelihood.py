@@ -174,18 +174,32 @@ class FragmentModel:
     (nor are they in the landmark likelihood).  The specular variant scores first paths only:
     c_f(Z) = λ_f / V_f for every cluster of two paths or more.
 
+    *Fragments of a landmark* (``landmark_rate``, docs/likelihood.md §Fragments of a landmark):
+    besides its own cluster, a mapped rough wall of type m emits Poisson(λ_m) fragments a step,
+    each of the same size law, every path's scatter point off the wall's plane by
+    d̂ ~ N(μ_d,m, σ_d,m²) (the type's diffuse row) and the first path's angles free:
+
+    .. math::
+        f_m(\\mathcal Z \\mid x) = \frac{\\lambda_m}{(2\\pi \\cdot \\pi)^2}\\; p_f(|\\mathcal Z|)
+            \\prod_{l \\ge 0} \\mathcal N(\\hat d^l(z^l, s, x);\\, \\mu_{d,m},\\, \\sigma_{d,m}^2),
+
+    a density of the dimension of c_f(Z) (the first path's d̂ takes the place of its uniform TOA).
+
     Attributes
     ----------
     rate : λ_f, fragments per step (0: none, the paper's model).
     geometric_p : p_f of |Z| − 2 ~ Geo(p_f), P(n) = p_f (1 − p_f)^n.
     excess_delay_mean : μ_e [m].
     toa_range : the TOA range of the first path's box [m]; needed when ``rate`` > 0.
+    landmark_rate : ((type, λ_m), ...) fragments a step of one visible landmark of a surface
+        type with diffuse paths (sorted by type; absent: 0).
     """
 
     rate: float = 0.0
     geometric_p: float = 1.0
     excess_delay_mean: float = 1.0
     toa_range: tuple[float, float] | None = None
+    landmark_rate: tuple[tuple[str, float], ...] = ()
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.rate) and self.rate >= 0):
@@ -196,6 +210,17 @@ class FragmentModel:
             raise ValueError(f"FragmentModel: excess_delay_mean {self.excess_delay_mean} must be > 0")
         if self.rate > 0 and (self.toa_range is None or self.toa_range[1] <= self.toa_range[0]):
             raise ValueError(f"FragmentModel: rate {self.rate} needs a TOA range, got {self.toa_range}")
+        object.__setattr__(
+            self, "landmark_rate", tuple(sorted((str(t), float(r)) for t, r in self.landmark_rate))
+        )
+        kinds = [t for t, _ in self.landmark_rate]
+        for kind, rate in self.landmark_rate:
+            if kind not in ("SM", "MR", "VR") or kinds.count(kind) > 1:
+                raise ValueError(
+                    f"FragmentModel: landmark_rate of {kind!r}, expected each of SM, MR, VR once"
+                )
+            if not (math.isfinite(rate) and rate >= 0):
+                raise ValueError(f"FragmentModel: landmark_rate of {kind} {rate} must be >= 0")
 
     @property
     def volume(self) -> float:
@@ -211,19 +236,37 @@ class FragmentModel:
             return np.full(n.shape, -math.inf)
         log_c = np.full(n.shape, math.log(self.rate / self.volume))
         if variant == "all-paths":
-            extra = n - FRAGMENT_MIN_PATHS
-            if self.geometric_p < 1.0:
-                log_size = math.log(self.geometric_p) + extra * math.log1p(-self.geometric_p)
-            else:
-                log_size = np.where(extra == 0, 0.0, -math.inf)
             later = n - 1
             log_c = (
                 log_c
-                + log_size
+                + self.log_size(n)
                 - np.asarray(excess_delay, dtype=float) / self.excess_delay_mean
                 - later * math.log(self.excess_delay_mean)
             )
         return np.where(n >= FRAGMENT_MIN_PATHS, log_c, -math.inf)
+
+    def log_size(self, size: ArrayLike) -> Array:
+        """log p_f(|Z|) of |Z| − 2 ~ Geo(p_f) (-inf below two paths)."""
+        extra = np.asarray(size) - FRAGMENT_MIN_PATHS
+        if self.geometric_p < 1.0:
+            with np.errstate(invalid="ignore"):
+                log_p = math.log(self.geometric_p) + extra * math.log1p(-self.geometric_p)
+        else:
+            log_p = np.where(extra == 0, 0.0, -math.inf)
+        return np.where(extra >= 0, log_p, -math.inf)
+
+    def rate_of(self, landmark_type: str) -> float:
+        """λ_m of ``landmark_rate`` (0 for a type it does not list)."""
+        return dict(self.landmark_rate).get(landmark_type, 0.0)
+
+    def log_of_landmark(self, landmark_type: str, size: ArrayLike) -> Array:
+        """log λ_m p_f(|Z|) / (2π·π)² of f_m(Z | x) (class docstring) without its d̂ terms;
+        -inf below two paths and where λ_m = 0."""
+        rate = self.rate_of(landmark_type)
+        n = np.asarray(size)
+        if rate == 0:
+            return np.full(n.shape, -math.inf)
+        return math.log(rate) - 2.0 * math.log(2.0 * math.pi**2) + self.log_size(n)
 
     def sample(self, rng: np.random.Generator) -> list[Array]:
         """One step's fragments, each (L, 5) sorted by TOA: the first path uniform in the box,
@@ -248,6 +291,8 @@ class FragmentModel:
         }
         if self.toa_range is not None:
             out["toa_range"] = list(self.toa_range)
+        if self.landmark_rate:
+            out["landmark_rate"] = dict(self.landmark_rate)
         return out
 
 

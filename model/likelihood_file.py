@@ -62,7 +62,9 @@ ROW_FIELDS = ("min_paths", "geometric_p", "first_path_bias", "first_path_std", "
 _DIFFUSE_FIELDS = ("diffuse_mean", "diffuse_std")
 #: The ``[likelihood.fragments]`` row (:class:`~slam5g.model.likelihood.FragmentModel`).
 FRAGMENTS = "fragments"
-FRAGMENT_FIELDS = ("rate", "geometric_p", "excess_delay_mean", "toa_range")
+FRAGMENT_FIELDS = ("rate", "geometric_p", "excess_delay_mean", "toa_range", "landmark_rate")
+#: The types that may have fragments of their own (``landmark_rate``): the surfaces.
+FRAGMENT_SOURCES = ("SM", "MR", "VR")
 
 
 def _bounded_channel(values: Any, place: Place) -> None:
@@ -139,7 +141,14 @@ def parse_fragments(value: Any, place: Place, base: FragmentModel) -> FragmentMo
     box = toa_range(data["toa_range"], place.at("toa_range")) if "toa_range" in data else base.toa_range
     if rate > 0 and box is None:
         place.at("toa_range").fail(None, "a TOA range [min, max] when rate > 0")
-    return FragmentModel(rate, p, mean, box)
+    landmark_rate = base.landmark_rate
+    if "landmark_rate" in data:
+        where = place.at("landmark_rate")
+        rates = table(data["landmark_rate"], where, FRAGMENT_SOURCES)
+        landmark_rate = tuple(
+            (kind, number(r, where.at(kind), low=0, high=MAX_CLUTTER_RATE)) for kind, r in rates.items()
+        )
+    return FragmentModel(rate, p, mean, box, landmark_rate)
 
 
 def parse_likelihood_tables(value: Any, place: Place, base: LikelihoodModel = TABLE_I) -> LikelihoodModel:
@@ -149,6 +158,10 @@ def parse_likelihood_tables(value: Any, place: Place, base: LikelihoodModel = TA
     model = base.with_rows(rows)
     if FRAGMENTS in data:
         model = model.with_fragments(parse_fragments(data[FRAGMENTS], place.at(FRAGMENTS), base.fragments))
+    for kind, rate in model.fragments.landmark_rate:
+        if rate > 0 and (kind not in model.rows or not model[kind].multipath):
+            where = place.at(FRAGMENTS).at("landmark_rate").at(kind)
+            where.fail(rate, f"0 (a {kind} row without diffuse paths has no d̂ law for its fragments)")
     return model
 
 

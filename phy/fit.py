@@ -32,7 +32,7 @@ resamples.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -289,6 +289,8 @@ class FragmentFit:
     mean_size, maximum : the mean and the largest fragment size.
     excess_delay_mean, ks : μ̂_e [m] and the KS distance of the excess delays to Exp(μ̂_e).
     toa_range : the first path's box [m] (None without fragments).
+    landmark_rate : ((type, λ̂_m), ...): per surface type with diffuse paths, its sources'
+        fragments over their visible source-steps (docs/likelihood.md §Fragments of a landmark).
     """
 
     count: int
@@ -304,23 +306,32 @@ class FragmentFit:
     excess_delay_mean: float
     ks: float
     toa_range: tuple[float, float] | None
+    landmark_rate: tuple[tuple[str, float], ...] = ()
 
     @property
     def model(self) -> FragmentModel:
         """The ``[likelihood.fragments]`` row of the fit (none without fragments)."""
         if self.count == 0:
             return FragmentModel()
-        return FragmentModel(self.rate, self.geometric_p, self.excess_delay_mean, self.toa_range)
+        rates = tuple((kind, rate) for kind, rate in self.landmark_rate if rate > 0)
+        return FragmentModel(self.rate, self.geometric_p, self.excess_delay_mean, self.toa_range, rates)
 
 
-def fit_fragments(records: FragmentRecords, steps: int) -> FragmentFit:
-    """The fragments' fit of ``records`` over ``steps`` steps (module docstring)."""
+def fit_fragments(
+    records: FragmentRecords, steps: int, sources: Mapping[str, TypeRecords] | None = None
+) -> FragmentFit:
+    """The fragments' fit of ``records`` over ``steps`` steps (module docstring), with the
+    fragments of a landmark of each type of ``sources`` (the surface types with diffuse paths):
+    λ̂_m = its fragments / its visible source-steps."""
     if steps < 1:
         raise ValueError(f"fit_fragments: {steps} steps, expected at least 1")
     count = len(records.size)
+    landmark_rate = tuple(
+        (kind, r.fragments / r.visible) for kind, r in sorted((sources or {}).items()) if r.visible > 0
+    )
     if count == 0:
         nan = math.nan
-        return FragmentFit(0, steps, 0.0, 0.0, 1.0, 0.0, 0, nan, nan, 0, nan, nan, None)
+        return FragmentFit(0, steps, 0.0, 0.0, 1.0, 0.0, 0, nan, nan, 0, nan, nan, None, landmark_rate)
     x = records.size - FRAGMENT_MIN_PATHS
     p = 1.0 / (1.0 + float(x.mean()))
     chi2, dof, p_value = _geometric_chi2(x, p)
@@ -342,13 +353,14 @@ def fit_fragments(records: FragmentRecords, steps: int) -> FragmentFit:
         excess_delay_mean=mean,
         ks=ks,
         toa_range=(low - margin, high + margin),
+        landmark_rate=landmark_rate,
     )
 
 
 def fragment_quantities(fit: FragmentFit) -> dict[str, float]:
     """The fragment fit's quantities that get intervals (the rate always; the laws where there
     are fragments)."""
-    out = {"rate": fit.rate}
+    out = {"rate": fit.rate, **{f"landmark_rate.{kind}": rate for kind, rate in fit.landmark_rate}}
     if fit.count:
         out["geometric_p"] = fit.geometric_p
         out["excess_delay_mean"] = fit.excess_delay_mean

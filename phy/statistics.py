@@ -55,6 +55,8 @@ class TypeRecords:
     diffuse : (D,) diffuse distances d̂ of every path after the first [m] (surfaces only).
     visible, detected : source-steps at which a source of this type was visible, and detected.
     merged : clusters of this type that merged sources (not in the records above).
+    fragments : its sources' split clusters of two paths or more (fragments of a landmark,
+        docs/likelihood.md §Fragments of a landmark).
     """
 
     size: NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
@@ -63,6 +65,7 @@ class TypeRecords:
     visible: int = 0
     detected: int = 0
     merged: int = 0
+    fragments: int = 0
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -72,6 +75,7 @@ class TypeRecords:
             "visible": self.visible,
             "detected": self.detected,
             "merged": self.merged,
+            "fragments": self.fragments,
         }
 
     @classmethod
@@ -83,6 +87,7 @@ class TypeRecords:
             int(data["visible"]),
             int(data["detected"]),
             int(data["merged"]),
+            int(data["fragments"]),
         )
 
     @classmethod
@@ -96,6 +101,7 @@ class TypeRecords:
             sum(p.visible for p in parts),
             sum(p.detected for p in parts),
             sum(p.merged for p in parts),
+            sum(p.fragments for p in parts),
         )
 
 
@@ -215,7 +221,7 @@ def step_records(
     Returns
     -------
     per type: lists of (size, r, d̂ array) of its detected sources' clusters, and the keys
-    ``"visible:TYPE"``, ``"detected:TYPE"`` and ``"merged:TYPE"`` counted; the number of
+    ``"visible:TYPE"``, ``"detected:TYPE"``, ``"merged:TYPE"`` and ``"fragments:TYPE"`` counted; the number of
     clutter clusters; of splits; the fragments' paths.
     """
     pure = [True] * len(step.clusters) if pure is None else list(pure)
@@ -248,6 +254,9 @@ def step_records(
         splits += len(clusters) - 1
         chosen = record_cluster(clusters)
         false.extend(c for i, c in enumerate(clusters) if i != chosen)
+        out.setdefault(f"fragments:{kind}", []).extend(
+            1 for i, c in enumerate(clusters) if i != chosen and len(c) >= 2
+        )
         z = clusters[chosen]
         h, _, _ = channel(kind, x, state, scenario.bs)
         d = np.zeros(0)
@@ -288,5 +297,6 @@ def run_records(
             len(parts.get(f"visible:{kind}", [])),
             len(parts.get(f"detected:{kind}", [])),
             len(parts.get(f"merged:{kind}", [])),
+            len(parts.get(f"fragments:{kind}", [])),
         )
     return RunRecords(types, n_steps, clutter, splits, FragmentRecords.of(fragments))

@@ -32,7 +32,7 @@ from slam5g import __version__
 from slam5g.model.documents import load_json, write_atomic
 from slam5g.model.fields import FormatError, UsageError
 from slam5g.model.likelihood import TABLE_I, LikelihoodModel
-from slam5g.model.likelihood_file import LIKELIHOOD_FORMAT, Provenance
+from slam5g.model.likelihood_file import FRAGMENT_SOURCES, LIKELIHOOD_FORMAT, Provenance
 from slam5g.model.measurements import Step
 from slam5g.model.scenario import Scenario, parse_scenario, scenario_to_dict
 from slam5g.model.simulate import (
@@ -64,6 +64,8 @@ if TYPE_CHECKING:
 
 REPORT_FORMAT = "slam5g-calibration-report/1"
 RECORDS = "records.json"
+#: The layout of a run's records; a run recorded in another is recorded again.
+RECORDS_FORMAT = 2
 #: Types whose clusters the model defines as one path (their rows stay one-path).
 ONE_PATH = ("BS", "SP")
 
@@ -93,6 +95,7 @@ class CalibrationRun:
                 "positions": self.positions,
                 "seed": self.seed,
                 "version": __version__,
+                "records": RECORDS_FORMAT,
             }
         )
 
@@ -244,6 +247,8 @@ def calibrate(
         except ValueError as e:  # a fit that refuses its records
             raise UsageError(f"calibrate: type {kind}: {e} (more seeds, or --positions)") from None
     rows = {k: f.row(one_path=k in ONE_PATH, estimate=estimate) for k, f in fits.items()}
+    # the surface types whose rows have a d̂ law may have fragments of their own
+    sources = [k for k, row in rows.items() if k in FRAGMENT_SOURCES and row.multipath]
 
     def quantities(sample: RunRecords) -> dict[str, float]:
         out = {}
@@ -251,7 +256,9 @@ def calibrate(
             for name, v in type_quantities(fit_type(sample.types[k]), estimate).items():
                 out[f"{k}.{name}"] = v
         out["clutter_rate"] = sample.clutter / sample.steps
-        for name, v in fragment_quantities(fit_fragments(sample.fragments, sample.steps)).items():
+        for name, v in fragment_quantities(
+            fit_fragments(sample.fragments, sample.steps, {k: sample.types[k] for k in sources})
+        ).items():
             out[f"fragments.{name}"] = v
         return out
 
@@ -260,7 +267,7 @@ def calibrate(
     for key, interval in flat.items():
         kind, _, name = key.partition(".")
         intervals.setdefault(kind if name else "scene", {})[name or kind] = interval
-    fragments = fit_fragments(pooled.fragments, pooled.steps)
+    fragments = fit_fragments(pooled.fragments, pooled.steps, {k: pooled.types[k] for k in sources})
     return Calibration(
         model=TABLE_I.with_rows(rows).with_fragments(fragments.model),
         fits=fits,
@@ -488,4 +495,8 @@ def summary_table(result: Calibration) -> str:
             f"|Z| - 2 ~ Geo({f.geometric_p:.3g}), excess delay mean {f.excess_delay_mean:.3g} m, "
             f"first TOA in [{f.toa_range[0]:.4g}, {f.toa_range[1]:.4g}] m"
         )
+    ci = result.intervals.get("fragments", {})
+    for kind, rate in f.landmark_rate:
+        lo, hi = ci.get(f"landmark_rate.{kind}", (math.nan, math.nan))
+        lines.append(f"fragments of a {kind} landmark per visible step {rate:.3g} [{lo:.3g}, {hi:.3g}]")
     return "\n".join(lines)

@@ -5,6 +5,7 @@ import itertools
 import math
 
 import numpy as np
+import pytest
 from slam_runs import assert_identical, run_slam
 
 from slam5g.frontend.bernoulli import Bernoullis
@@ -17,6 +18,7 @@ from slam5g.frontend.pmbm import (
     _child_keys,
     _cost_matrices,
     _enumerate,
+    _Fragments,
     _single_assignments,
 )
 from slam5g.frontend.proposal import _greedy
@@ -55,19 +57,36 @@ def random_problem(rng, particles=60, clusters=4, tracks=6):
     return hypotheses, det_log, log_miss, bs_log, math.log(0.1), birth_log, n_rows
 
 
-def test_single_assignments_are_what_murty_gives_bit_for_bit(rng):
+def random_fragments(rng, n_rows, clusters):
+    """Fragment columns: a few finite weights per cluster, sometimes close to a detection's."""
+    log_weight = np.where(
+        rng.random((n_rows, clusters)) < 0.1, rng.normal(4.0, 3.0, (n_rows, clusters)), -np.inf
+    )
+    return _Fragments(log_weight, -rng.exponential(0.3, n_rows))
+
+
+@pytest.mark.parametrize("with_fragments", [False, True])
+def test_single_assignments_are_what_murty_gives_bit_for_bit(rng, with_fragments):
+    """The batched single-hypothesis path against Murty, with and without fragment columns (a
+    fragment leaves its track's key as it is)."""
     params = PmbmParams(BS, TABLE_I, ClutterModel(1.0, (0.0, 600.0)), 0.9)
     hypotheses, det_log, log_miss, bs_log, bs_miss, birth_log, n_rows = random_problem(rng)
-    single = _single_assignments(hypotheses, det_log, log_miss, bs_log, bs_miss, birth_log, params, n_rows)
-    log_prune = math.log(params.prune_weight)
     clusters = birth_log.shape[1]
+    frag = random_fragments(rng, n_rows, clusters) if with_fragments else None
+    single = _single_assignments(
+        hypotheses, det_log, log_miss, bs_log, bs_miss, birth_log, params, n_rows, frag
+    )
+    log_prune = math.log(params.prune_weight)
     assert 10 < len(single.particle) < len(hypotheses) - 10  # both paths are exercised
+    fragment_taken = 0
     for i, n in enumerate(single.particle.tolist()):
         prior = hypotheses[n]
-        costs, bases = _cost_matrices(prior, det_log, log_miss, bs_log[n], bs_miss, birth_log[n])
+        costs, bases = _cost_matrices(prior, det_log, log_miss, bs_log[n], bs_miss, birth_log[n], frag)
         chosen, log_total = _enumerate(costs, bases, params.kbest, params.max_hypotheses, log_prune)
         assert len(chosen) == 1 and chosen[0][0] == single.log_weight[i] == log_total
-        keys = _child_keys(prior, chosen, n, n_rows, clusters)[0]
+        width = np.sum(prior.table[0] >= 0)
+        fragment_taken += int(np.any((chosen[0][2] > width) & (chosen[0][2] <= 2 * width))) if frag else 0
+        keys = _child_keys(prior, chosen, n, n_rows, clusters, frag is not None)[0]
         width = prior.table.shape[1]
         assert np.array_equal(keys[:width], single.keys[i, :width])
         assert np.all(single.keys[i, width : single.keys.shape[1] - clusters] == -1)
@@ -82,6 +101,7 @@ def test_single_assignments_are_what_murty_gives_bit_for_bit(rng):
             if np.all(np.isfinite(cost[np.arange(clusters), list(cols)]))
         )
         assert len(totals) == 1 or bases[0] - totals[1] < single.log_weight[i] + log_prune
+    assert fragment_taken > 5 if with_fragments else fragment_taken == 0
 
 
 def test_batched_slam_equals_the_murty_path_bit_for_bit():

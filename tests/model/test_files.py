@@ -314,6 +314,18 @@ def test_fragments_row_round_trip(tmp_path):
     assert parse_scenario(scenario, "s.toml").estimator.likelihood.fragments == model.fragments
 
 
+def test_fragments_of_a_landmark_round_trip():
+    """``landmark_rate`` (docs/likelihood.md §Fragments of a landmark) is read per surface type with
+    diffuse paths, written back as a table, and merged over a base without it."""
+    rates = {"MR": 0.05, "VR": 0.4}
+    doc = {"format": "slam5g-likelihood/1", "likelihood": {"fragments": {"landmark_rate": rates}}}
+    model = parse_likelihood(doc, "l.toml")
+    assert model.fragments == FragmentModel(landmark_rate=(("VR", 0.4), ("MR", 0.05)))
+    assert model.fragments.rate_of("VR") == 0.4 and model.fragments.rate_of("SM") == 0.0
+    assert overrides_to_tables(model) == {"fragments": {**FragmentModel().to_table(), "landmark_rate": rates}}
+    assert parse_likelihood({**doc, "likelihood": overrides_to_tables(model)}, "l.toml") == model
+
+
 @pytest.mark.parametrize(
     ("fragments", "message"),
     [
@@ -335,6 +347,15 @@ def test_fragments_row_round_trip(tmp_path):
             "toa_range: found [5.0, 1.0], expected [min, max] with max > min",
         ),
         ({"size": 3}, "size: found 'size', expected no unknown field"),
+        (
+            {"landmark_rate": {"VR": -0.1}},
+            "landmark_rate, VR: found -0.1, expected a finite number in [0, 100]",
+        ),
+        ({"landmark_rate": {"BS": 0.1}}, "landmark_rate, BS: found 'BS', expected no unknown field"),
+        (
+            {"landmark_rate": {"SM": 0.1}},
+            "landmark_rate, SM: found 0.1, expected 0 (a SM row without diffuse paths has no d̂ law",
+        ),
     ],
 )
 def test_fragments_row_errors(fragments, message):

@@ -208,6 +208,13 @@ def test_records_keep_multipath_splits_and_clutter_as_fragments():
     assert len(records.types["MR"].size) == sum(c.source.startswith("MR") for c in step.clusters)
     back = RunRecords.from_dict(json.loads(json.dumps(records.to_dict())))
     np.testing.assert_array_equal(back.fragments.excess, f.excess)
+    # the 3-path split is a fragment of an MR landmark (the one-path split is not)
+    assert records.types["MR"].fragments == back.types["MR"].fragments == 1
+    assert records.types["VR"].fragments == 0
+    visible = records.types["MR"].visible
+    fit = fit_fragments(f, records.steps, {"MR": records.types["MR"], "VR": records.types["VR"]})
+    assert fit.landmark_rate == (("MR", 1 / visible), ("VR", 0.0))
+    assert fit.model.landmark_rate == (("MR", 1 / visible),)  # a rate of 0 is left out of the row
 
 
 def test_the_fragment_fit_recovers_its_laws():
