@@ -1,5 +1,5 @@
 """Fragments of a landmark: a cluster that a mapped rough wall emitted beside its own
-(docs/likelihood.md §Fragments of a landmark; docs/pmbm.md §Association).
+(docs/likelihood.md §Fragments of a landmark; docs/pmbm.md §Hypotheses).
 
 A receiver's clustering splits a rough wall's paths over several clusters.  The likelihood
 table's ``landmark_rate`` says how many such fragments a visible landmark of type m emits a step,
@@ -12,8 +12,8 @@ table's ``landmark_rate`` says how many such fragments a visible landmark of typ
 (:class:`~slam5g.model.likelihood.FragmentModel`).  In the association every Bernoulli s of a
 hypothesis gets one more column, "a fragment of s", that any cluster of two paths or more may
 take besides s's own detection.  A fragment *explains* its cluster and leaves the Bernoulli as it
-is (no state update: its d̂ rows would repeat what s's own cluster says; the option "E" of
-REALISM.md §R2 for double bounces).  Its weight, against the prior, is
+is (no state update: its d̂ rows would repeat what s's own cluster says; docs/realism.md
+§Fragments of a landmark measures what it buys).  Its weight, against the prior, is
 
 .. math::
     l_F(s, \\mathcal Z) = \\frac{r_s\\, e^{-\\bar\\lambda_s}}{1 - r_s + r_s e^{-\\bar\\lambda_s}}
