@@ -1,18 +1,19 @@
 """SLAM on ray-traced multipath against the geometric channel (docs/raytrace.md §Commands).
 
 Two scenes: the paper scenario's four walls traced by Sionna RT (depth 1 and 2), and Sionna's
-``simple_street_canyon`` (six buildings on a street, a concrete floor left unmodelled, the
-façades typed by material) with the vehicle driving along the street.  Per scene and channel
-(``phy``: the geometric rough-surface paths of the same surfaces; ``sionna``: the traced paths)
-the physical layer makes the measurements of one seed, then with the calibrated table (``paper``)
-and all paths: the PMBM map filter along the true trajectory (mapping), the particle SLAM filter
-and the GTSAM smoother of its best hypothesis.  Printed and written to ``OUT/ray-traced.md``:
-walls mapped and their types, time to map, mean and final GOSPA, the vehicle position MAE, the
-share of clusters labelled clutter (multi-bounce and ground paths are unmodelled) and the walls
-seen (those some cluster is labelled with: GOSPA counts the others as missed).
+``simple_street_canyon`` (six buildings on a street, a concrete floor left unmodelled, the façades
+typed by material) with the vehicle driving along the street.  Per scene and channel (``phy``: the
+geometric rough-surface paths of the same surfaces; ``sionna``: the traced paths) the physical
+layer makes the measurements of one seed, then with the calibrated table (``paper``, or
+``--table``: the canyon's needs a BS row of its own, examples/fit_bs_row.py) and all paths: the
+PMBM map filter along the true trajectory (mapping), the particle SLAM filter and the GTSAM
+smoother of its best hypothesis.  Printed and written to ``OUT/ray-traced.md``: walls mapped and
+their types, time to map, mean and final GOSPA, the vehicle position MAE, the share of clusters
+labelled clutter (multi-bounce and ground paths are unmodelled) and the walls seen (those some
+cluster is labelled with: GOSPA counts the others as missed).
 
     python examples/ray_traced.py [--scenes paper,canyon] [--depths 1,2] [--steps K]
-        [--particles 200] [--samples 20000] [--seed 0] [--out ray-traced]
+        [--particles 200] [--samples 20000] [--seed 0] [--table paper] [--out ray-traced]
 """
 
 from __future__ import annotations
@@ -87,7 +88,7 @@ def run_one(scenario: Scenario, label: str, channel: str, args: argparse.Namespa
         measurements=folder / "measurements.json",
         particles=args.particles,
         seed=args.seed,
-        likelihood_table=load_likelihood_table("paper"),
+        likelihood_table=load_likelihood_table(args.table),
     )
     row: dict[str, Any] = {
         "scene": label,
@@ -147,6 +148,7 @@ def main() -> None:
     parser.add_argument("--particles", type=int, default=200)
     parser.add_argument("--samples", type=int, default=20_000)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--table", default="paper", help="the likelihood table: a shipped name or a file")
     parser.add_argument("--out", default="ray-traced")
     args = parser.parse_args()
     rows = []

@@ -107,8 +107,10 @@ def informed_proposal(
 ) -> tuple[Array, Array, Index]:
     """The informed proposal N(μ_n, P_n) of every particle, built in two stages.
 
-    1. The LOS path: the one-path cluster nearest to the predicted LOS path within ``los_gate``
-       (wide: a particle whose map and state drifted together must still see the BS).
+    1. The LOS path: the first path of the cluster nearest to the predicted LOS path within
+       ``los_gate``, among the clusters of a size the BS row allows (one path, or any with a BS
+       row of several paths, docs/likelihood.md §A BS cluster of several paths; wide: a
+       particle whose map and state drifted together must still see the BS).
     2. The first paths of the confidently mapped landmarks, gated within ``gate`` against the
        stage-1 posterior, so that a landmark mapped from a wrong state cannot pull the particle
        away from the LOS.
@@ -133,7 +135,7 @@ def informed_proposal(
     -------
     mean (N, 4), cov (N, 4, 4), and the number of paths used per particle (N,).
     """
-    single = clusters.size == 1
+    los_sizes = np.isfinite(params.likelihood["BS"].log_size(clusters.size))  # the LOS candidates
     no_los = MappedLandmarks(
         np.empty(0, np.int64), np.empty(0, np.int64), np.empty((0, 3)), np.empty((0, 3, 3))
     )
@@ -148,7 +150,7 @@ def informed_proposal(
                 np.arange(n), np.full(n, -1), np.broadcast_to(params.bs, (n, 3)), np.zeros((n, 3, 3))
             )
         gate_cov = c if spread is None else c + spread
-        stage1 = _associate(params, los, m, gate_cov, known, clusters, los_gate, single)
+        stage1 = _associate(params, los, m, gate_cov, known, clusters, los_gate, los_sizes)
         mean1, cov1 = _posterior(params, stage1, m, c, known, iterations)
         stage2 = _associate(
             params, mapped.of(part), mean1, cov1, known, clusters, gate, np.ones(clusters.count, bool), stage1

@@ -216,7 +216,8 @@ def detect(
 def bs_detections(params: PmbmParams, k: int, clusters: StepClusters, states: Array) -> tuple[Array, float]:
     """The known BS: log l of its detection by each cluster (N, J) and of its misdetection.
 
-    l = p_D N(z0; h_BS(s), R_BS) [p(|Z| | BS) in the all-paths variant]; 1 - p_D when missed.
+    l = p_D N(z0; h_BS(s), R_BS) [p(|Z| | BS) Π_{l≥1} Exp(τ^l − τ^0; μ_e) in the all-paths
+    variant, the product for a BS row of several paths]; 1 - p_D when missed.
     """
     p_d = params.bs_detection_probability(k)
     row = params.likelihood["BS"]
@@ -224,6 +225,8 @@ def bs_detections(params: PmbmParams, k: int, clusters: StepClusters, states: Ar
     log_l = row.log_first_path(clusters.first, h)
     if params.variant == "all-paths":
         log_l = log_l + row.log_size(clusters.size)
+        if row.excess_delay_mean is not None:
+            log_l = log_l + row.log_later(clusters.excess_delay, clusters.size - 1)
     with np.errstate(divide="ignore"):
         log_miss = math.log1p(-p_d) if p_d < 1.0 else -math.inf
         return (log_l + math.log(p_d) if p_d > 0 else np.full_like(log_l, -math.inf)), log_miss

@@ -47,6 +47,10 @@ class TypeLikelihood:
         interference).
     first_path_std : (5,) standard deviations of the first path [m, rad].
     diffuse_mean, diffuse_std : N(mean, std^2) of d̂ [m]; only for types with diffuse paths.
+    excess_delay_mean : μ_e [m] of a point source's cluster of several paths (the BS: other
+        sources' paths inside its resolution cell, docs/likelihood.md §A BS cluster of several
+        paths): each later path's excess delay τ^l − τ^0 ~ Exp(μ_e), its angles free.  A
+        multi-path row has either the d̂ law or this, never both.
     """
 
     min_paths: int
@@ -55,6 +59,7 @@ class TypeLikelihood:
     first_path_std: tuple[float, ...]
     diffuse_mean: float | None = None
     diffuse_std: float | None = None
+    excess_delay_mean: float | None = None
 
     def __post_init__(self) -> None:
         if self.min_paths < 1 or not 0.0 < self.geometric_p <= 1.0:
@@ -63,8 +68,17 @@ class TypeLikelihood:
             raise ValueError("TypeLikelihood: first_path_bias and first_path_std need 5 entries")
         if min(self.first_path_std) <= 0.0:
             raise ValueError(f"TypeLikelihood: first_path_std {self.first_path_std} must be positive")
-        if self.multipath and (
-            self.diffuse_mean is None or self.diffuse_std is None or self.diffuse_std <= 0
+        diffuse = self.diffuse_mean is not None or self.diffuse_std is not None
+        excess = self.excess_delay_mean is not None
+        if excess and (diffuse or not self.multipath or not self.excess_delay_mean > 0):
+            raise ValueError(
+                f"TypeLikelihood: excess_delay_mean {self.excess_delay_mean} needs a multi-path row without "
+                "a d̂ law and a value > 0"
+            )
+        if (
+            self.multipath
+            and not excess
+            and (self.diffuse_mean is None or self.diffuse_std is None or self.diffuse_std <= 0)
         ):
             raise ValueError(
                 "TypeLikelihood: a type with diffuse paths needs diffuse_mean and diffuse_std > 0"
@@ -108,6 +122,14 @@ class TypeLikelihood:
         r = wrap_channel(np.asarray(z0, dtype=float) - h - self.bias) / self.std
         return -0.5 * total(r**2) - np.sum(np.log(self.std)) - 2.5 * _LOG_2PI
 
+    def log_later(self, excess_delay: ArrayLike, later: ArrayLike) -> Array:
+        """log Π_l Exp(τ^l − τ^0; μ_e) of clusters whose ``later`` (…) paths after the first have
+        excess delays summing to ``excess_delay`` (…) [m] (``excess_delay_mean``; 0 without it)."""
+        if self.excess_delay_mean is None:
+            return np.zeros(np.broadcast_shapes(np.shape(excess_delay), np.shape(later)))
+        mean = self.excess_delay_mean
+        return -np.asarray(excess_delay, dtype=float) / mean - np.asarray(later) * math.log(mean)
+
     def log_diffuse(self, d: ArrayLike) -> Array:
         """log N(d; diffuse_mean, diffuse_std^2) of diffuse distances d̂ [m]."""
         if self.diffuse_mean is None or self.diffuse_std is None:
@@ -126,6 +148,8 @@ class TypeLikelihood:
         if self.diffuse_mean is not None and self.diffuse_std is not None:
             out["diffuse_mean"] = self.diffuse_mean
             out["diffuse_std"] = self.diffuse_std
+        if self.excess_delay_mean is not None:
+            out["excess_delay_mean"] = self.excess_delay_mean
         return out
 
 
@@ -141,7 +165,7 @@ def _clutter_box(toa_range: tuple[float, float] | None) -> float:
     return (toa_range[1] - toa_range[0]) * (2 * math.pi) ** 2 * math.pi**2
 
 
-def _uniform_paths(toa_range: tuple[float, float], rng: np.random.Generator, n: int) -> Array:
+def uniform_paths(toa_range: tuple[float, float], rng: np.random.Generator, n: int) -> Array:
     """(n, 5) paths uniform in the clutter box of ``toa_range``."""
     low = [toa_range[0], -math.pi, -math.pi / 2, -math.pi, -math.pi / 2]
     high = [toa_range[1], math.pi, math.pi / 2, math.pi, math.pi / 2]
@@ -277,7 +301,7 @@ class FragmentModel:
         out = []
         for _ in range(int(rng.poisson(self.rate))):
             size = FRAGMENT_MIN_PATHS + int(rng.geometric(self.geometric_p)) - 1
-            paths = _uniform_paths(self.toa_range, rng, size)
+            paths = uniform_paths(self.toa_range, rng, size)
             paths[1:, 0] = paths[0, 0] + rng.exponential(self.excess_delay_mean, size - 1)
             out.append(paths[np.argsort(paths[:, 0], kind="stable")])
         return out
@@ -385,7 +409,7 @@ class ClutterModel:
         n = int(rng.poisson(self.rate))
         if n == 0 or self.toa_range is None:
             return np.empty((0, 5))
-        return _uniform_paths(self.toa_range, rng, n)
+        return uniform_paths(self.toa_range, rng, n)
 
 
 def landmark_log_likelihood(
@@ -399,7 +423,8 @@ def landmark_log_likelihood(
 ) -> Array:
     """log ℓ(Z | x_LM, s, m) of one cluster (eq. ``likelihoodfunction_final``).
 
-    All-paths: log p(|Z| | m) + log N(z0; h + bias, Σ) + Σ_{l>=1} log N(d̂^l; μ_d, σ_d²).
+    All-paths: log p(|Z| | m) + log N(z0; h + bias, Σ) + Σ_{l>=1} log N(d̂^l; μ_d, σ_d²) (a
+    point source's row of several paths: Σ_{l>=1} log Exp(τ^l − τ^0; μ_e) instead).
     Specular: log N(z0; h + bias, Σ) of the first path only (docs/likelihood.md §Specular variant).
 
     Parameters
@@ -421,7 +446,9 @@ def landmark_log_likelihood(
     if variant == "specular":
         return log_l
     log_l = log_l + row.log_size(len(z))
-    if len(z) > 1 and row.multipath:
+    if len(z) > 1 and row.excess_delay_mean is not None:
+        log_l = log_l + row.log_later(np.sum(z[1:, 0] - z[0, 0]), len(z) - 1)
+    elif len(z) > 1 and row.multipath:
         lm = np.asarray(landmark, dtype=float)[..., None, :]
         s = np.asarray(state, dtype=float)[..., None, :]
         d, *_ = diffuse_distance(z[1:], s, lm, bs)

@@ -58,7 +58,15 @@ from slam5g.model.limits import (
 )
 
 LIKELIHOOD_FORMAT = "slam5g-likelihood/1"
-ROW_FIELDS = ("min_paths", "geometric_p", "first_path_bias", "first_path_std", "diffuse_mean", "diffuse_std")
+ROW_FIELDS = (
+    "min_paths",
+    "geometric_p",
+    "first_path_bias",
+    "first_path_std",
+    "diffuse_mean",
+    "diffuse_std",
+    "excess_delay_mean",
+)
 _DIFFUSE_FIELDS = ("diffuse_mean", "diffuse_std")
 #: The ``[likelihood.fragments]`` row (:class:`~slam5g.model.likelihood.FragmentModel`).
 FRAGMENTS = "fragments"
@@ -83,6 +91,7 @@ def parse_row(value: Any, place: Place, landmark_type: str, base: TypeLikelihood
         "first_path_std": base.first_path_std,
         "diffuse_mean": base.diffuse_mean,
         "diffuse_std": base.diffuse_std,
+        "excess_delay_mean": base.excess_delay_mean,
     }
     if "min_paths" in data:
         merged["min_paths"] = integer(data["min_paths"], place.at("min_paths"), low=1, high=MAX_MIN_PATHS)
@@ -106,11 +115,35 @@ def parse_row(value: Any, place: Place, landmark_type: str, base: TypeLikelihood
         merged["diffuse_std"] = number(
             data["diffuse_std"], place.at("diffuse_std"), low=MIN_DIFFUSE_STD, high=MAX_DELAY_SPREAD
         )
+    if "excess_delay_mean" in data:
+        where = place.at("excess_delay_mean")
+        merged["excess_delay_mean"] = number(
+            data["excess_delay_mean"], where, low=MIN_DIFFUSE_STD, high=MAX_DELAY_SPREAD
+        )
     multipath = merged["min_paths"] > 1 or merged["geometric_p"] < 1
-    if landmark_type in ("BS", "SP") and multipath:
+    if landmark_type != "BS" and merged["excess_delay_mean"] is not None:
+        where = place.at("excess_delay_mean")
+        where.fail(
+            merged["excess_delay_mean"], "no value (only the BS row scores later paths by excess delay)"
+        )
+    if landmark_type == "SP" and multipath:
         where = place.at("min_paths" if merged["min_paths"] > 1 else "geometric_p")
         found = merged["min_paths"] if merged["min_paths"] > 1 else merged["geometric_p"]
-        where.fail(found, f"1 (a {landmark_type} cluster has exactly one path)")
+        where.fail(found, "1 (a SP cluster has exactly one path)")
+    if landmark_type == "BS":
+        if multipath and (merged["min_paths"] > 1 or merged["excess_delay_mean"] is None):
+            where = place.at("min_paths" if merged["min_paths"] > 1 else "excess_delay_mean")
+            found = merged["min_paths"] if merged["min_paths"] > 1 else None
+            where.fail(found, "1 (min_paths), and excess_delay_mean for a BS row of several paths")
+        if not multipath and "excess_delay_mean" in data:
+            place.at("excess_delay_mean").fail(data["excess_delay_mean"], "no value for a one-path BS row")
+        if not multipath:
+            merged["excess_delay_mean"] = None
+        for key in _DIFFUSE_FIELDS:
+            if key in data:
+                place.at(key).fail(data[key], "no diffuse parameters for the BS")
+        merged["diffuse_mean"] = merged["diffuse_std"] = None
+        return TypeLikelihood(**merged)
     if multipath:
         for key in _DIFFUSE_FIELDS:
             if merged[key] is None:

@@ -199,6 +199,27 @@ def fit_diffuse(d: Array) -> DiffuseFit:
     )
 
 
+@dataclass(frozen=True)
+class ExcessFit:
+    """The BS's later paths (docs/likelihood.md §A BS cluster of several paths): their count,
+    the mean excess delay τ^l − τ^0 (the exponential's maximum-likelihood μ̂_e) and its median
+    (μ ln 2 for an exponential: the robust estimate is median / ln 2) [m], and the
+    Kolmogorov–Smirnov distance to Exp(μ̂_e)."""
+
+    count: int
+    mean: float
+    median: float
+    ks: float
+
+
+def fit_excess(excess: Array) -> ExcessFit:
+    """The exponential fit of excess delays ``excess`` (E,) [m], E ≥ 2."""
+    mean = max(float(np.mean(excess)), MIN_DIFFUSE_STD)
+    median = max(float(np.median(excess)), MIN_DIFFUSE_STD)
+    ks = float(scipy.stats.kstest(excess, scipy.stats.expon(scale=mean).cdf).statistic)
+    return ExcessFit(len(excess), mean, median, ks)
+
+
 #: The location and scale estimates a row's Gaussians can take (:meth:`TypeFit.row`).
 ESTIMATES = ("moments", "robust")
 
@@ -214,19 +235,32 @@ class TypeFit:
     detection: float
     visible: int
     merged: int = 0
+    excess: ExcessFit | None = None
 
     def row(self, one_path: bool = False, estimate: str = "moments") -> TypeLikelihood:
         """The likelihood row.  A one-path type (min_paths = 1, p̂ = 1) carries no d̂ fields;
-        ``one_path`` makes the row one-path whatever the sizes were (the BS and point scatterers,
-        whose clusters the model defines as single paths; the fraction that were not is
-        ``size.multipath``).  A type with fewer than two d̂ (no diffuse fit, :func:`fit_type`)
-        also gets a one-path row.  ``estimate`` says which location and scale the Gaussians get:
-        ``moments`` (mean and std, the paper's) or ``robust`` (median and 1.4826 MAD: the core
-        of a heavy-tailed sample, docs/calibration.md §Fits)."""
+        ``one_path`` makes the row one-path whatever the sizes were (point scatterers, whose
+        clusters the model defines as single paths; the fraction that were not is
+        ``size.multipath``).  The BS's row has several paths where its clusters had them: the LOS
+        first (min_paths 1, p̂ = 1 / mean |Z|), the later paths' excess delays Exp(μ̂_e)
+        (docs/likelihood.md §A BS cluster of several paths).  A type with fewer than two d̂ (no
+        diffuse fit, :func:`fit_type`) also gets a one-path row.  ``estimate`` says which
+        location and scale the Gaussians get: ``moments`` (mean and std, the paper's) or
+        ``robust`` (median and 1.4826 MAD: the core of a heavy-tailed sample,
+        docs/calibration.md §Fits)."""
         if estimate not in ESTIMATES:
             raise ValueError(f"TypeFit.row: estimate {estimate!r}, expected one of {', '.join(ESTIMATES)}")
         robust = estimate == "robust"
         multipath = not one_path and (self.size.min_paths > 1 or self.size.geometric_p < 1.0)
+        if multipath and self.excess is not None and self.diffuse is None:
+            # the BS: its cluster is the LOS, min_paths 1, |Z| - 1 ~ Geo(p), p̂ = 1 / mean |Z|
+            return TypeLikelihood(
+                min_paths=1,
+                geometric_p=1.0 / self.size.mean,
+                first_path_bias=tuple(float(x) for x in (self.first.median if robust else self.first.bias)),
+                first_path_std=tuple(float(x) for x in (self.first.robust_std if robust else self.first.std)),
+                excess_delay_mean=self.excess.median / math.log(2.0) if robust else self.excess.mean,
+            )
         if multipath and self.diffuse is None:
             if self.size.min_paths > 1:
                 raise ValueError("TypeFit: a type with diffuse paths needs a diffuse fit")
@@ -254,8 +288,9 @@ def fit_type(records: TypeRecords, floor: float = 0.01) -> TypeFit:
     size = fit_size(records.size, floor)
     first = fit_first_path(records.first)
     diffuse = fit_diffuse(records.diffuse) if len(records.diffuse) >= 2 else None
+    excess = fit_excess(records.excess) if len(records.excess) >= 2 else None
     detection = records.detected / records.visible if records.visible else math.nan
-    return TypeFit(size, first, diffuse, detection, records.visible, records.merged)
+    return TypeFit(size, first, diffuse, detection, records.visible, records.merged, excess)
 
 
 def type_quantities(fit: TypeFit, estimate: str = "moments") -> dict[str, float]:
@@ -274,6 +309,9 @@ def type_quantities(fit: TypeFit, estimate: str = "moments") -> dict[str, float]
     if fit.diffuse is not None:
         out["diffuse_mean"] = fit.diffuse.median if robust else fit.diffuse.mean
         out["diffuse_std"] = fit.diffuse.robust_std if robust else fit.diffuse.std
+    if fit.excess is not None and fit.diffuse is None:  # the BS of several paths (TypeFit.row)
+        out["min_paths"], out["geometric_p"] = 1.0, 1.0 / fit.size.mean
+        out["excess_delay_mean"] = fit.excess.median / math.log(2.0) if robust else fit.excess.mean
     return out
 
 

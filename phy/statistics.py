@@ -57,6 +57,8 @@ class TypeRecords:
     merged : clusters of this type that merged sources (not in the records above).
     fragments : its sources' split clusters of two paths or more (fragments of a landmark,
         docs/likelihood.md §Fragments of a landmark).
+    excess : (E,) the excess delays τ^l − τ^0 of every later path of the BS's clusters [m]
+        (docs/likelihood.md §A BS cluster of several paths; empty for the other types).
     """
 
     size: NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
@@ -66,6 +68,7 @@ class TypeRecords:
     detected: int = 0
     merged: int = 0
     fragments: int = 0
+    excess: Array = field(default_factory=lambda: np.zeros(0))
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -76,6 +79,7 @@ class TypeRecords:
             "detected": self.detected,
             "merged": self.merged,
             "fragments": self.fragments,
+            "excess": self.excess.tolist(),
         }
 
     @classmethod
@@ -88,6 +92,7 @@ class TypeRecords:
             int(data["detected"]),
             int(data["merged"]),
             int(data["fragments"]),
+            np.asarray(data["excess"], dtype=float),
         )
 
     @classmethod
@@ -102,6 +107,7 @@ class TypeRecords:
             sum(p.detected for p in parts),
             sum(p.merged for p in parts),
             sum(p.fragments for p in parts),
+            np.concatenate([p.excess for p in parts]),
         )
 
 
@@ -220,7 +226,8 @@ def step_records(
 
     Returns
     -------
-    per type: lists of (size, r, d̂ array) of its detected sources' clusters, and the keys
+    per type: lists of (size, r, d̂ array, the BS's excess delays) of its detected sources'
+    clusters, and the keys
     ``"visible:TYPE"``, ``"detected:TYPE"``, ``"merged:TYPE"`` and ``"fragments:TYPE"`` counted; the number of
     clutter clusters; of splits; the fragments' paths.
     """
@@ -259,10 +266,12 @@ def step_records(
         )
         z = clusters[chosen]
         h, _, _ = channel(kind, x, state, scenario.bs)
-        d = np.zeros(0)
+        d, e = np.zeros(0), np.zeros(0)
         if kind in _SURFACES and len(z) > 1:
             d = diffuse_distance(z[1:], np.broadcast_to(state, (len(z) - 1, 7)), x, scenario.bs)[0]
-        out.setdefault(kind, []).append((len(z), wrap_channel(z[0] - h), d))
+        elif kind == "BS":
+            e = z[1:, 0] - z[0, 0]
+        out.setdefault(kind, []).append((len(z), wrap_channel(z[0] - h), d, e))
     if by_label:
         label = next(iter(by_label))
         raise ValueError(f"step {step.k}: a cluster labelled {label!r}, a source that is not visible then")
@@ -291,12 +300,13 @@ def run_records(
     for kind in TYPES:
         items = parts.get(kind, [])
         types[kind] = TypeRecords(
-            np.array([n for n, _, _ in items], dtype=np.int64),
-            np.array([r for _, r, _ in items], dtype=float).reshape(-1, 5),
-            np.concatenate([d for _, _, d in items]) if items else np.zeros(0),
+            np.array([n for n, *_ in items], dtype=np.int64),
+            np.array([r for _, r, *_ in items], dtype=float).reshape(-1, 5),
+            np.concatenate([d for _, _, d, _ in items]) if items else np.zeros(0),
             len(parts.get(f"visible:{kind}", [])),
             len(parts.get(f"detected:{kind}", [])),
             len(parts.get(f"merged:{kind}", [])),
             len(parts.get(f"fragments:{kind}", [])),
+            np.concatenate([e for *_, e in items]) if items else np.zeros(0),
         )
     return RunRecords(types, n_steps, clutter, splits, FragmentRecords.of(fragments))

@@ -65,9 +65,9 @@ if TYPE_CHECKING:
 REPORT_FORMAT = "slam5g-calibration-report/1"
 RECORDS = "records.json"
 #: The layout of a run's records; a run recorded in another is recorded again.
-RECORDS_FORMAT = 2
-#: Types whose clusters the model defines as one path (their rows stay one-path).
-ONE_PATH = ("BS", "SP")
+RECORDS_FORMAT = 3
+#: Types whose rows stay one-path whatever the sizes (a point scatterer's cluster is one path).
+ONE_PATH = ("SP",)
 
 
 @dataclass(frozen=True)
@@ -296,6 +296,7 @@ def report_document(
             "size": as_plain(fit.size),
             "first_path": as_plain(fit.first),
             "diffuse": as_plain(fit.diffuse),
+            "excess": as_plain(fit.excess),
             "intervals": as_plain(result.intervals.get(kind, {})),
             "row": result.model[kind].to_table(),
             "table_i": TABLE_I[kind].to_table() if kind in TABLE_I.rows else None,
@@ -477,6 +478,8 @@ def summary_table(result: Calibration) -> str:
                 ("diffuse_mean", row.diffuse_mean, paper.diffuse_mean if paper else None),
                 ("diffuse_std", row.diffuse_std, paper.diffuse_std if paper else None),
             ]
+        if row.excess_delay_mean is not None:
+            fields += [("excess_delay_mean", row.excess_delay_mean, None)]
         for name, value, reference in fields:
             lo, hi = ci.get(name, (math.nan, math.nan))
             ref = "-" if reference is None else f"{reference:.4g}"

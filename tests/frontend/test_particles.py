@@ -227,3 +227,35 @@ def test_when_the_association_log_is_compacted_does_not_change_the_estimate(monk
         assert [(e.type, e.position.tolist()) for e in a.map] == [
             (e.type, e.position.tolist()) for e in b.map
         ]
+
+
+def test_the_proposal_takes_the_los_in_a_cluster_the_bs_row_allows(rng):
+    """The LOS candidates of the informed proposal are the clusters of a size the BS row allows:
+    with the one-path row a two-path LOS cluster (the LOS and a ground path in its cell) is
+    skipped and a one-path cluster 4 m later is taken as the LOS (the proposal moves decimetres);
+    with a BS row of several paths (docs/likelihood.md §A BS cluster of several paths) the
+    proposal takes the LOS and stays within centimetres of the true state."""
+    from slam5g.frontend.proposal import MappedLandmarks, informed_proposal
+    from slam5g.model.channel import los_path
+    from slam5g.model.likelihood import TypeLikelihood
+
+    h = los_path(STATE, BS)
+    los = np.vstack([h, h + [0.3, 0.05, -0.2, 0.02, 0.1]])
+    decoy = (h + [4.0, 0.02, 0.0, 0.01, 0.0])[None]
+    clusters = StepClusters.from_paths([los, decoy])
+    predicted = np.array([STATE[0] + 0.1, STATE[1] - 0.1, STATE[3], STATE[6] + 0.1])[None]
+    cov = np.diag([0.2, 0.2, 0.001, 0.2]) ** 2
+    nothing = MappedLandmarks(
+        np.empty(0, np.int64), np.empty(0, np.int64), np.empty((0, 3)), np.empty((0, 3, 3))
+    )
+    several = TypeLikelihood(1, 0.5, (0.0,) * 5, TABLE_I["BS"].first_path_std, excess_delay_mean=1.0)
+    truth = STATE[[0, 1, 3, 6]]
+    errors = {}
+    for name, table in (("one path", TABLE_I), ("several", TABLE_I.with_rows({"BS": several}))):
+        params = PmbmParams(tuple(BS), table, ClutterModel(1.0, (0.0, 600.0)), 0.9)
+        mean, _, used = informed_proposal(
+            params, 1, predicted, cov[None], STATE[None], clusters, nothing, 50.7, 1e4
+        )
+        assert used[0] == 1
+        errors[name] = float(np.linalg.norm(mean[0, :2] - truth[:2]))
+    assert errors["several"] < 0.05 and errors["one path"] > 0.5, errors

@@ -309,3 +309,28 @@ def test_the_best_hypothesis_records_its_bs_detections(rng):
     assert f.bs_detections() == ((1, 1), (2, 0))
     (lm,) = f.landmarks()
     assert lm.history == ((1, 0), (2, 1), (3, 0))
+
+
+def test_a_bs_row_of_several_paths_takes_the_los_with_its_cell(rng):
+    """With a BS row of several paths (docs/likelihood.md §A BS cluster of several paths) the BS
+    explains a two-path cluster at the LOS: l = p_D N(z0; h) p(2) Exp(τ^1 − τ^0; μ_e) by hand,
+    where the one-path row gives it weight 0."""
+    from slam5g.frontend.update import bs_detections
+    from slam5g.model.channel import los_path
+    from slam5g.model.likelihood import TypeLikelihood
+
+    row = TypeLikelihood(1, 0.6, (0.0,) * 5, TABLE_I["BS"].first_path_std, excess_delay_mean=2.0)
+    h = los_path(STATE, BS)
+    z0 = h + np.array([0.001, 0.0, 5e-5, 0.0, -5e-5])
+    cluster = np.vstack([z0, z0 + [1.2, 0.3, 0.1, 0.2, 0.0]])
+    clusters = StepClusters.from_paths([cluster, z0[None]])
+    log_l, log_miss = bs_detections(
+        params(likelihood=TABLE_I.with_rows({"BS": row})), 1, clusters, STATE[None]
+    )
+    first = float(np.sum(stats.norm.logpdf(z0 - h, 0.0, row.std)))
+    expected = math.log(0.9) + first + math.log(0.6 * 0.4) - 1.2 / 2.0 - math.log(2.0)
+    assert log_l[0, 0] == pytest.approx(expected, rel=1e-12)
+    assert log_l[0, 1] == pytest.approx(math.log(0.9) + first + math.log(0.6), rel=1e-12)
+    assert log_miss == pytest.approx(math.log(0.1))
+    one_path, _ = bs_detections(params(), 1, clusters, STATE[None])
+    assert one_path[0, 0] == -np.inf and np.isfinite(one_path[0, 1])

@@ -369,3 +369,47 @@ def test_documents_are_not_mutated_by_parsing():
     parse_scenario(doc, "s.toml")
     assert doc == before
     assert scenario_to_dict(parse_scenario(doc, "s.toml"))["name"] == "kim2020"
+
+
+def test_a_bs_row_of_several_paths_round_trip():
+    """``[likelihood.BS]`` with ``geometric_p`` < 1 and ``excess_delay_mean`` (docs/likelihood.md
+    §A BS cluster of several paths) is read, written back and read equal."""
+    doc = {
+        "format": "slam5g-likelihood/1",
+        "likelihood": {"BS": {"geometric_p": 0.6, "excess_delay_mean": 2.5}},
+    }
+    model = parse_likelihood(doc, "l.toml")
+    row = model["BS"]
+    assert (row.min_paths, row.geometric_p, row.excess_delay_mean) == (1, 0.6, 2.5)
+    assert row.first_path_std == TABLE_I["BS"].first_path_std
+    assert parse_likelihood({**doc, "likelihood": overrides_to_tables(model)}, "l.toml") == model
+
+
+@pytest.mark.parametrize(
+    ("row", "message"),
+    [
+        (
+            {"geometric_p": 0.6},
+            "BS, excess_delay_mean: found None, expected 1 (min_paths), and excess_delay_mean",
+        ),
+        ({"min_paths": 2, "excess_delay_mean": 1.0}, "BS, min_paths: found 2, expected 1 (min_paths)"),
+        (
+            {"excess_delay_mean": 1.0},
+            "BS, excess_delay_mean: found 1.0, expected no value for a one-path BS row",
+        ),
+        (
+            {"geometric_p": 0.6, "excess_delay_mean": 1.0, "diffuse_std": 1.0},
+            "BS, diffuse_std: found 1.0, expected no diffuse parameters for the BS",
+        ),
+    ],
+)
+def test_bs_row_errors(row, message):
+    doc = {"format": "slam5g-likelihood/1", "likelihood": {"BS": row}}
+    assert f"l.toml: likelihood, {message}" in _error(parse_likelihood, doc, "l.toml")
+
+
+def test_only_the_bs_row_takes_an_excess_delay_law():
+    doc = {"format": "slam5g-likelihood/1", "likelihood": {"MR": {"excess_delay_mean": 1.0}}}
+    assert "MR, excess_delay_mean: found 1.0, expected no value (only the BS row" in _error(
+        parse_likelihood, doc, "l.toml"
+    )

@@ -190,3 +190,36 @@ def test_fragment_model_refuses_nonsense():
         FragmentModel(geometric_p=0.0)
     with pytest.raises(ValueError, match="excess_delay_mean"):
         FragmentModel(excess_delay_mean=0.0)
+
+
+#: A BS row of several paths (docs/likelihood.md §A BS cluster of several paths).
+BS_ROW = TypeLikelihood(1, 0.6, (0.0,) * 5, (0.003, 1e-4, 1e-4, 1e-4, 1e-4), excess_delay_mean=2.0)
+
+
+def test_a_bs_cluster_of_several_paths_by_hand():
+    """log ℓ = log N(z0; h) + log p(|Z|) + Σ_l (−(τ^l − τ^0)/μ_e − log μ_e); one path: the
+    one-path row's first-path term plus log p."""
+    from slam5g.model.channel import los_path
+
+    model = TABLE_I.with_rows({"BS": BS_ROW})
+    h = los_path(STATE, BS)
+    z0 = h + np.array([0.002, 1e-4, 0.0, -1e-4, 0.0])
+    later = np.array([[z0[0] + 0.5, 1.0, 0.2, 0.3, -0.1], [z0[0] + 3.0, -2.0, 0.1, 1.0, 0.4]])
+    paths = np.vstack([z0, later])
+    got = landmark_log_likelihood(paths, "BS", BS, STATE, BS, model)
+    first = float(np.sum(stats.norm.logpdf(z0 - h, 0.0, BS_ROW.std)))
+    expected = first + math.log(0.6) + 2 * math.log(0.4) - (0.5 + 3.0) / 2.0 - 2 * math.log(2.0)
+    assert got == pytest.approx(expected, rel=1e-12)
+    alone = landmark_log_likelihood(z0[None], "BS", BS, STATE, BS, model)
+    assert alone == pytest.approx(first + math.log(0.6), rel=1e-12)
+    assert landmark_log_likelihood(paths, "BS", BS, STATE, BS, TABLE_I) == -np.inf  # Table I: one path
+    assert BS_ROW.multipath and BS_ROW.to_table()["excess_delay_mean"] == 2.0
+
+
+def test_a_bs_row_has_the_excess_law_or_none():
+    with pytest.raises(ValueError, match="excess_delay_mean"):
+        TypeLikelihood(1, 1.0, (0.0,) * 5, (1.0,) * 5, excess_delay_mean=2.0)  # one path
+    with pytest.raises(ValueError, match="excess_delay_mean"):
+        TypeLikelihood(1, 0.5, (0.0,) * 5, (1.0,) * 5, 0.0, 1.0, excess_delay_mean=2.0)  # and a d̂ law
+    with pytest.raises(ValueError, match="excess_delay_mean"):
+        TypeLikelihood(1, 0.5, (0.0,) * 5, (1.0,) * 5, excess_delay_mean=0.0)

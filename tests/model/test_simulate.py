@@ -267,3 +267,27 @@ def test_the_diffuse_redraw_loop_is_bounded():
         diffuse_paths(va, lost, bs, 100.0, 3, row, 5.0, np.random.default_rng(0))
     with pytest.raises(ValueError, match="TOA is nan"):
         diffuse_paths(va, state, bs, float("nan"), 3, row, 5.0, np.random.default_rng(0))
+
+
+def test_a_bs_row_of_several_paths_draws_its_laws():
+    """With the BS row of docs/likelihood.md §A BS cluster of several paths (|Z| − 1 ~ Geo(0.6),
+    excess delays Exp(2 m)), the table generator's LOS clusters follow both laws (30 seeds of the
+    paper scenario: Pearson's χ² on the sizes, KS on the excess delays)."""
+    from dataclasses import replace
+
+    from slam5g.model.likelihood import TypeLikelihood
+
+    scenario = read_scenario(SCENARIOS["paper"])
+    row = TypeLikelihood(1, 0.6, (0.0,) * 5, TABLE_I["BS"].first_path_std, excess_delay_mean=2.0)
+    scenario = replace(scenario, likelihood=scenario.likelihood.with_rows({"BS": row}))
+    sizes, excess = [], []
+    for seed in range(30):
+        m = simulate(scenario, seed_stream(seed, 0))
+        for c in (c for s in m.steps for c in s.clusters if c.source == "BS"):
+            sizes.append(c.size)
+            excess += (c.paths[1:, 0] - c.paths[0, 0]).tolist()
+    sizes = np.asarray(sizes)
+    observed = np.array([np.sum(sizes == 1), np.sum(sizes == 2), np.sum(sizes == 3), np.sum(sizes >= 4)])
+    pmf = np.array([0.6, 0.6 * 0.4, 0.6 * 0.16, 0.4**3])
+    assert stats.chisquare(observed, pmf * len(sizes)).pvalue > 0.001
+    assert stats.kstest(excess, stats.expon(scale=2.0).cdf).pvalue > 0.001

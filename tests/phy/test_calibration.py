@@ -455,3 +455,36 @@ def test_a_table_calibrated_on_traced_paths_fits_only_traced_measurements_of_its
     assert "calibrated on sionna:8f5e5dc8708181bf, these measurements come from phy:8f5e5dc8708181bf" in (
         radio_mismatch(table, "phy:8f5e5dc8708181bf")
     )
+
+
+def test_a_bs_of_several_paths_gets_a_row_of_several_paths():
+    """LOS clusters that hold later paths (the street canyon's ground) give the BS row of
+    docs/likelihood.md §A BS cluster of several paths: min_paths 1, p̂ = 1 / mean |Z| and μ̂_e
+    the mean excess delay (robust: the median / ln 2); one-path LOS clusters keep a one-path row."""
+    from slam5g.model.measurements import Cluster
+    from slam5g.phy.fit import fit_type
+
+    steps = labelled_steps(PAPER, "table", 0, 0)
+    one_path = run_records(PAPER, [(s, x) for s, x, _ in steps])
+    assert not fit_type(one_path.types["BS"]).row().multipath
+    extra = [0.5, 1.5, 4.0]
+    edited, done = [], 0
+    for step, state, _ in steps:
+        clusters = list(step.clusters)
+        los = next((j for j, c in enumerate(clusters) if c.source == "BS"), None)
+        if los is not None and done < len(extra):
+            z0 = clusters[los].paths[0]
+            clusters[los] = Cluster(np.vstack([z0, z0 + [extra[done], 0.1, 0.0, 0.1, 0.0]]), "BS")
+            done += 1
+        edited.append((replace(step, clusters=tuple(clusters)), state))
+    records = run_records(PAPER, edited)
+    bs = records.types["BS"]
+    np.testing.assert_allclose(bs.excess, extra)
+    fit = fit_type(bs)
+    row = fit.row()
+    assert (row.min_paths, row.diffuse_mean) == (1, None)
+    assert row.geometric_p == pytest.approx(len(bs.size) / (len(bs.size) + 3))
+    assert row.excess_delay_mean == pytest.approx(np.mean(extra))
+    assert fit.row(estimate="robust").excess_delay_mean == pytest.approx(1.5 / math.log(2.0))
+    back = RunRecords.from_dict(json.loads(json.dumps(records.to_dict())))
+    np.testing.assert_array_equal(back.types["BS"].excess, bs.excess)

@@ -91,12 +91,29 @@ def test_los_and_specular_reproduce_the_model(paper, tracer):
 @needs_sionna
 def test_the_same_solve_gives_the_same_paths_in_the_same_order(paper, tracer):
     """Sionna lists its paths in an order that changes between solves; the path set is put in a
-    canonical order (TOA first), so two solves of one state and seed are equal to the bit."""
+    canonical order (TOA first), so two solves of one state and seed give the same paths in the
+    same order.  Sionna's parallel traversal is not bit-reproducible, though: a solve may lose or
+    gain a path or two of its ~4500 (seen in about one solve in five, shifting the order of the
+    later paths) and a gain may differ in its last float32 digit (3e-7 relative).  So: at least
+    99.9 % of each solve's paths are the other's (the same delay and angles to the bit, the same
+    source and kind, the gain to float32 rounding), and a solve with no lost path is the other
+    in the same order."""
     state = _states(paper)[1]
     first, again = tracer.paths(state, 7), tracer.paths(state, 7)
     assert len(first) > 10 and np.all(np.diff(first.toa) >= 0)
-    for name in ("gain", "toa", "aoa_az", "aoa_el", "aod_az", "aod_el", "source", "kind"):
-        np.testing.assert_array_equal(getattr(first, name), getattr(again, name), err_msg=name)
+    keys = ("toa", "aoa_az", "aoa_el", "aod_az", "aod_el", "source", "kind")
+
+    def rows(paths):
+        return {tuple(float(getattr(paths, k)[i]) for k in keys): paths.gain[i] for i in range(len(paths))}
+
+    a, b = rows(first), rows(again)
+    shared = set(a) & set(b)
+    assert len(shared) >= 0.999 * max(len(a), len(b))
+    gains = np.array([[a[key], b[key]] for key in shared])
+    np.testing.assert_allclose(gains[:, 0], gains[:, 1], rtol=2e-6, atol=0)
+    if len(shared) == len(a) == len(b):
+        for name in keys:
+            np.testing.assert_array_equal(getattr(first, name), getattr(again, name), err_msg=name)
 
 
 @needs_sionna
