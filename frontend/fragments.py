@@ -37,7 +37,7 @@ from numpy.typing import NDArray
 
 from slam5g.frontend.logsum import logsumexp
 from slam5g.frontend.params import PmbmParams
-from slam5g.frontend.sensor import StepClusters, surface_distance
+from slam5g.frontend.sensor import StepClusters, segment_sum, surface_distance
 from slam5g.model.inverse import scatter_position
 
 Array = NDArray[np.float64]
@@ -72,6 +72,7 @@ def fragment_log_weights(
     states: Array,
     clusters: StepClusters,
     particle: Index,
+    void: Array,
     scatter: Array | None = None,
 ) -> Array:
     """log l_F(s, Z_j) (module docstring) of every Bernoulli (S) and cluster (J) -> (S, J);
@@ -81,6 +82,7 @@ def fragment_log_weights(
     ----------
     existence : (S,); type_weights : (S, M); mean : (S, M, 3) [m]; p_d : (S, M).
     states : (N, 7) the particles' states; particle : (S,) each Bernoulli's particle.
+    void : (S,) the no-fragment log probabilities (:func:`void_log_weights`).
     scatter : the scatter points of the step's diffuse paths at the particles' states (N, P, 3)
         (:meth:`StepClusters.scatter_points`), computed here when absent.
     """
@@ -92,9 +94,7 @@ def fragment_log_weights(
     if scatter is None:
         scatter = clusters.scatter_points(states, bs)
     first = scatter_position(clusters.first[None], states[:, None, :], bs)  # (N, J, 3)
-    owner = np.repeat(np.arange(j), clusters.size - 1)
-    onehot = np.zeros((len(owner), j))
-    onehot[np.arange(len(owner)), owner] = 1.0
+    owner = np.repeat(np.arange(j), clusters.size - 1)  # the diffuse paths' clusters, grouped
     fragments = params.likelihood.fragments
     emitted = _emitted(params, type_weights, p_d)
     for m, kind in enumerate(params.types):
@@ -105,10 +105,10 @@ def fragment_log_weights(
         va = mean[rows, m][:, None, :]
         d_first, _ = surface_distance(first[particle[rows]], va, bs)  # (R, J)
         d_later, _ = surface_distance(scatter[particle[rows]], va, bs)  # (R, P)
-        log_d = law.log_diffuse(d_first) + law.log_diffuse(d_later) @ onehot
+        log_d = law.log_diffuse(d_first) + segment_sum(law.log_diffuse(d_later).T, owner, j).T
         size_term = fragments.log_of_landmark(kind, clusters.size)
         terms[rows, :, m] = np.log(type_weights[rows, m])[:, None] + size_term + log_d
     with np.errstate(divide="ignore"):
         log_r = np.log(existence)
-    log_norm = log_r - emitted.sum(axis=1) - void_log_weights(params, existence, type_weights, p_d)
+    log_norm = log_r - emitted.sum(axis=1) - void
     return logsumexp(terms, axis=-1) + log_norm[:, None]

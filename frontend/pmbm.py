@@ -199,8 +199,10 @@ class PmbmFilter:
         )
         bs_log, bs_miss = bs_detections(p, k, clusters, states)
         bs_miss = max(bs_miss, LOG_MISS_FLOOR)
-        frag = (
-            _Fragments(
+        frag = None
+        if fragments_modelled(p) and len(store):
+            void = void_log_weights(p, store.existence, store.type_weights, p_d)
+            frag = _Fragments(
                 fragment_log_weights(
                     p,
                     store.existence,
@@ -210,13 +212,11 @@ class PmbmFilter:
                     states,
                     clusters,
                     store.particle,
+                    void,
                     scatter,
                 ),
-                void_log_weights(p, store.existence, store.type_weights, p_d),
+                void,
             )
-            if fragments_modelled(p) and len(store)
-            else None
-        )
 
         n_rows, n_clusters = len(store), clusters.count
         single = (
@@ -595,10 +595,8 @@ def _single_assignments(
         fragment_cost = np.where(valid[..., None], -fragments.log_weight[safe], np.inf)
         blocks.append(fragment_cost.transpose(0, 2, 1))
     blocks.append(-birth_log[candidates][..., None])
-    options = np.concatenate(blocks, axis=-1)
-    options = np.where(
-        np.isnan(options), np.inf, options
-    )  # (P, J, 1 + T (+ T) + 1): BS, tracks, fragments, new
+    options = np.concatenate(blocks, axis=-1)  # (P, J, 1 + T (+ T) + 1): BS, tracks, fragments, new
+    options = np.where(np.isnan(options), np.inf, options)
     choice = np.argmin(options, axis=-1)
     best = np.ascontiguousarray(np.take_along_axis(options, choice[..., None], axis=-1)[..., 0])
     with np.errstate(invalid="ignore"):  # inf - inf where a cluster has no finite column

@@ -152,7 +152,7 @@ class PairPaths:
         )
 
 
-def _segment_sum(values: Array, pair: Index, n: int) -> Array:
+def segment_sum(values: Array, pair: Index, n: int) -> Array:
     """Sum ``values`` (Q, ...) over runs of equal, non-decreasing ``pair`` into (n, ...)."""
     out = np.zeros((n, *values.shape[1:]))
     if len(pair):
@@ -262,7 +262,7 @@ def diffuse_sums(
         ],
         axis=1,
     )
-    sums = _segment_sum(terms, q, len(paths))
+    sums = segment_sum(terms, q, len(paths))
     return RowSums(
         info=sums[:, :9].reshape(-1, 3, 3),
         vector=sums[:, 9:12],

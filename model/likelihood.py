@@ -127,8 +127,7 @@ class TypeLikelihood:
         excess delays summing to ``excess_delay`` (…) [m] (``excess_delay_mean``; 0 without it)."""
         if self.excess_delay_mean is None:
             return np.zeros(np.broadcast_shapes(np.shape(excess_delay), np.shape(later)))
-        mean = self.excess_delay_mean
-        return -np.asarray(excess_delay, dtype=float) / mean - np.asarray(later) * math.log(mean)
+        return log_excess_delays(excess_delay, later, self.excess_delay_mean)
 
     def log_diffuse(self, d: ArrayLike) -> Array:
         """log N(d; diffuse_mean, diffuse_std^2) of diffuse distances d̂ [m]."""
@@ -172,6 +171,22 @@ def uniform_paths(toa_range: tuple[float, float], rng: np.random.Generator, n: i
     return rng.uniform(low, high, size=(n, 5))
 
 
+def log_excess_delays(excess_delay: ArrayLike, later: ArrayLike, mean: float) -> Array:
+    """log Π_l Exp(τ^l − τ^0; μ_e) of clusters whose ``later`` paths after the first have excess
+    delays summing to ``excess_delay`` [m]: the later paths of a fragment and of a BS cluster of
+    several paths (their angles free)."""
+    return -np.asarray(excess_delay, dtype=float) / mean - np.asarray(later) * math.log(mean)
+
+
+def with_later_paths(first: Array, count: int, mean: float, rng: np.random.Generator) -> Array:
+    """The cluster (1 + count, 5) sorted by TOA: ``first`` and ``count`` later paths of delay
+    τ^0 + Exp(``mean``) and uniform angles (the law of :func:`log_excess_delays`)."""
+    later = uniform_paths((0.0, 1.0), rng, count)
+    later[:, 0] = first[0] + rng.exponential(mean, count)
+    paths = np.vstack([first, later])
+    return paths[np.argsort(paths[:, 0], kind="stable")]
+
+
 #: The fewest paths of a fragment: a one-path false cluster is clutter (:class:`ClutterModel`).
 FRAGMENT_MIN_PATHS = 2
 
@@ -204,7 +219,7 @@ class FragmentModel:
     d̂ ~ N(μ_d,m, σ_d,m²) (the type's diffuse row) and the first path's angles free:
 
     .. math::
-        f_m(\\mathcal Z \\mid x) = \frac{\\lambda_m}{(2\\pi \\cdot \\pi)^2}\\; p_f(|\\mathcal Z|)
+        f_m(\\mathcal Z \\mid x) = \\frac{\\lambda_m}{(2\\pi \\cdot \\pi)^2}\\; p_f(|\\mathcal Z|)
             \\prod_{l \\ge 0} \\mathcal N(\\hat d^l(z^l, s, x);\\, \\mu_{d,m},\\, \\sigma_{d,m}^2),
 
     a density of the dimension of c_f(Z) (the first path's d̂ takes the place of its uniform TOA).
@@ -260,13 +275,7 @@ class FragmentModel:
             return np.full(n.shape, -math.inf)
         log_c = np.full(n.shape, math.log(self.rate / self.volume))
         if variant == "all-paths":
-            later = n - 1
-            log_c = (
-                log_c
-                + self.log_size(n)
-                - np.asarray(excess_delay, dtype=float) / self.excess_delay_mean
-                - later * math.log(self.excess_delay_mean)
-            )
+            log_c = log_c + self.log_size(n) + log_excess_delays(excess_delay, n - 1, self.excess_delay_mean)
         return np.where(n >= FRAGMENT_MIN_PATHS, log_c, -math.inf)
 
     def log_size(self, size: ArrayLike) -> Array:
@@ -301,9 +310,8 @@ class FragmentModel:
         out = []
         for _ in range(int(rng.poisson(self.rate))):
             size = FRAGMENT_MIN_PATHS + int(rng.geometric(self.geometric_p)) - 1
-            paths = uniform_paths(self.toa_range, rng, size)
-            paths[1:, 0] = paths[0, 0] + rng.exponential(self.excess_delay_mean, size - 1)
-            out.append(paths[np.argsort(paths[:, 0], kind="stable")])
+            first = uniform_paths(self.toa_range, rng, 1)[0]
+            out.append(with_later_paths(first, size - 1, self.excess_delay_mean, rng))
         return out
 
     def to_table(self) -> dict[str, object]:

@@ -34,7 +34,7 @@ from slam5g.model.channel import channel, scatter_channel
 from slam5g.model.environment import incidence_point, surface_plane
 from slam5g.model.fields import FormatError
 from slam5g.model.geometry import wrap
-from slam5g.model.likelihood import TypeLikelihood, uniform_paths
+from slam5g.model.likelihood import TypeLikelihood, with_later_paths
 from slam5g.model.limits import MAX_CLOCK_BIAS, MAX_COORDINATE, MIN_BS_DISTANCE
 from slam5g.model.measurements import Cluster, Measurements, Step, Truth
 from slam5g.model.scenario import Scenario
@@ -197,10 +197,7 @@ def _landmark_cluster(
     if size == 1:
         return z0[None, :]
     if row.excess_delay_mean is not None:  # a point source's cluster with other paths in its cell
-        rest = uniform_paths((0.0, 1.0), rng, size - 1)
-        rest[:, 0] = z0[0] + rng.exponential(row.excess_delay_mean, size - 1)
-        paths = np.vstack([z0, rest])
-        return paths[np.argsort(paths[:, 0], kind="stable")]
+        return with_later_paths(z0, size - 1, row.excess_delay_mean, rng)
     if kind not in params.diffuse_spread:
         raise ValueError(f"simulate: type {kind} has diffuse paths but no diffuse_spread parameter")
     rest = diffuse_paths(

@@ -251,28 +251,23 @@ class TypeFit:
         if estimate not in ESTIMATES:
             raise ValueError(f"TypeFit.row: estimate {estimate!r}, expected one of {', '.join(ESTIMATES)}")
         robust = estimate == "robust"
+        bias = tuple(float(x) for x in (self.first.median if robust else self.first.bias))
+        std = tuple(float(x) for x in (self.first.robust_std if robust else self.first.std))
         multipath = not one_path and (self.size.min_paths > 1 or self.size.geometric_p < 1.0)
         if multipath and self.excess is not None and self.diffuse is None:
             # the BS: its cluster is the LOS, min_paths 1, |Z| - 1 ~ Geo(p), p̂ = 1 / mean |Z|
-            return TypeLikelihood(
-                min_paths=1,
-                geometric_p=1.0 / self.size.mean,
-                first_path_bias=tuple(float(x) for x in (self.first.median if robust else self.first.bias)),
-                first_path_std=tuple(float(x) for x in (self.first.robust_std if robust else self.first.std)),
-                excess_delay_mean=self.excess.median / math.log(2.0) if robust else self.excess.mean,
-            )
+            mean = self.excess.median / math.log(2.0) if robust else self.excess.mean
+            return TypeLikelihood(1, 1.0 / self.size.mean, bias, std, excess_delay_mean=mean)
         if multipath and self.diffuse is None:
             if self.size.min_paths > 1:
                 raise ValueError("TypeFit: a type with diffuse paths needs a diffuse fit")
             multipath = False  # one two-path cluster among one-path ones: one d̂, no Gaussian (fit_type)
-        bias = self.first.median if robust else self.first.bias
-        std = self.first.robust_std if robust else self.first.std
         diffuse = self.diffuse if multipath else None
         return TypeLikelihood(
             min_paths=self.size.min_paths if multipath else 1,
             geometric_p=self.size.geometric_p if multipath else 1.0,
-            first_path_bias=tuple(float(x) for x in bias),
-            first_path_std=tuple(float(x) for x in std),
+            first_path_bias=bias,
+            first_path_std=std,
             diffuse_mean=None if diffuse is None else (diffuse.median if robust else diffuse.mean),
             diffuse_std=None if diffuse is None else (diffuse.robust_std if robust else diffuse.std),
         )

@@ -66,8 +66,9 @@ def test_the_fragment_weight_by_hand(rng):
     clusters = StepClusters.from_paths([cluster, cluster[:1]])
     p = f.params
     p_d = detection_probabilities(p, b.mean, STATE[None].repeat(len(b), 0))
+    void = void_log_weights(p, b.existence, b.type_weights, p_d)
     log_l = fragment_log_weights(
-        p, b.existence, b.type_weights, b.mean, p_d, STATE[None], clusters, b.particle
+        p, b.existence, b.type_weights, b.mean, p_d, STATE[None], clusters, b.particle, void
     )
     r, w = b.existence[row], b.type_weights[row]
     terms = []
@@ -84,7 +85,6 @@ def test_the_fragment_weight_by_hand(rng):
     log_norm = math.log(r) - mean - math.log(1 - r + r * math.exp(-mean))
     assert log_l[row, 0] == pytest.approx(float(np.logaddexp.reduce(terms)) + log_norm, rel=1e-9)
     assert log_l[row, 1] == -math.inf  # one path: clutter's, never a fragment
-    void = void_log_weights(p, b.existence, b.type_weights, p_d)
     assert void[row] == pytest.approx(math.log(1 - r + r * math.exp(-mean)), rel=1e-12)
 
 
@@ -102,10 +102,18 @@ def test_two_clusters_of_one_wall_are_the_landmark_and_its_fragment(rng):
     store = f.bernoullis
     p_d = detection_probabilities(f.params, store.mean, STATE[None].repeat(len(store), 0))
     both = StepClusters.from_paths([a, b_paths])
-    l_f = fragment_log_weights(
-        f.params, store.existence, store.type_weights, store.mean, p_d, STATE[None], both, store.particle
-    )
     void = void_log_weights(f.params, store.existence, store.type_weights, p_d)
+    l_f = fragment_log_weights(
+        f.params,
+        store.existence,
+        store.type_weights,
+        store.mean,
+        p_d,
+        STATE[None],
+        both,
+        store.particle,
+        void,
+    )
     log_l = float(f.update(4, both, STATE[None])[0])
     log_plain = float(plain.update(4, both, STATE[None])[0])
     log_alone = float(alone.update(4, StepClusters.from_paths([a]), STATE[None])[0])
@@ -129,8 +137,17 @@ def test_a_cluster_of_another_wall_is_no_fragment(rng):
     other[:, 0] += 30.0  # every path 30 m later: scatter points ~15 m behind the plane
     clusters = StepClusters.from_paths([other])
     p_d = detection_probabilities(f.params, store.mean, STATE[None].repeat(len(store), 0))
+    void = void_log_weights(f.params, store.existence, store.type_weights, p_d)
     l_f = fragment_log_weights(
-        f.params, store.existence, store.type_weights, store.mean, p_d, STATE[None], clusters, store.particle
+        f.params,
+        store.existence,
+        store.type_weights,
+        store.mean,
+        p_d,
+        STATE[None],
+        clusters,
+        store.particle,
+        void,
     )
     assert np.nanmax(l_f) < -200
 
