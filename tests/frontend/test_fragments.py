@@ -55,6 +55,25 @@ def mapped(rng, steps=3, copies=1):
     return filters if copies > 1 else filters[0]
 
 
+def fragment_columns(f, clusters):
+    """log l_F (S, J) and the no-fragment terms (S,) of the filter's Bernoullis at STATE."""
+    store = f.bernoullis
+    p_d = detection_probabilities(f.params, store.mean, STATE[None].repeat(len(store), 0))
+    void = void_log_weights(f.params, store.existence, store.type_weights, p_d)
+    l_f = fragment_log_weights(
+        f.params,
+        store.existence,
+        store.type_weights,
+        store.mean,
+        p_d,
+        STATE[None],
+        clusters,
+        store.particle,
+        void,
+    )
+    return l_f, void
+
+
 def test_the_fragment_weight_by_hand(rng):
     """log l_F = log r e^{-λ̄}/(1 - r + r e^{-λ̄}) + log Σ_m w_m λ_m p_f(|Z|) / (2π²)² Π_l N(d̂^l)
     with d̂ of every path (the first too) at the type's prior mean."""
@@ -100,20 +119,8 @@ def test_two_clusters_of_one_wall_are_the_landmark_and_its_fragment(rng):
     for g in (f, plain, alone):
         g.predict()
     store = f.bernoullis
-    p_d = detection_probabilities(f.params, store.mean, STATE[None].repeat(len(store), 0))
     both = StepClusters.from_paths([a, b_paths])
-    void = void_log_weights(f.params, store.existence, store.type_weights, p_d)
-    l_f = fragment_log_weights(
-        f.params,
-        store.existence,
-        store.type_weights,
-        store.mean,
-        p_d,
-        STATE[None],
-        both,
-        store.particle,
-        void,
-    )
+    l_f, void = fragment_columns(f, both)
     log_l = float(f.update(4, both, STATE[None])[0])
     log_plain = float(plain.update(4, both, STATE[None])[0])
     log_alone = float(alone.update(4, StepClusters.from_paths([a]), STATE[None])[0])
@@ -132,23 +139,10 @@ def test_a_cluster_of_another_wall_is_no_fragment(rng):
     against a newborn, and the map gets the newborn, as without fragments of a landmark."""
     f = mapped(rng)
     f.predict()
-    store = f.bernoullis
     other = fragment(rng, 5, 8.0)
     other[:, 0] += 30.0  # every path 30 m later: scatter points ~15 m behind the plane
     clusters = StepClusters.from_paths([other])
-    p_d = detection_probabilities(f.params, store.mean, STATE[None].repeat(len(store), 0))
-    void = void_log_weights(f.params, store.existence, store.type_weights, p_d)
-    l_f = fragment_log_weights(
-        f.params,
-        store.existence,
-        store.type_weights,
-        store.mean,
-        p_d,
-        STATE[None],
-        clusters,
-        store.particle,
-        void,
-    )
+    l_f, _ = fragment_columns(f, clusters)
     assert np.nanmax(l_f) < -200
 
 
