@@ -8,6 +8,7 @@ shows the traceback instead; Ctrl-C ends with one line and status 130.
 
 from __future__ import annotations
 
+import _thread
 import argparse
 import math
 import os
@@ -16,10 +17,10 @@ import sys
 import threading
 import warnings
 from collections import Counter
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from types import FrameType
-from typing import NoReturn, TextIO
+from typing import Any, NoReturn, TextIO
 
 from slam5g import __version__
 from slam5g.catalog import checked, load_likelihood_table, load_scenario, shipped_names
@@ -620,6 +621,31 @@ def _interrupt_once(signum: int, frame: FrameType | None) -> None:
     raise KeyboardInterrupt
 
 
+#: [s] after an unraisable first Ctrl-C, when it is delivered again (:func:`_redeliver`).
+REDELIVERY_DELAY = 0.01
+
+
+def _redeliver(default: Callable[[Any], object]) -> Callable[[Any], object]:
+    """A ``sys.unraisablehook`` for the command: the first Ctrl-C's KeyboardInterrupt, when it
+    was raised where Python can only print "Exception ignored" (inside a weakref callback or a
+    ``__del__``, which the garbage collector runs at any moment), is delivered again to the main
+    thread after the finaliser, so the command stops as from any other point; every other
+    unraisable exception goes to ``default``."""
+
+    def hook(unraisable: Any) -> None:
+        if isinstance(unraisable.exc_value, KeyboardInterrupt) and INTERRUPTED.is_set():
+            signal.signal(signal.SIGINT, _interrupt_once)
+            # from another thread a moment later: the main thread takes it once the finaliser
+            # has returned (should it land in another one, this hook delivers it again)
+            timer = threading.Timer(REDELIVERY_DELAY, _thread.interrupt_main, args=(signal.SIGINT,))
+            timer.daemon = True
+            timer.start()
+            return
+        default(unraisable)
+
+    return hook
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """The ``slam5g`` command: one line and an exit status for every error and for Ctrl-C."""
     args = build_parser().parse_args(argv)
@@ -629,9 +655,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         return _run(args)
     INTERRUPTED.clear()
     signal.signal(signal.SIGINT, _interrupt_once)
+    default_hook = sys.unraisablehook
+    sys.unraisablehook = _redeliver(default_hook)
     try:
         return _run(args)
     finally:
+        sys.unraisablehook = default_hook
         signal.signal(signal.SIGINT, previous)
 
 

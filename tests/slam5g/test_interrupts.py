@@ -72,3 +72,34 @@ def test_ctrl_c_while_the_command_reads_its_arguments_is_one_line(tmp_path):
     command = [sys.executable, "-c", code]
     done = subprocess.run(command, cwd=tmp_path, capture_output=True, text=True, timeout=60)
     assert (done.returncode, done.stderr.strip()) == (EXIT_INTERRUPTED, "slam5g: interrupted"), done.stderr
+
+
+def test_ctrl_c_that_lands_in_a_finaliser_still_stops_the_command(tmp_path):
+    """The first Ctrl-C may arrive while the garbage collector runs a ``__del__`` or a weakref
+    callback, where Python can only print "Exception ignored" and go on (seen once in CI, in
+    ``slam5g run``).  The command's unraisable hook delivers it again, so the command stops with
+    its one line: here the interrupt is raised inside a ``__del__``, and the command would
+    otherwise finish."""
+    code = (
+        "import signal, sys, time\n"
+        "import slam5g.cli as cli\n"
+        "class Trap:\n"
+        "    def __del__(self):\n"
+        "        cli._interrupt_once(signal.SIGINT, None)\n"
+        "def command(args):\n"
+        "    Trap()\n"
+        "    for _ in range(200):\n"
+        "        time.sleep(0.005)\n"
+        "    print('finished', file=sys.stderr)\n"
+        "    return 0\n"
+        "cli.cmd_check = command\n"
+        "from slam5g.entry import main\n"
+        "sys.argv = ['slam5g', 'check', 'paper']\n"
+        "sys.exit(main())\n"
+    )
+    done = subprocess.run(
+        [sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, timeout=60
+    )
+    assert (done.returncode, done.stderr.strip()) == (EXIT_INTERRUPTED, "slam5g check: interrupted"), (
+        done.stderr
+    )
